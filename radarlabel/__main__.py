@@ -1,0 +1,5 @@
+import sys
+
+from radarlabel.cli import main
+
+sys.exit(main())
