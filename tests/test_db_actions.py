@@ -1,0 +1,240 @@
+"""Human actions: one transaction each, audited, row-version checked, leases honoured, edits validated."""
+from __future__ import annotations
+
+import datetime as dt
+import math
+
+import pytest
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from db import queries as q
+from db.engine import run_write, session_scope
+from db.errors import HumanLabelsExistError, InvalidEditError, LeaseHeldError, StaleEditError
+from db.models import Annotator, AuditLog, Box
+from db_fixtures import *  # noqa: F401,F403
+
+
+def _audit_rows(engine, frame_id=None):
+    with session_scope(engine) as s:
+        qy = select(AuditLog).order_by(AuditLog.id)
+        if frame_id is not None:
+            qy = qy.where(AuditLog.frame_id == frame_id)
+        return list(s.scalars(qy))
+
+
+def test_second_edit_of_the_same_box_is_refused_by_row_version(engine):
+    [fid] = add_drive(engine, "d", 1, 2)
+    # Two clients read the same frame.
+    with session_scope(engine) as s1:
+        seen_by_alice = {b.id: b.version for b in q.frame_with_boxes(s1, fid).boxes}
+    with session_scope(engine) as s2:
+        seen_by_bob = {b.id: b.version for b in q.frame_with_boxes(s2, fid).boxes}
+    box_id = min(seen_by_alice)
+    run_write(engine, q.accept_box, box_id, annotator="alice", expected_version=seen_by_alice[box_id])
+    with pytest.raises(StaleEditError) as err:
+        run_write(engine, q.edit_box, box_id, annotator="bob", expected_version=seen_by_bob[box_id], cx=12.0)
+    msg = str(err.value)
+    assert "changed since you read it" in msg and "alice" in msg and "reload" in msg
+    with session_scope(engine) as s:
+        box = q.get_box(s, box_id)
+        assert (box.review, box.cx, box.version) == ("accepted", 5.0, 2)
+        assert s.scalar(select(func.count()).select_from(Box).where(Box.source == "human")) == 0
+    assert [r.action for r in _audit_rows(engine)] == ["accept_box"]  # the refused edit left no trace
+    with pytest.raises(StaleEditError, match="not seen|changed since"):
+        run_write(engine, q.accept_all, fid, annotator="bob", expected_versions=seen_by_bob)
+
+
+def test_orm_version_column_refuses_a_write_based_on_a_stale_row(engine):
+    [fid] = add_drive(engine, "d", 1, 1)
+    stale = Session(engine, expire_on_commit=False)
+    box = stale.scalars(select(Box).where(Box.frame_id == fid)).one()
+    box_id = box.id
+    stale.commit()  # the row stays loaded (version 1) outside any transaction
+    run_write(engine, q.accept_box, box.id, annotator="alice", expected_version=1)
+    box.review = "rejected"
+    with pytest.raises(Exception) as err:  # UPDATE ... WHERE version = 1 matches no row
+        stale.commit()
+    assert "expected to update 1 row" in str(err.value) or "StaleData" in type(err.value).__name__
+    stale.close()
+    with session_scope(engine) as s:
+        assert q.get_box(s, box_id).review == "accepted"
+
+
+def test_edit_keeps_the_auto_box_measurable_and_undo_paths(engine):
+    [fid] = add_drive(engine, "d", 1, 1)
+    with session_scope(engine) as s:
+        auto = q.frame_with_boxes(s, fid).boxes[0]
+    human = run_write(engine, q.edit_box, auto.id, annotator="alice", expected_version=1, cx=10.6, yaw=0.05)
+    with session_scope(engine) as s:
+        a, h = q.get_box(s, auto.id), q.get_box(s, human.id)
+        assert (a.cx, a.yaw, a.review, a.deleted_reason) == (auto.cx, auto.yaw, "edited", "superseded")
+        assert (h.source, h.review, h.corrects_box_id, h.cx, h.yaw) == ("human", "edited", auto.id, 10.6, 0.05)
+        assert [b.id for b in q.frame_with_boxes(s, fid).boxes] == [human.id]
+        assert q.get_frame(s, fid).verification == "in_progress"
+    with pytest.raises(InvalidEditError, match=f"corrected by box {human.id}"):
+        run_write(engine, q.accept_box, auto.id, annotator="alice", expected_version=2)
+    # A second edit updates the human box in place; width > length is stored canonically.
+    h2 = run_write(engine, q.edit_box, human.id, annotator="alice", expected_version=1, length=1.9, width=4.8)
+    assert h2.id == human.id and h2.version == 2
+    assert (h2.length, h2.width) == (4.8, 1.9) and h2.yaw == pytest.approx(0.05 + math.pi / 2 - math.pi)
+    # Deleting the correction: the human box is soft-deleted, the auto box counts as rejected.
+    run_write(engine, q.delete_box, human.id, annotator="alice", expected_version=2)
+    with session_scope(engine) as s:
+        a, h = q.get_box(s, auto.id), q.get_box(s, human.id)
+        assert (h.deleted_reason, a.review, a.deleted_at) == ("deleted", "rejected", None)
+    # Undo the delete, then revert the whole correction.
+    run_write(engine, q.restore_box, human.id, annotator="alice", expected_version=3)
+    back = run_write(engine, q.revert_box, human.id, annotator="alice", expected_version=4)
+    with session_scope(engine) as s:
+        assert back.id == auto.id and q.get_box(s, auto.id).review == "pending"
+        assert q.get_box(s, human.id).deleted_reason == "deleted"
+        assert q.progress_summary(s) == q.progress_summary(s, exact=True)
+    actions = [(r.action, r.box_id) for r in _audit_rows(engine, fid)]
+    assert actions == [("edit_box", human.id), ("edit_box", human.id), ("delete_box", human.id),
+                       ("restore_box", human.id), ("revert_box", human.id)]
+    first = _audit_rows(engine, fid)[0]
+    assert first.before["boxes"][0]["cx"] == auto.cx and first.after["boxes"][0]["cx"] == 10.6
+
+
+@pytest.mark.parametrize("field,value,message", [
+    ("length", float("nan"), "finite"), ("cx", float("inf"), "finite"), ("width", 0.2, "outside the allowed"),
+    ("length", 31.0, "outside the allowed"), ("yaw", "north", "finite"), ("cy", True, "finite"),
+    ("cx", 250.0, "outside"), ("height", 0.0, "outside")])
+def test_invalid_edits_are_refused_and_change_nothing(engine, field, value, message):
+    [fid] = add_drive(engine, "d", 1, 1)
+    with session_scope(engine) as s:
+        box = q.frame_with_boxes(s, fid).boxes[0]
+    with pytest.raises(InvalidEditError, match=message) as err:
+        run_write(engine, q.edit_box, box.id, annotator="ann", expected_version=1, **{field: value})
+    assert field in str(err.value)
+    with pytest.raises(InvalidEditError, match=message):
+        run_write(engine, q.add_box, fid, annotator="ann",
+                  **dict(dict(cx=5.0, cy=0.0, length=4.0, width=2.0, yaw=0.0), **{field: value}))
+    with session_scope(engine) as s:
+        assert q.get_box(s, box.id).version == 1
+        assert s.scalar(select(func.count()).select_from(Box)) == 1
+    assert _audit_rows(engine) == []
+
+
+def test_mark_frame_rules_and_scene_history(engine):
+    ids = add_drive(engine, "d", 4, 2)
+    with pytest.raises(InvalidEditError, match="2 pending"):
+        run_write(engine, q.mark_frame, ids[0], "verified", annotator="ann")
+    with pytest.raises(InvalidEditError, match="needs a note"):
+        run_write(engine, q.mark_frame, ids[0], "flagged", annotator="ann", note="  ")
+    with pytest.raises(InvalidEditError, match="not one of"):
+        run_write(engine, q.mark_frame, ids[0], "done", annotator="ann")
+    accepted = run_write(engine, q.accept_all, ids[0], annotator="ann")
+    assert len(accepted) == 2 and run_write(engine, q.accept_all, ids[0], annotator="ann") == []
+    f = run_write(engine, q.mark_frame, ids[0], "verified", annotator="ann", expected_version=1)
+    assert (f.verification, f.version) == ("verified", 2)
+    with pytest.raises(StaleEditError, match="frame"):
+        run_write(engine, q.mark_frame, ids[0], "skipped", annotator="other", expected_version=1)
+    run_write(engine, q.mark_frame, ids[1], "skipped", annotator="ann", note="too dark")
+    changed = run_write(engine, q.set_scene, ids[:3], "local", annotator="ann")
+    assert [x.id for x in changed] == ids[:3]
+    assert run_write(engine, q.set_scene, ids[:3], "local", annotator="ann") == []   # no change, no audit
+    run_write(engine, q.set_scene, [ids[0]], "highway", annotator="bob")
+    with pytest.raises(InvalidEditError, match="scene"):
+        run_write(engine, q.set_scene, [ids[0]], "desert", annotator="bob")
+    rows = [r for r in _audit_rows(engine) if r.action == "set_scene"]
+    assert len(rows) == 4 and len({r.action_id for r in rows[:3]}) == 1 and rows[3].action_id != rows[0].action_id
+    with session_scope(engine) as s:
+        history = [(r.action, r.after.get("frame", {}).get("scene")) for r in q.audit_history(s, ids[0])]
+        assert history[:2] == [("set_scene", "highway"), ("set_scene", "local")]
+        names = set(s.scalars(select(Annotator.name)))
+        assert names == {"ann", "bob"}  # created on first use ("other" never got past the version check)
+
+
+def test_lease_expiry(engine):
+    ids = add_drive(engine, "d", 2, 1)
+    run_write(engine, q.add_to_subset, ids)
+    t0 = dt.datetime(2025, 1, 1, 12, 0, tzinfo=dt.timezone.utc)
+    lease = run_write(engine, q.acquire_lease, ids[0], annotator="alice", ttl_s=60, now=t0)
+    assert lease.annotator == "alice" and lease.expires_at == t0 + dt.timedelta(seconds=60)
+    later = t0 + dt.timedelta(seconds=30)
+    with pytest.raises(LeaseHeldError, match="alice"):
+        run_write(engine, q.acquire_lease, ids[0], annotator="bob", now=later)
+    with session_scope(engine) as s:
+        box = q.frame_with_boxes(s, ids[0]).boxes[0]
+        assert q.lease_holder(s, ids[0], now=later).annotator == "alice"
+        assert q.next_unverified_frame(s, annotator="bob", now=later).id == ids[1]
+    with pytest.raises(LeaseHeldError, match="being reviewed by alice"):
+        run_write(engine, q.accept_box, box.id, annotator="bob", expected_version=1, now=later)
+    run_write(engine, q.accept_box, box.id, annotator="alice", expected_version=1, now=later)  # the holder may
+    renewed = run_write(engine, q.acquire_lease, ids[0], annotator="alice", ttl_s=60, now=later)
+    assert renewed.expires_at == later + dt.timedelta(seconds=60)
+    expired = later + dt.timedelta(seconds=61)
+    with session_scope(engine) as s:
+        assert q.lease_holder(s, ids[0], now=expired) is None
+    taken = run_write(engine, q.acquire_lease, ids[0], annotator="bob", ttl_s=120, now=expired)
+    assert taken.annotator == "bob"
+    assert run_write(engine, q.release_lease, ids[0], annotator="alice") is False
+    assert run_write(engine, q.release_lease, ids[0], annotator="bob") is True
+    with session_scope(engine) as s:
+        f = q.get_frame(s, ids[0])
+        assert f.lease_annotator_id is None and f.version == 1  # leases never bump the row version
+    with pytest.raises(InvalidEditError, match="lease time"):
+        run_write(engine, q.acquire_lease, ids[0], annotator="bob", ttl_s=0)
+
+
+def test_predictions_are_not_reviewable_and_drive_removal_guard(engine):
+    ids = add_drive(engine, "d", 2, 1)
+    run_id = run_write(engine, lambda s: q.upsert_model_run(s, "net").id)
+    run_write(engine, q.replace_predictions, run_id, ids[1], [auto_box(var_x=0.1, cov_xy=0.0, var_y=0.1)])
+    with session_scope(engine) as s:
+        pred = q.frame_with_boxes(s, ids[1], sources=("prediction",)).boxes[0]
+        auto = q.frame_with_boxes(s, ids[0]).boxes[0]
+        drive_id = q.get_drive(s, "d").id
+    with pytest.raises(InvalidEditError, match="prediction"):
+        run_write(engine, q.accept_box, pred.id, annotator="ann", expected_version=1)
+    run_write(engine, q.accept_box, auto.id, annotator="ann", expected_version=1)
+    with pytest.raises(HumanLabelsExistError, match="1 human-reviewed"):
+        run_write(engine, q.delete_drive, drive_id)
+    assert run_write(engine, q.delete_drive, drive_id, force=True) == 2
+    with session_scope(engine) as s:
+        assert s.scalar(select(func.count()).select_from(Box)) == 0
+        assert q.progress_summary(s) == q.progress_summary(s, exact=True)
+    assert [r.action for r in _audit_rows(engine)] == ["accept_box"]  # the log outlives the rows
+
+
+def test_concurrent_annotators_lose_no_update(engine):
+    """Threads acting at once (as the label tool's websocket callbacks do): every action on its own
+    box lands; of several writers racing for one box version exactly one wins."""
+    import threading
+
+    ids = add_drive(engine, "d", 4, 3)
+    with session_scope(engine) as s:
+        boxes = [b for fid in ids for b in q.frame_with_boxes(s, fid).boxes]
+    contested, free = boxes[0], boxes[1:]
+    errors: list[BaseException] = []
+    outcomes: list[str] = []
+    lock = threading.Lock()
+
+    def worker(k: int):
+        try:
+            for b in free[k::4]:
+                run_write(engine, q.accept_box, b.id, annotator=f"ann{k}", expected_version=b.version)
+            try:
+                run_write(engine, q.edit_box, contested.id, annotator=f"ann{k}", expected_version=1, cx=12.0 + k)
+                with lock:
+                    outcomes.append("won")
+            except (StaleEditError, InvalidEditError):
+                with lock:
+                    outcomes.append("refused")
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=worker, args=(k,)) for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, errors
+    assert sorted(outcomes) == ["refused", "refused", "refused", "won"]
+    with session_scope(engine) as s:
+        assert all(q.get_box(s, b.id).review == "accepted" for b in free)
+        assert s.scalar(select(func.count()).select_from(Box).where(Box.source == "human")) == 1
+        assert q.progress_summary(s) == q.progress_summary(s, exact=True)
+    assert len(_audit_rows(engine)) == len(free) + 1
