@@ -1,0 +1,157 @@
+"""The paper's four radar formats (Sec. 3.1) from one raw ADC frame.
+
+| format     | grid                                   | how                                     |
+|------------|----------------------------------------|-----------------------------------------|
+| data-fft   | polar: range bins x azimuth columns    | range FFT + azimuth DFT (radar.fft)     |
+| data-music | polar                                  | range FFT + MUSIC per bin (radar.music) |
+| img-fft    | Cartesian BEV grid (radar.grid.BEVGrid)| data-fft resampled (radar.polar)        |
+| img-music  | Cartesian BEV grid                     | data-music resampled                    |
+
+Values are 10 log10(power) shifted so each image's maximum is 0 dB, floored at
+radar.scale.FLOOR_DB (-120 dB); an all-zero frame gives all-floor images. The MUSIC
+pseudo-spectrum of each range bin is scaled so its peak equals that bin's FFT peak power:
+MUSIC decides where the power of a range bin lies in azimuth, the FFT how much there is.
+`compute_all` shares the range FFT, the azimuth DFT and MUSIC between the formats.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from radar.fft import azimuth_power, range_fft
+from radar.grid import DEFAULT_RESOLUTION, BEVGrid, PolarGrid
+from radar.music import MusicConfig, MusicResult, music
+from radar.polar import to_cartesian
+from radar.scale import FLOOR_DB, power_to_db
+from radar.validate import check_adc
+
+FORMATS = ("data-fft", "data-music", "img-fft", "img-music")
+POLAR_FORMATS = ("data-fft", "data-music")
+CARTESIAN_FORMATS = ("img-fft", "img-music")
+
+
+@dataclass
+class RadarImage:
+    """One radar image and its axes (polar: range_m per row, azimuth_rad per column;
+    Cartesian: x_m per row, y_m per column, all float64 metres / radians)."""
+
+    format: str
+    image: np.ndarray                        # float32, dB, max 0 (all FLOOR_DB for no power)
+    range_m: np.ndarray | None = None
+    azimuth_rad: np.ndarray | None = None
+    x_m: np.ndarray | None = None
+    y_m: np.ndarray | None = None
+    floor_db: float = FLOOR_DB
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def polar(self) -> bool:
+        return self.format in POLAR_FORMATS
+
+    def axes(self) -> dict[str, np.ndarray]:
+        names = ("range_m", "azimuth_rad") if self.polar else ("x_m", "y_m")
+        return {n: getattr(self, n) for n in names}
+
+    def peak(self) -> dict:
+        """The brightest pixel: indices, value and position (degrees only in this summary)."""
+        r, c = np.unravel_index(int(np.argmax(self.image)), self.image.shape)
+        out = {"row": int(r), "col": int(c), "value_db": float(self.image[r, c])}
+        if self.polar:
+            out["range_m"] = float(self.range_m[r])
+            out["azimuth_deg"] = math.degrees(float(self.azimuth_rad[c]))
+        else:
+            out["x_m"] = float(self.x_m[r])
+            out["y_m"] = float(self.y_m[c])
+        return out
+
+
+def grids(resolution: float = DEFAULT_RESOLUTION) -> tuple[BEVGrid, PolarGrid]:
+    """The BEV grid at `resolution` and the polar grid that covers it."""
+    bev = BEVGrid(float(resolution))
+    return bev, PolarGrid.covering(bev)
+
+
+def _normalised(adc) -> np.ndarray:
+    """Checked frame divided by its largest magnitude: every output is scale-invariant, and
+    this keeps float32 power far from overflow and underflow whatever the rig's ADC units."""
+    adc = check_adc(adc)
+    peak = float(np.abs(adc).max())
+    return adc if peak == 0.0 else adc * np.float32(1.0 / peak)
+
+
+class _Frame:
+    """Lazily computed, shared intermediate results of one frame."""
+
+    def __init__(self, adc, resolution: float, music_config: MusicConfig,
+                 azimuth_window: str | None, music_impl: Callable[..., MusicResult]) -> None:
+        self.bev, self.polar = grids(resolution)
+        self.adc = _normalised(adc)
+        self.cfg = music_config
+        self.window = azimuth_window
+        self.music_impl = music_impl
+        self._cache: dict[str, object] = {}
+
+    def _get(self, key: str, fn):
+        if key not in self._cache:
+            self._cache[key] = fn()
+        return self._cache[key]
+
+    def range_spec(self) -> np.ndarray:
+        return self._get("range", lambda: range_fft(self.adc, self.polar.n_range))
+
+    def fft_power(self) -> np.ndarray:
+        return self._get("fft_power", lambda: azimuth_power(self.range_spec(), self.polar, self.window))
+
+    def music_power(self) -> np.ndarray:
+        def run():
+            res = self.music_impl(self.range_spec(), self.polar, self.cfg)
+            self._cache["music_order"] = res.order
+            return res.pseudo * self.fft_power().max(axis=1, keepdims=True)
+        return self._get("music_power", run)
+
+    def polar_db(self, kind: str) -> np.ndarray:
+        src = self.fft_power if kind == "fft" else self.music_power
+        return self._get(f"db_{kind}", lambda: power_to_db(src()))
+
+    def image(self, fmt: str) -> RadarImage:
+        kind = "fft" if fmt.endswith("fft") else "music"
+        meta = {"resolution_m": self.bev.resolution} if fmt in CARTESIAN_FORMATS else {}
+        if kind == "music":
+            self.music_power()
+            meta["music_order"] = self._cache["music_order"]
+        if fmt in POLAR_FORMATS:
+            return RadarImage(fmt, self.polar_db(kind), range_m=self.polar.range_m,
+                              azimuth_rad=self.polar.azimuth_rad, meta=meta)
+        img = to_cartesian(self.polar_db(kind), self.bev, self.polar)
+        return RadarImage(fmt, img, x_m=self.bev.x_m, y_m=self.bev.y_m, meta=meta)
+
+
+def _check_format(fmt: str) -> str:
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown radar format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    return fmt
+
+
+def compute_format(adc, fmt: str, resolution: float = DEFAULT_RESOLUTION, *,
+                   music_config: MusicConfig = MusicConfig(),
+                   azimuth_window: str | None = None,
+                   music_impl: Callable[..., MusicResult] = music) -> RadarImage:
+    """One format of one (1024, 32) complex ADC frame; computes only what that format needs.
+
+    `azimuth_window`: optional taper of the azimuth DFT (a scipy.signal.get_window name).
+    `music_impl`: radar.music.music, or music_loop for the benchmark baseline.
+    """
+    _check_format(fmt)
+    return _Frame(adc, resolution, music_config, azimuth_window, music_impl).image(fmt)
+
+
+def compute_all(adc, resolution: float = DEFAULT_RESOLUTION, *,
+                music_config: MusicConfig = MusicConfig(),
+                azimuth_window: str | None = None,
+                music_impl: Callable[..., MusicResult] = music) -> dict[str, RadarImage]:
+    """All four formats of one frame, sharing the range FFT, the azimuth DFT and MUSIC."""
+    frame = _Frame(adc, resolution, music_config, azimuth_window, music_impl)
+    return {fmt: frame.image(fmt) for fmt in FORMATS}

@@ -1,0 +1,338 @@
+"""data-music: single-snapshot MUSIC per range bin, vectorised over range bins.
+
+Each range bin of the range spectrum is one snapshot y (32 channels) of the array. MUSIC needs
+a covariance, so (all documented in docs/radar-dsp.md):
+
+1. Spatial smoothing: the 32 channels give M = 32 - L + 1 overlapping subarrays of length L
+   (default 16, so M = 17): R_f = (1/M) sum_m y[m:m+L] y[m:m+L]^H. This decorrelates coherent
+   scatterers in the same range bin (a car's corners, a guardrail), which a single snapshot
+   otherwise merges into one rank-1 covariance.
+2. Forward-backward averaging: R = (R_f + J conj(R_f) J) / 2 (J the exchange matrix), which
+   doubles the effective number of subarrays.
+3. Diagonal loading: R += loading * trace(R) / L * I (default loading 1e-3, relative to the
+   mean eigenvalue). It leaves the eigenvectors alone but puts a floor under the noise
+   eigenvalues, so noise-free or nearly noise-free bins get a well-defined model order.
+4. Model order: MDL (Wax & Kailath) with the M subarrays standing in for the snapshot count
+   (the forward-backward copies are not independent, so they are not counted):
+       MDL(k) = M (L - k) log(a_k / g_k) + k (2L - k) log(M) / 2,
+   a_k and g_k the arithmetic and geometric means of the L - k smallest eigenvalues,
+   minimised over k = 0..max_order (default cap 6).
+5. Pseudo-spectrum P(phi) = 1 / (a^H (I - Es Es^H) a), a the length-L steering vector
+   exp(j pi l sin(phi)) (centred, |a|^2 = L), Es the k signal eigenvectors. k = 0 gives a flat
+   row. The denominator is clamped at L * 1e-10, so P spans at most 100 dB. Each row is
+   returned divided by its own maximum; radar.formats multiplies it by that bin's FFT peak
+   power (the MUSIC pseudo-spectrum carries no power of its own).
+
+Vectorised implementation (`music`), all bins at once:
+- Forward-backward averaged covariances are centro-Hermitian, so with the unitary matrix Q of
+  Huarng & Yeh (J Q = conj(Q)), C = Q^H R Q is real symmetric: C = Re(Z Z^H) / M with
+  Z = Q^H [subarrays]. Real arithmetic throughout, and the real steering vector
+  b(u) = Q^H a(u) has the same projections as a(u).
+- Eigenvalues come from one batched eigvalsh (LAPACK, eigenvalues only, about 2-3x cheaper
+  than with eigenvectors), then MDL picks k per bin.
+- Only the k <= 6 signal eigenvectors are computed: one step of inverse iteration with the
+  eigenvalue as shift (one batched solve for all (bin, eigenvalue) pairs), then Gram-Schmidt
+  per bin (which also spans clusters of close eigenvalues). A residual check sends any bin
+  that did not converge to a full eigh.
+- b^T G b with G = Es Es^T is a trigonometric polynomial in u = sin(phi) of degree L - 1, whose
+  2L - 1 coefficients are a fixed linear map of G's entries. The whole pseudo-spectrum is then
+  (n_bins, L*L) @ (L*L, 2L-1) @ (2L-1, n_azimuth).
+
+`music_loop` is the straightforward per-range-bin version of the same MUSIC in complex
+arithmetic with a full eigh per bin: the benchmark baseline and the test oracle.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from radar.grid import PolarGrid
+
+DEN_FLOOR = 1e-10   # denominators are clamped at L * DEN_FLOOR: 100 dB of pseudo-spectrum range
+
+
+@dataclass(frozen=True)
+class MusicConfig:
+    """MUSIC settings; defaults are the documented ones."""
+
+    subarray: int = 16        # L: subarray length for spatial smoothing
+    loading: float = 1e-3     # diagonal loading relative to trace / L
+    max_order: int = 6        # cap on the MDL model order
+
+    def check(self, n_channels: int) -> None:
+        if not 2 <= self.subarray <= n_channels:
+            raise ValueError(f"MUSIC subarray length must be in 2..{n_channels}, got {self.subarray}")
+        if not (self.loading > 0 and np.isfinite(self.loading)):
+            raise ValueError(f"MUSIC diagonal loading must be positive, got {self.loading}")
+        if not 0 <= self.max_order < self.subarray:
+            raise ValueError(f"MUSIC max order must be in 0..{self.subarray - 1}, got {self.max_order}")
+
+
+@dataclass
+class MusicResult:
+    """Peak-normalised pseudo-spectrum (each row's max is 1) and the MDL order per range bin."""
+
+    pseudo: np.ndarray   # float32 (n_range, n_azimuth)
+    order: np.ndarray    # int64 (n_range,)
+
+
+# ---------------------------------------------------------------------------------------------
+# Fixed matrices, cached per subarray length / grid
+
+@lru_cache(maxsize=8)
+def unitary_q(L: int) -> np.ndarray:
+    """The L x L unitary Q with J Q = conj(Q): Q^H R Q is real for centro-Hermitian R."""
+    n = L // 2
+    eye, ex = np.eye(n), np.eye(n)[::-1]
+    q = np.zeros((L, L), dtype=np.complex128)
+    q[:n, :n] = eye
+    q[:n, L - n:] = 1j * eye
+    q[L - n:, :n] = ex
+    q[L - n:, L - n:] = -1j * ex
+    if L % 2:
+        q[n, n] = np.sqrt(2.0)
+    q /= np.sqrt(2.0)
+    q.setflags(write=False)
+    return q
+
+
+def steering(L: int, u: np.ndarray) -> np.ndarray:
+    """Centred complex steering vectors (L, len(u)): exp(j pi (l - (L-1)/2) u)."""
+    l = np.arange(L) - (L - 1) / 2.0
+    return np.exp(1j * np.pi * np.outer(l, np.asarray(u, dtype=np.float64)))
+
+
+def _trig_basis(L: int, u: np.ndarray) -> np.ndarray:
+    """(2L-1, len(u)) rows 1, cos(pi d u), sin(pi d u) for d = 1..L-1."""
+    d = np.arange(1, L)[:, None] * np.pi * np.asarray(u, dtype=np.float64)[None, :]
+    return np.concatenate([np.ones((1, d.shape[1])), np.cos(d), np.sin(d)], axis=0)
+
+
+@lru_cache(maxsize=8)
+def _trig_map(L: int) -> np.ndarray:
+    """(L*L, 2L-1) map T: for symmetric G, b(u)^T G b(u) = G.ravel() @ T @ basis(u).
+
+    b_p(u) b_q(u) is a trigonometric polynomial of degree L-1 in pi*u; T is found by fitting
+    at 4L points, where the fit is exact, and checked.
+    """
+    u = np.linspace(-1.0, 1.0, 4 * L, endpoint=False) + 0.5 / (4 * L)
+    b = np.real(unitary_q(L).conj().T @ steering(L, u))          # (L, S)
+    prods = (b[:, None, :] * b[None, :, :]).reshape(L * L, -1)   # (L*L, S)
+    basis = _trig_basis(L, u)                                     # (2L-1, S)
+    t, *_ = np.linalg.lstsq(basis.T, prods.T, rcond=None)         # (2L-1, L*L)
+    if np.abs(t.T @ basis - prods).max() > 1e-9:
+        raise AssertionError("trigonometric map of the MUSIC denominator is not exact")
+    t = np.ascontiguousarray(t.T)
+    t.setflags(write=False)
+    return t
+
+
+@lru_cache(maxsize=16)
+def _basis_for(L: int, polar: PolarGrid) -> np.ndarray:
+    f = _trig_basis(L, np.sin(polar.azimuth_rad))
+    f.setflags(write=False)
+    return f
+
+
+@lru_cache(maxsize=8)
+def _start_vectors(L: int, k: int) -> np.ndarray:
+    v = np.random.default_rng(20240607).standard_normal((k, L))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    v.setflags(write=False)
+    return v
+
+
+# ---------------------------------------------------------------------------------------------
+# Shared pieces
+
+def _mdl(lam_asc: np.ndarray, M: int, max_order: int) -> np.ndarray:
+    """MDL order per row of ascending eigenvalues (n, L)."""
+    L = lam_asc.shape[-1]
+    lam = np.maximum(lam_asc, np.finfo(np.float64).tiny)
+    ks = np.arange(max_order + 1)
+    tail_n = L - ks                                        # sizes of the noise tails
+    s = np.cumsum(lam, axis=-1)[..., tail_n - 1]           # sum of the L-k smallest
+    sl = np.cumsum(np.log(lam), axis=-1)[..., tail_n - 1]  # sum of their logs
+    mdl = M * (tail_n * np.log(s / tail_n) - sl) + 0.5 * ks * (2 * L - ks) * np.log(M)
+    return np.argmin(mdl, axis=-1)
+
+
+def _check(range_spec: np.ndarray, cfg: MusicConfig) -> np.ndarray:
+    y = np.asarray(range_spec)
+    if y.ndim != 2 or y.dtype.kind != "c":
+        raise ValueError(f"range spectrum must be complex (n_range, n_channels), got {y.dtype} {y.shape}")
+    cfg.check(y.shape[1])
+    return y.astype(np.complex128, copy=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# Vectorised MUSIC
+
+@lru_cache(maxsize=8)
+def _real_q_block(L: int) -> np.ndarray:
+    """(2L, 2L) real matrix mapping [Re x | Im x] to [Re(Q^H x) | Im(Q^H x)] (row vectors)."""
+    qc = unitary_q(L).conj()          # x^T conj(Q) = (Q^H x)^T
+    blk = np.block([[qc.real, qc.imag], [-qc.imag, qc.real]])
+    blk.setflags(write=False)
+    return blk
+
+
+def smoothed_covariance_real(y: np.ndarray, L: int) -> np.ndarray:
+    """Real symmetric (n, L, L) C = Q^H R_fb Q of the smoothed, forward-backward covariances.
+
+    C = Re(Z Z^H) / M with Z = Q^H [y_0 .. y_{M-1}] the transformed subarrays, i.e. the
+    Gram matrix of the 2M real vectors Re z_m, Im z_m. For even L, Q^H only adds and
+    subtracts mirrored elements (z_p = (x_p + x_{L-1-p}) / sqrt 2 and
+    z_{L/2+p} = j (x_{L-1-p} - x_p) / sqrt 2), so the real vectors come from sliding windows
+    of Re y and Im y without a matrix product.
+    """
+    n, n_ch = y.shape
+    M = n_ch - L + 1
+    if L % 2:
+        ri = np.concatenate([sliding_window_view(y.real, L, axis=1),
+                             sliding_window_view(y.imag, L, axis=1)], axis=2)   # (n, M, 2L)
+        z = (ri.reshape(n * M, 2 * L) @ _real_q_block(L)).reshape(n, 2 * M, L)
+        zt = np.ascontiguousarray(z.transpose(0, 2, 1))
+        c = zt @ z
+        c *= 1.0 / M
+        return c
+    h = L // 2
+    yr = sliding_window_view(np.ascontiguousarray(y.real), M, axis=1)   # (n, L, M): y[b, l + m]
+    yi = sliding_window_view(np.ascontiguousarray(y.imag), M, axis=1)
+    fr, fi = yr[:, :h], yi[:, :h]                                        # x_p
+    br, bi = yr[:, L - 1:L - 1 - h:-1], yi[:, L - 1:L - 1 - h:-1]        # x_{L-1-p}
+    xt = np.empty((n, L, 2 * M))
+    np.add(fr, br, out=xt[:, :h, :M])          # Re z_p       (times sqrt 2)
+    np.add(fi, bi, out=xt[:, :h, M:])          # Im z_p
+    np.subtract(fi, bi, out=xt[:, h:, :M])     # Re z_{h+p} = -Im(x_{L-1-p} - x_p)
+    np.subtract(br, fr, out=xt[:, h:, M:])     # Im z_{h+p} = Re(x_{L-1-p} - x_p)
+    c = xt @ xt.transpose(0, 2, 1)
+    c *= 0.5 / M
+    return c
+
+
+def music(range_spec: np.ndarray, polar: PolarGrid, config: MusicConfig = MusicConfig()) -> MusicResult:
+    """Vectorised MUSIC over all range bins (no Python loop per bin); see the module doc."""
+    cfg = config
+    y = _check(range_spec, cfg)
+    n, n_ch = y.shape
+    L, kmax = cfg.subarray, cfg.max_order
+    M = n_ch - L + 1
+    n_az = polar.n_azimuth
+
+    c = smoothed_covariance_real(y, L)
+    diag = np.arange(L)
+    tr = np.einsum("bii->b", c)
+    live = tr > 0.0                                    # an all-zero bin has order 0, flat row
+    c[:, diag, diag] += (cfg.loading / L) * tr[:, None]
+    order = np.zeros(n, dtype=np.int64)
+
+    cand = np.flatnonzero(live) if kmax > 0 else np.zeros(0, dtype=np.int64)
+
+    g = None
+    if cand.size:
+        lam = np.linalg.eigvalsh(c if cand.size == n else c[cand])   # ascending (nc, L)
+        k = _mdl(lam, M, kmax)
+        order[cand] = k
+        sig = k > 0
+        cand, lam, k = cand[sig], lam[sig], k[sig]
+    if cand.size:
+        g = _signal_projectors(c, cand, lam, k, kmax)                # (ns, L, L)
+
+    pseudo = np.ones((n, n_az), dtype=np.float32)
+    if g is not None:
+        # den = L - b^T G b, as one product: negated coefficients with L added to the constant.
+        coef = g.reshape(len(cand), L * L) @ _trig_map(L)          # (ns, 2L-1)
+        np.negative(coef, out=coef)
+        coef[:, 0] += L
+        den = coef @ _basis_for(L, polar)                          # float64: it cancels near peaks
+        np.maximum(den, L * DEN_FLOOR, out=den)
+        np.divide(den.min(axis=1, keepdims=True), den, out=den)
+        pseudo[cand] = den
+    return MusicResult(pseudo=pseudo, order=order)
+
+
+def _signal_projectors(c: np.ndarray, bins: np.ndarray, lam: np.ndarray, k: np.ndarray,
+                       kmax: int) -> np.ndarray:
+    """G = Es Es^T for the bins `bins` of c, from their k signal eigenvalues, by inverse iteration.
+
+    One batched solve (C - s I) x = C r per signal eigenvalue, s = lambda_i + 1e-14 lambda_1
+    (eigvalsh is accurate to a few 1e-16 lambda_1), r a fixed random vector per index i.
+    Starting from C r damps the noise eigenvectors, the ones that must not leak into Es.
+    Gram-Schmidt then orthonormalises the vectors of bins with k >= 2; for a cluster of close
+    signal eigenvalues the different start vectors span the cluster. Any bin with a vector
+    whose residual |(C - lambda_i) x| exceeds 1e-10 lambda_1 gets a full eigh instead.
+    """
+    ns, L = lam.shape
+    kk = int(k.max())
+    desc = lam[:, ::-1]
+    top = desc[:, 0]
+    rows, idx = np.nonzero(np.arange(kk)[None, :] < k[:, None])      # lanes: (bin, i < k)
+    diag = np.arange(L)
+    a = c[bins[rows]]
+    x0 = np.matmul(a, _start_vectors(L, kmax)[idx][:, :, None])        # C r
+    eta = 1e-14 * top[rows]
+    a[:, diag, diag] -= (desc[rows, idx] + eta)[:, None]
+    with np.errstate(all="ignore"):
+        x = np.linalg.solve(a, x0)
+        x /= np.linalg.norm(x, axis=1, keepdims=True)
+        res = np.linalg.norm(np.matmul(a, x)[:, :, 0] + eta[:, None] * x[:, :, 0], axis=1)
+    lane_ok = np.isfinite(res) & (res <= 1e-10 * top[rows])
+    v = np.zeros((ns, kk, L))
+    v[rows, idx] = x[:, :, 0]
+    multi = np.flatnonzero(k >= 2)
+    if multi.size:                               # Gram-Schmidt, unused lanes stay zero
+        vm = v[multi]
+        with np.errstate(all="ignore"):
+            for i in range(1, kk):
+                proj = np.einsum("bjl,bl->bj", vm[:, :i], vm[:, i])
+                vm[:, i] -= np.einsum("bj,bjl->bl", proj, vm[:, :i])
+                nrm = np.linalg.norm(vm[:, i], axis=1)
+                vm[:, i] *= np.where(nrm > 0, 1.0 / np.where(nrm > 0, nrm, 1.0), 0.0)[:, None]
+        v[multi] = vm
+    bad = np.zeros(ns, dtype=bool)
+    bad[rows[~lane_ok]] = True
+    bad |= ~np.isfinite(v).all(axis=(1, 2))
+    if bad.any():
+        _, vecs = np.linalg.eigh(c[bins[bad]])
+        full = vecs[:, :, ::-1][:, :, :kk].transpose(0, 2, 1)         # top kk as rows
+        keep = np.arange(kk)[None, :, None] < k[bad][:, None, None]
+        v[bad] = np.where(keep, full, 0.0)
+    return np.matmul(v.transpose(0, 2, 1), v)
+
+
+# ---------------------------------------------------------------------------------------------
+# Straightforward per-bin MUSIC: baseline and oracle
+
+def music_loop(range_spec: np.ndarray, polar: PolarGrid, config: MusicConfig = MusicConfig()) -> MusicResult:
+    """The same MUSIC, one range bin at a time, in complex arithmetic with a full eigh per bin."""
+    cfg = config
+    y = _check(range_spec, cfg)
+    n, n_ch = y.shape
+    L, kmax = cfg.subarray, cfg.max_order
+    M = n_ch - L + 1
+    a = steering(L, np.sin(polar.azimuth_rad))                     # (L, n_az)
+    ex = np.eye(L)[::-1]
+    pseudo = np.ones((n, polar.n_azimuth), dtype=np.float32)
+    order = np.zeros(n, dtype=np.int64)
+    for b in range(n):
+        sub = sliding_window_view(y[b], L)                         # (M, L)
+        r = sub.T @ sub.conj() / M                                 # sum_m y_m y_m^H / M
+        r = 0.5 * (r + ex @ r.conj() @ ex)
+        tr = float(np.trace(r).real)
+        if tr <= 0.0:
+            continue
+        r += cfg.loading * tr / L * np.eye(L)
+        lam, vecs = np.linalg.eigh(r)
+        k = int(_mdl(lam, M, kmax))
+        order[b] = k
+        if k == 0:
+            continue
+        en = vecs[:, : L - k]
+        den = np.sum(np.abs(en.conj().T @ a) ** 2, axis=0)
+        den = np.maximum(den, L * DEN_FLOOR)
+        pseudo[b] = den.min() / den
+    return MusicResult(pseudo=pseudo, order=order)
