@@ -1,0 +1,54 @@
+"""`radarlabel simulate`: write a synthetic drive folder (radar ADC, LiDAR, calibration, truth)."""
+from __future__ import annotations
+
+import math
+from enum import Enum
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from radarlabel.app import app
+
+
+class Scene(str, Enum):
+    highway = "highway"
+    local = "local"
+    crossing = "crossing"
+    parking_lot = "parking-lot"
+    other = "other"
+    mixed = "mixed"
+
+
+@app.command("simulate")
+def simulate(out: Path = typer.Option(..., "--out", help="Drive folder to write (must be empty, or --overwrite)."),
+             seconds: float = typer.Option(..., "--seconds", help="Length of the drive in seconds (50 radar "
+                                           "frames and 10 LiDAR sweeps per second)."),
+             scene: Scene = typer.Option(Scene.mixed, "--scene", help="Scene type; `mixed` follows the paper's "
+                                         "shares 22/47/22/7/2 %."),
+             seed: int = typer.Option(0, "--seed", help="Seed: the same seed gives identical files."),
+             rig: Optional[str] = typer.Option(None, "--rig", help="Rig id (true mounts and radar artefacts); "
+                                               "default: one rig per seed."),
+             lidar_start_deg: float = typer.Option(45.0, "--lidar-start-deg", help="LiDAR scan start azimuth "
+                                                   "(LiDAR frame, CCW from forward); the default lies inside the "
+                                                   "radar's field of view."),
+             calib_seconds: float = typer.Option(2.5, "--calib-seconds", help="Length of the calibration "
+                                                 "sequence."),
+             overwrite: bool = typer.Option(False, "--overwrite", help="Replace a drive already in --out."),
+             as_json: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
+    """Simulate a drive: FMCW radar ADC at 50 Hz, a 64-beam LiDAR at 10 Hz on its own clock, a
+    calibration sequence with corner reflectors, and the truth (docs/sim.md, docs/drive-format.md)."""
+    from radarlabel.output import emit_json
+    from sim.simulate import SimOptions, simulate_drive
+
+    if not (calib_seconds >= 0.2 and math.isfinite(calib_seconds)):
+        raise ValueError(f"--calib-seconds must be at least 0.2, got {calib_seconds}")
+    res = simulate_drive(out, SimOptions(seconds=seconds, scene=scene.value, seed=seed, rig_id=rig,
+                                         lidar_start_azimuth=math.radians(lidar_start_deg),
+                                         calib_seconds=calib_seconds, overwrite=overwrite, progress=True))
+    if as_json:
+        emit_json(res)
+        return
+    typer.echo(f"wrote {res['drive']}: {res['scene']} drive of {res['seconds']:g} s ({res['radar_frames']} radar "
+               f"frames, {res['lidar_sweeps']} LiDAR sweeps) + calibration, rig {res['rig_id']}, "
+               f"{res['wall_s']:.1f} s wall, {res['clipped_samples']} clipped ADC samples")

@@ -1,0 +1,28 @@
+"""`radarlabel validate`: check a drive folder against the documented format, listing every problem."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from radarlabel.app import app
+
+
+@app.command("validate")
+def validate(drive: Path = typer.Argument(..., help="Drive folder (docs/drive-format.md)."),
+             as_json: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
+    """List every problem of a recording (missing, corrupt or truncated files, inconsistent shapes,
+    non-monotonic timestamps, LiDAR gaps) without building anything. Exit code 1 if there is any."""
+    from radarlabel.output import emit_json
+    from sim.driveformat import validate_drive
+
+    problems = validate_drive(drive)
+    if as_json:
+        emit_json({"drive": str(drive), "ok": not problems, "problems": [p.as_dict() for p in problems]})
+    else:
+        for p in problems:
+            typer.echo(str(p))
+        typer.echo(f"{drive}: {'ok' if not problems else f'{len(problems)} problem(s)'}",
+                   err=bool(problems))
+    if problems:
+        raise typer.Exit(1)

@@ -1,0 +1,794 @@
+"""FMCW corner-radar ADC synthesis with a physical link budget (docs/sim.md).
+
+The signal follows the ADC contract of radar/params.py: a point scatterer at slant range r and
+array direction cosine u = y / r (= sin(azimuth) in the horizontal plane) adds
+    a * exp(j 2 pi (r / 0.15) n / 1024) * exp(j pi k u)
+to adc[n, k]. A frame is the sum over S scatterers, computed as one matrix product
+(1024 x S range phasors) @ (diag(a) (S x 32) azimuth phasors).
+
+Amplitudes come from the radar equation, P_r = P_t G(phi)^2 G_el(eps)^2 lambda^2 sigma /
+((4 pi)^3 R^4), in watts at the receiver input of one channel, against thermal noise k T0 B F
+over the IF bandwidth B (= the complex sample rate). They are expressed in volts at the ADC
+input through a receiver gain chosen so the thermal noise is `noise_std_lsb` LSB per I/Q
+component; the frame is then quantised to int16 like a real capture. What a scene contributes:
+
+* vehicles: scattering centres on the visible faces (specular lobe + diffuse part), the visible
+  corners and the wheel houses; one Swerling-1 (exponential power) draw per frame and vehicle,
+  a uniform random phase per centre;
+* barriers and walls: centres every `surface_step` m along the face toward the radar,
+  strongest near normal incidence, plus guardrail posts / barrier joints; poles; clutter;
+* trihedral reflectors: peak RCS 4 pi a^4 / (3 lambda^2), a wide angular response, no
+  fluctuation (their phase is the geometric 4 pi R / lambda);
+* occlusion: a centre whose line of sight crosses another object is attenuated by that
+  object's power transmission (a car: -20 dB);
+* multipath ghosts via barriers and walls: the mirror image of each vehicle centre across the
+  reflecting face (double bounce, |Gamma|^4) and the single-bounce path arriving from the
+  mirror direction (|Gamma|^2, range half way);
+* the rig's fixed artefacts (sim/rig.py): Tx->Rx leakage and its phase-noise skirt at the first
+  range bins, fixed mount clutter, per-channel DC and gain/phase errors.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from radar.frames import invert
+from radar.params import (CARRIER_HZ, N_CHANNELS, N_SAMPLES, RANGE_RESOLUTION, SPEED_OF_LIGHT,
+                          WAVELENGTH)
+from sim.world import (BARRIER, BUILDING, CAR, CLUTTER_METAL, CLUTTER_SOFT, CONCRETE, GUARDRAIL,
+                       METAL_POLE, OTHER, PLASTIC, POLE, REFLECTOR, TREE, TRUCK, VAN,
+                       VEHICLE, WALL, WorldSnapshot, cuboids_to_frame, ego_matrix)
+
+BOLTZMANN = 1.380649e-23
+T0_K = 290.0
+
+# Path types of a scattering centre.
+DIRECT, GHOST_DOUBLE, GHOST_SINGLE, ARTEFACT = 0, 1, 2, 3
+
+
+@dataclass(frozen=True)
+class RadarConfig:
+    """Link-budget and receiver numbers (docs/sim.md gives the reasons for each)."""
+
+    tx_power_dbm: float = 12.0
+    element_gain_dbi: float = 8.0         # Tx and each Rx element at boresight
+    pattern_exponent: float = 1.2         # one-way G(phi) = G0 cos(phi)^q
+    elevation_half_power_deg: float = 12.0  # one-way half-power half-width in elevation
+    noise_figure_db: float = 13.0
+    system_loss_db: float = 4.0           # two-way bumper fascia/radome 2 dB + feed lines 2 dB
+    sample_rate_hz: float = 20.0e6        # complex baseband; IF (noise) bandwidth
+    noise_std_lsb: float = 4.0            # thermal noise per I/Q component, in ADC LSB
+    full_scale_v: float = 1.0             # ADC input for code 32767
+    max_range_m: float = 150.0            # the IF anti-alias filter ends the useful range
+    surface_step_m: float = 0.3           # spacing of centres along barriers and walls
+    prune_snr_db: float = -10.0           # centres below this processed SNR are dropped
+    visible_snr_db: float = 12.0          # truth flag: processed SNR of a vehicle
+    reflector_edge_m: float = 0.10
+    reflector_half_power_deg: float = 20.0
+    fluctuation: str = "swerling1"        # or "none"
+    range_doppler: bool = True            # FMCW range-Doppler coupling: r_apparent = r + rdot f_c / S
+    occlusion: bool = True
+    ghosts: bool = True
+    ghost_max_range_m: float = 40.0
+    artefacts: bool = True
+
+    # ---- derived numbers
+    @property
+    def wavelength(self) -> float:
+        return WAVELENGTH
+
+    @property
+    def chirp_sampling_s(self) -> float:
+        """Duration of the 1024 samples, i.e. the used part of the ramp."""
+        return N_SAMPLES / self.sample_rate_hz
+
+    @property
+    def slope_hz_per_s(self) -> float:
+        return (SPEED_OF_LIGHT / (2.0 * RANGE_RESOLUTION)) / self.chirp_sampling_s
+
+    @property
+    def range_doppler_s(self) -> float:
+        """f_c / S: a scatterer with range rate rdot (m/s) appears rdot * this further away."""
+        return CARRIER_HZ / self.slope_hz_per_s
+
+    @property
+    def noise_power_w(self) -> float:
+        """Thermal noise per complex sample and channel at the receiver input, k T0 B F."""
+        return BOLTZMANN * T0_K * self.sample_rate_hz * 10 ** (self.noise_figure_db / 10)
+
+    @property
+    def volts_per_lsb(self) -> float:
+        return self.full_scale_v / 32768.0
+
+    @property
+    def noise_power_v2(self) -> float:
+        """Thermal noise power per complex sample at the ADC input (V^2): 2 sigma^2."""
+        return 2.0 * (self.noise_std_lsb * self.volts_per_lsb) ** 2
+
+    @property
+    def volts_per_sqrt_watt(self) -> float:
+        """Receiver chain: ADC-input amplitude (V) of a 1 W received signal."""
+        return math.sqrt(self.noise_power_v2 / self.noise_power_w)
+
+    @property
+    def processing_gain(self) -> float:
+        """Coherent gain of the range FFT (1024) and the 32-channel beamformer, no window."""
+        return float(N_SAMPLES * N_CHANNELS)
+
+    def link_constant(self) -> float:
+        """P_t G0^2 lambda^2 / ((4 pi)^3 L) in W m^2: P_r = this * pattern * sigma / R^4."""
+        pt = 10 ** ((self.tx_power_dbm - 30.0) / 10)
+        g0 = 10 ** (self.element_gain_dbi / 10)
+        loss = 10 ** (self.system_loss_db / 10)
+        return pt * g0 * g0 * self.wavelength ** 2 / ((4 * math.pi) ** 3 * loss)
+
+    def pattern(self, u_az: np.ndarray) -> np.ndarray:
+        """One-way azimuth element pattern (power, 1 at boresight) from cos(azimuth) >= 0."""
+        return np.maximum(u_az, 0.0) ** self.pattern_exponent
+
+    def elevation_pattern(self, eps: np.ndarray) -> np.ndarray:
+        """One-way elevation pattern (power): Gaussian with the configured half-power width."""
+        return np.exp(-math.log(2.0) * (eps / math.radians(self.elevation_half_power_deg)) ** 2)
+
+    def snr_point(self, sigma: float, r: float, azimuth: float = 0.0) -> float:
+        """Processed SNR (linear) of an isolated non-fluctuating point target at elevation 0."""
+        g = float(self.pattern(np.array(math.cos(azimuth)))) ** 2
+        return self.link_constant() * g * sigma / r ** 4 / self.noise_power_w * self.processing_gain
+
+
+# ---------------------------------------------------------------------- RCS models
+
+@dataclass(frozen=True)
+class VehicleRcs:
+    """Scattering-centre RCS of a vehicle class (m^2); face values scale with the face area."""
+
+    side_peak_per_m2: float       # specular side lobe per m^2 of side face
+    end_peak_per_m2: float        # front/rear
+    side_exponent: float
+    end_exponent: float
+    diffuse_per_m2: float
+    corner: float
+    wheel: float
+    height: float                 # height of the centres (m above ground)
+
+
+VEHICLE_RCS = {
+    CAR: VehicleRcs(6.0, 3.5, 30.0, 12.0, 0.12, 0.5, 1.0, 0.55),
+    VAN: VehicleRcs(6.0, 4.0, 30.0, 14.0, 0.15, 0.7, 1.3, 0.65),
+    TRUCK: VehicleRcs(14.0, 14.0, 40.0, 24.0, 0.4, 6.0, 3.0, 0.9),
+}
+
+# Surfaces: (specular per metre at normal incidence, lobe width deg, diffuse per metre,
+# point scatterer every `period` m (posts, joints), its RCS, power reflection coeff |Gamma|^2).
+SURFACES = {
+    GUARDRAIL: (3.0, 12.0, 0.12, 2.0, 0.5, 0.5),
+    CONCRETE: (2.0, 10.0, 0.06, 6.0, 0.15, 0.3),
+    BUILDING: (6.0, 8.0, 0.3, 0.0, 0.0, 0.4),
+    CLUTTER_SOFT: (0.3, 15.0, 0.03, 2.5, 0.05, 0.05),   # fences
+}
+POINT_RCS = {METAL_POLE: 2.0, TREE: 0.3, PLASTIC: 0.005, CLUTTER_METAL: 1.5, CLUTTER_SOFT: 0.1}
+# Power transmission through an occluder, by material (kind fallback in _transmission).
+TRANSMISSION = {CAR: 0.01, VAN: 0.01, TRUCK: 0.005, CONCRETE: 1e-3, GUARDRAIL: 0.25,
+                BUILDING: 1e-4, CLUTTER_METAL: 0.05, CLUTTER_SOFT: 0.3}
+
+
+def trihedral_peak_rcs(edge: float, wavelength: float = WAVELENGTH) -> float:
+    """Peak RCS of a triangular trihedral corner reflector of edge length a: 4 pi a^4 / (3 lambda^2)."""
+    return 4.0 * math.pi * edge ** 4 / (3.0 * wavelength ** 2)
+
+
+# ---------------------------------------------------------------------- scatterer sets
+
+@dataclass
+class Scatterers:
+    """Scattering centres of one frame in the radar frame (expected power before fluctuation)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    power_w: np.ndarray       # expected received power per channel (W), incl. occlusion
+    obj: np.ndarray           # object id (0 for artefacts)
+    path: np.ndarray          # DIRECT, GHOST_DOUBLE, GHOST_SINGLE
+    rng_m: np.ndarray         # apparent range (slant; half the path length for ghosts)
+    u: np.ndarray             # array direction cosine y / r of the arrival direction
+    fluct: np.ndarray         # fluctuation group: >= 0 shares one Swerling draw; -1 steady
+    transmission: np.ndarray  # occlusion factor already applied to power_w
+    rdot: np.ndarray | None = None   # range rate (m/s) relative to the radar
+
+    _FIELDS = ("x", "y", "z", "power_w", "obj", "path", "rng_m", "u", "fluct", "transmission", "rdot")
+
+    def __post_init__(self):
+        if self.rdot is None:
+            self.rdot = np.zeros(np.shape(self.x))
+
+    def __len__(self) -> int:
+        return int(self.x.size)
+
+    @staticmethod
+    def concat(parts: list["Scatterers"]) -> "Scatterers":
+        parts = [p for p in parts if p is not None and len(p)]
+        if not parts:
+            z = np.zeros(0)
+            return Scatterers(z, z, z, z, np.zeros(0, np.int64), np.zeros(0, np.int8), z, z,
+                              np.zeros(0, np.int64), z)
+        return Scatterers(*(np.concatenate([getattr(p, f) for p in parts]) for f in Scatterers._FIELDS))
+
+    def select(self, m: np.ndarray) -> "Scatterers":
+        return Scatterers(*(getattr(self, f)[m] for f in Scatterers._FIELDS))
+
+
+@dataclass
+class Visibility:
+    """Radar visibility of each vehicle of a snapshot (truth)."""
+
+    ids: np.ndarray
+    snr_db: np.ndarray           # processed SNR of its direct returns (expected, after occlusion)
+    unoccluded_snr_db: np.ndarray
+    occluded_fraction: np.ndarray  # share of its expected power lost to shadowing
+    fully_occluded: np.ndarray     # every centre shadowed (transmission < 0.1)
+
+
+@dataclass
+class RadarFrame:
+    counts: np.ndarray        # (1024, 32, 2) int16 I/Q
+    clipped: int              # samples (I or Q) that hit the ADC limits
+    scatterers: Scatterers
+    visibility: Visibility
+
+
+def _hash_jitter(ids: np.ndarray, idx: np.ndarray, salt: int) -> np.ndarray:
+    """Deterministic pseudo-random numbers in [0, 1) from (object id, index): fixed scatterer
+    positions on an object without storing them."""
+    h = (ids.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+         + idx.astype(np.uint64) * np.uint64(0xBF58476D1CE4E5B9) + np.uint64(salt))
+    h ^= h >> np.uint64(31)
+    h *= np.uint64(0x94D049BB133111EB)
+    h ^= h >> np.uint64(29)
+    return (h >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+
+
+def _segments_blocked(ax, ay, bx, by, polys, poly_ids, seg_ids, exclude2=None, shrink=0.02,
+                      from_origin: bool = False):
+    """Power transmission of segments a->b through convex polygons (M segments, O polygons).
+
+    polys: (O, 4, 2) corners; poly_ids (O,); seg_ids (M,) the id whose polygon a segment may
+    touch (its own object); exclude2 an optional second id per segment to ignore. Returns, per
+    segment, the list of crossed polygon indices as a boolean (M, O) matrix.
+    """
+    m, o = ax.size, polys.shape[0]
+    if m == 0 or o == 0:
+        return np.zeros((m, o), dtype=bool)
+    c = polys.mean(axis=1, keepdims=True)
+    p = c + (polys - c) * (1.0 - shrink / np.maximum(np.linalg.norm(polys - c, axis=2, keepdims=True), 1e-6))
+    lo = p.min(axis=1)
+    hi = p.max(axis=1)
+    a = None
+    if from_origin:
+        # Rays from the radar: a polygon can only block a ray inside its azimuth interval and
+        # beyond its nearest possible range.
+        paz = np.arctan2(p[..., 1], p[..., 0])
+        a0, a1 = paz.min(axis=1), paz.max(axis=1)
+        wraps = (a1 - a0) > np.pi          # straddles the -x axis: keep it (conservative)
+        r_lb = np.hypot(c[:, 0, 0], c[:, 0, 1]) - np.linalg.norm(p - c, axis=2).max(axis=1)
+        saz = np.arctan2(by, bx)
+        sr = np.hypot(bx, by)
+        cand = (((saz[:, None] >= a0[None, :]) & (saz[:, None] <= a1[None, :])) | wraps[None, :])
+        cand &= sr[:, None] > r_lb[None, :]
+    else:
+        sx0, sx1 = np.minimum(ax, bx), np.maximum(ax, bx)
+        sy0, sy1 = np.minimum(ay, by), np.maximum(ay, by)
+        cand = ((sx1[:, None] >= lo[None, :, 0]) & (sx0[:, None] <= hi[None, :, 0])
+                & (sy1[:, None] >= lo[None, :, 1]) & (sy0[:, None] <= hi[None, :, 1]))
+    cand &= seg_ids[:, None] != poly_ids[None, :]
+    if exclude2 is not None:
+        cand &= exclude2[:, None] != poly_ids[None, :]
+    si, oi = np.nonzero(cand)
+    hit = np.zeros((m, o), dtype=bool)
+    if si.size == 0:
+        return hit
+    a = np.stack([ax[si], ay[si]], axis=1)
+    d = np.stack([bx[si] - ax[si], by[si] - ay[si]], axis=1)
+    crossed = np.zeros(si.size, dtype=bool)
+    for e in range(4):
+        p0 = p[oi, e]
+        p1 = p[oi, (e + 1) % 4]
+        f = p1 - p0
+        den = d[:, 0] * f[:, 1] - d[:, 1] * f[:, 0]
+        w = p0 - a
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tt = (w[:, 0] * f[:, 1] - w[:, 1] * f[:, 0]) / den
+            ll = (w[:, 0] * d[:, 1] - w[:, 1] * d[:, 0]) / den
+        crossed |= (np.abs(den) > 1e-12) & (tt > 0.0) & (tt < 1.0) & (ll >= 0.0) & (ll <= 1.0)
+    hit[si[crossed], oi[crossed]] = True
+    return hit
+
+
+class RadarModel:
+    """Synthesises raw ADC frames of one rig. Stateless between frames (randomness from rng)."""
+
+    def __init__(self, T_ego_radar: np.ndarray, artefacts=None, config: RadarConfig = RadarConfig()):
+        self.config = config
+        self.T_ego_radar = np.asarray(T_ego_radar, dtype=np.float64)
+        self.T_radar_ego = invert(self.T_ego_radar)
+        self.artefacts = artefacts
+        self._k = np.arange(N_CHANNELS)
+
+    # ------------------------------------------------------------------ geometry
+    def to_radar(self, snap: WorldSnapshot) -> np.ndarray:
+        """Cuboids of the snapshot in the radar frame (z relative to the phase centre)."""
+        T = self.T_radar_ego @ invert(ego_matrix(snap.ego_pose))
+        return cuboids_to_frame(snap.cuboids, T)
+
+    # ------------------------------------------------------------------ scatterers
+    def scatterers(self, snap: WorldSnapshot, ghosts: bool = True) -> tuple[Scatterers, Visibility]:
+        """Expected scattering centres of a snapshot and the vehicles' radar visibility."""
+        cfg = self.config
+        cub = self.to_radar(snap)
+        kinds = np.asarray(snap.kinds)
+        ids = np.asarray(snap.ids, dtype=np.int64)
+        mat = (np.asarray(snap.material) if snap.material is not None
+               else np.where(kinds == VEHICLE, CAR, 0).astype(np.int8))
+        rad = 0.5 * np.hypot(cub[:, 2], cub[:, 3])
+        dist = np.hypot(cub[:, 0], cub[:, 1])
+        near = (dist - rad < cfg.max_range_m) & (cub[:, 0] + rad > 0.0)
+        cub, kinds, ids, mat = cub[near], kinds[near], ids[near], mat[near]
+        from detector.boxes import box_corners
+
+        corners = box_corners(cub[:, :5]) if len(cub) else np.zeros((0, 4, 2))
+        parts = []
+        vmask = kinds == VEHICLE
+        veh = self._vehicle_centres(cub[vmask], corners[vmask], ids[vmask], mat[vmask])
+        parts.append(veh)
+        smask = (kinds == BARRIER) | (kinds == WALL)
+        parts.append(self._surface_centres(cub[smask], corners[smask], ids[smask], mat[smask]))
+        pmask = (kinds == POLE) | (kinds == OTHER)
+        parts.append(self._point_centres(cub[pmask], ids[pmask], mat[pmask], kinds[pmask]))
+        rmask = kinds == REFLECTOR
+        parts.append(self._reflector_centres(cub[rmask], ids[rmask]))
+        sc = Scatterers.concat(parts)
+        sc.rdot = self._range_rate(snap, ids, sc)
+        # Occluders: objects that reach the radar's height (the beam is nearly horizontal).
+        occ = (kinds != POLE) & (kinds != REFLECTOR) & (cub[:, 5] < 0.0) & (cub[:, 6] > 0.0)
+        occ &= ~((kinds == OTHER) & (np.minimum(cub[:, 2], cub[:, 3]) < 0.25))
+        polys, pids = corners[occ], ids[occ]
+        trans = np.array([self._transmission(m, k) for m, k in zip(mat[occ], kinds[occ])])
+        if cfg.occlusion and len(sc) and len(pids):
+            # Only centres strong enough to survive pruning need the (costly) shadow test.
+            strong = np.flatnonzero((sc.power_w * (cfg.processing_gain / cfg.noise_power_w)
+                                     >= 10 ** (cfg.prune_snr_db / 10)) | np.isin(sc.obj, ids[vmask]))
+            hit = _segments_blocked(np.zeros(strong.size), np.zeros(strong.size), sc.x[strong],
+                                    sc.y[strong], polys, pids, sc.obj[strong], from_origin=True)
+            tr = np.ones(len(sc))
+            if hit.any():
+                tr[strong] = np.exp(hit.astype(np.float64) @ np.log(trans))
+        else:
+            tr = np.ones(len(sc))
+        sc.transmission = tr
+        unocc = sc.power_w.copy()
+        sc.power_w = sc.power_w * tr
+        vis = self._visibility(ids[vmask], sc, unocc)
+        if cfg.ghosts and ghosts and len(sc):
+            g = self._ghosts(sc, ids[vmask], cub[smask], corners[smask], ids[smask], mat[smask],
+                             polys, pids, trans)
+            sc = Scatterers.concat([sc, g])
+        keep = sc.power_w / cfg.noise_power_w * cfg.processing_gain >= 10 ** (cfg.prune_snr_db / 10)
+        return sc.select(keep), vis
+
+    def _range_rate(self, snap: WorldSnapshot, ids: np.ndarray, sc: Scatterers) -> np.ndarray:
+        """Range rate of each centre: its object's velocity minus the radar's own (the ego's
+        velocity at the mount point, yaw rate included), along the line of sight."""
+        if len(sc) == 0:
+            return np.zeros(0)
+        ex, ey, eyaw = snap.ego_pose
+        vx, vy, w = snap.ego_velocity
+        mx, my = self.T_ego_radar[0, 3], self.T_ego_radar[1, 3]
+        c, s_ = math.cos(eyaw), math.sin(eyaw)
+        rmx, rmy = c * mx - s_ * my, s_ * mx + c * my
+        v_radar = np.array([vx - w * rmy, vy + w * rmx])
+        yaw_r = eyaw + math.atan2(self.T_ego_radar[1, 0], self.T_ego_radar[0, 0])
+        cr, sr = math.cos(yaw_r), math.sin(yaw_r)
+        all_ids = np.asarray(snap.ids, dtype=np.int64)
+        order = np.argsort(all_ids)
+        pos = np.searchsorted(all_ids[order], sc.obj)
+        pos = np.minimum(pos, all_ids.size - 1)
+        hit = all_ids[order][pos] == sc.obj
+        vel = np.zeros((len(sc), 2))
+        vel[hit] = np.asarray(snap.velocities)[order[pos[hit]], :2]
+        rel = vel - v_radar[None, :]
+        rx = cr * rel[:, 0] + sr * rel[:, 1]
+        ry = -sr * rel[:, 0] + cr * rel[:, 1]
+        r = np.maximum(np.hypot(sc.x, sc.y), 1e-6)
+        return (sc.x * rx + sc.y * ry) / r
+
+    def _transmission(self, mat: int, kind: int) -> float:
+        if mat in TRANSMISSION:
+            return TRANSMISSION[mat]
+        return {VEHICLE: 0.01, WALL: 1e-4, BARRIER: 1e-3}.get(int(kind), 0.1)
+
+    def _finish(self, x, y, z, sigma, obj, path, gain2, fluct) -> Scatterers:
+        """Radar equation for direct centres: power from RCS, range and antenna patterns."""
+        cfg = self.config
+        rho = np.hypot(x, y)
+        r = np.sqrt(rho * rho + z * z)
+        g_az = cfg.pattern(x / np.maximum(rho, 1e-9))
+        g_el = cfg.elevation_pattern(np.arctan2(z, rho))
+        p = cfg.link_constant() * sigma * (g_az * g_el) ** 2 * gain2 / np.maximum(r, 0.3) ** 4
+        p = np.where((x > 0) & (r < cfg.max_range_m) & (r > 0.3), p, 0.0)
+        return Scatterers(x, y, z, p, obj.astype(np.int64), np.full(x.size, path, np.int8), r,
+                          y / np.maximum(r, 1e-9), fluct.astype(np.int64), np.ones(x.size))
+
+    def _vehicle_centres(self, cub, corners, ids, mat) -> Scatterers:
+        n = cub.shape[0]
+        if n == 0:
+            return None
+        rcs = [VEHICLE_RCS.get(int(m), VEHICLE_RCS[CAR]) for m in mat]
+        L, W = cub[:, 2], cub[:, 3]
+        H = cub[:, 6] - cub[:, 5]
+        h_c = np.array([r.height for r in rcs])
+        z_c = cub[:, 5] + np.minimum(h_c, 0.6 * H)
+        # Faces: e0 right side (c0->c1), e1 front, e2 left side, e3 rear (corners are CCW).
+        p0 = corners
+        p1 = np.roll(corners, -1, axis=1)
+        ev = p1 - p0
+        elen = np.linalg.norm(ev, axis=2)
+        nrm = np.stack([ev[..., 1], -ev[..., 0]], axis=2) / np.maximum(elen[..., None], 1e-9)
+        mid = 0.5 * (p0 + p1)
+        to_r = -mid
+        cos_inc = (nrm * to_r).sum(axis=2) / np.maximum(np.linalg.norm(to_r, axis=2), 1e-9)
+        vis = cos_inc > 0.0
+        side = np.array([True, False, True, False])[None, :]
+        peak = np.where(side, np.array([r.side_peak_per_m2 for r in rcs])[:, None] * (L * np.minimum(H, 1.6))[:, None],
+                        np.array([r.end_peak_per_m2 for r in rcs])[:, None] * (W * np.minimum(H, 1.6))[:, None])
+        expo = np.where(side, np.array([r.side_exponent for r in rcs])[:, None],
+                        np.array([r.end_exponent for r in rcs])[:, None])
+        diff = np.array([r.diffuse_per_m2 for r in rcs])[:, None] * elen * np.minimum(H, 1.6)[:, None]
+        c = np.clip(cos_inc, 0.0, 1.0)
+        sig_face = np.where(vis, peak * c ** expo + diff * c, 0.0)
+        # Spread each visible face over several centres (about every 0.5 m, 3..24).
+        cnt = np.where(vis, np.clip(np.ceil(elen / 0.5), 3, 24), 0).astype(np.int64)
+        fi = np.repeat(np.arange(n * 4), cnt.reshape(-1))
+        first = np.repeat(np.cumsum(cnt.reshape(-1)) - cnt.reshape(-1), cnt.reshape(-1))
+        j = np.arange(fi.size) - first
+        vi, ei = np.divmod(fi, 4)
+        jit = _hash_jitter(ids[vi], ei * 64 + j, 17) - 0.5
+        frac = (j + 0.5 + 0.6 * jit) / cnt.reshape(-1)[fi]
+        px = p0[vi, ei, 0] + frac * ev[vi, ei, 0]
+        py = p0[vi, ei, 1] + frac * ev[vi, ei, 1]
+        # Within a face the return is not uniform: a fixed per-centre weight (mean 1).
+        wgt = 0.4 + 1.2 * _hash_jitter(ids[vi], ei * 64 + j, 29)
+        sig = sig_face.reshape(-1)[fi] / cnt.reshape(-1)[fi] * wgt
+        xs, ys, zs, ss, os_ = [px], [py], [z_c[vi]], [sig], [ids[vi]]
+        # Corners: visible when either adjacent face is visible.
+        cv = vis | np.roll(vis, 1, axis=1)
+        vi_c, ci = np.nonzero(cv)
+        xs.append(corners[vi_c, ci, 0])
+        ys.append(corners[vi_c, ci, 1])
+        zs.append(z_c[vi_c])
+        ss.append(np.array([rcs[i].corner for i in vi_c]))
+        os_.append(ids[vi_c])
+        # Wheel houses on a visible side: at the axles, 0.85 m from each end (trucks: 1.3 m, and
+        # a second rear axle 2.6 m from the end).
+        vi_w, e_w = np.nonzero(vis[:, [0, 2]])
+        if vi_w.size:
+            e_w = 2 * e_w
+            Lw = L[vi_w]
+            truck = Lw >= 7.0
+            ax = np.stack([np.where(truck, 1.3, 0.85), np.where(truck, Lw - 2.6, Lw - 0.85),
+                           np.where(truck, Lw - 1.3, np.nan)], axis=1) / Lw[:, None]
+            ax = np.where(e_w[:, None] == 2, 1.0 - ax, ax)
+            ok = np.isfinite(ax)
+            wi = np.repeat(np.arange(vi_w.size), ok.sum(axis=1))
+            f = ax[ok]
+            vv, ee = vi_w[wi], e_w[wi]
+            xs.append(p0[vv, ee, 0] + f * ev[vv, ee, 0])
+            ys.append(p0[vv, ee, 1] + f * ev[vv, ee, 1])
+            zs.append(cub[vv, 5] + 0.4)
+            wheel = np.array([r.wheel for r in rcs])
+            ss.append(wheel[vv] * np.maximum(c[vv, ee], 0.2))
+            os_.append(ids[vv])
+        obj = np.concatenate(os_)
+        return self._finish(np.concatenate(xs), np.concatenate(ys), np.concatenate(zs),
+                            np.concatenate(ss), obj, DIRECT, 1.0, obj * 4 + DIRECT)
+
+    def _surface_centres(self, cub, corners, ids, mat) -> Scatterers:
+        """Barriers and walls: centres along the long face that looks at the radar."""
+        n = cub.shape[0]
+        if n == 0:
+            return None
+        cfg = self.config
+        # Long faces are e0 and e2 when length >= width (the generator builds them that way).
+        long_first = cub[:, 2] >= cub[:, 3]
+        fa = np.where(long_first, 0, 1)
+        fb = fa + 2
+        p0 = corners
+        p1 = np.roll(corners, -1, axis=1)
+        mid = 0.5 * (p0 + p1)
+        ar = np.arange(n)
+        da = np.hypot(mid[ar, fa, 0], mid[ar, fa, 1])
+        db = np.hypot(mid[ar, fb, 0], mid[ar, fb, 1])
+        f = np.where(da <= db, fa, fb)
+        a = p0[ar, f]
+        b = p1[ar, f]
+        ev = b - a
+        length = np.linalg.norm(ev, axis=1)
+        nrm = np.stack([ev[:, 1], -ev[:, 0]], axis=1) / np.maximum(length[:, None], 1e-9)
+        par = np.array([SURFACES.get(int(m), SURFACES[CONCRETE]) for m in mat])
+        # Spacing: at most `surface_step` in range (two range bins) and 0.02 rad in azimuth
+        # (a third of the array's beam), judged at the face's midpoint; 0.3..2 m.
+        mid_f = a + 0.5 * ev
+        r_mid = np.maximum(np.hypot(mid_f[:, 0], mid_f[:, 1]), 0.5)
+        tu = ev / np.maximum(length[:, None], 1e-9)
+        along_los = np.abs(tu[:, 0] * mid_f[:, 0] + tu[:, 1] * mid_f[:, 1]) / r_mid
+        across_los = np.sqrt(np.maximum(1.0 - along_los ** 2, 0.0))
+        step = np.clip(np.minimum(cfg.surface_step_m / np.maximum(along_los, 1e-6),
+                                  0.02 * r_mid / np.maximum(across_los, 1e-6)),
+                       cfg.surface_step_m, 2.0)
+        cnt = np.maximum(np.ceil(length / step), 1).astype(np.int64)
+        si = np.repeat(ar, cnt)
+        first = np.repeat(np.cumsum(cnt) - cnt, cnt)
+        j = np.arange(si.size) - first
+        jit = _hash_jitter(ids[si], j, 41) - 0.5
+        frac = np.clip((j + 0.5 + 0.8 * jit) / cnt[si], 0.0, 1.0)
+        px = a[si, 0] + frac * ev[si, 0]
+        py = a[si, 1] + frac * ev[si, 1]
+        d = np.hypot(px, py)
+        cos_inc = np.abs(-(nrm[si, 0] * px + nrm[si, 1] * py)) / np.maximum(d, 1e-9)
+        theta = np.degrees(np.arccos(np.clip(cos_inc, 0.0, 1.0)))
+        seg_len = length[si] / cnt[si]
+        rho = par[si, 0] * np.exp(-(theta / par[si, 1]) ** 2) + par[si, 2] * (0.2 + 0.8 * cos_inc)
+        sig = rho * seg_len * (0.3 + 1.4 * _hash_jitter(ids[si], j, 43))
+        zc = np.clip(np.zeros(si.size), cub[si, 5], cub[si, 6])
+        xs, ys, zs, ss, os_ = [px], [py], [zc], [sig], [ids[si]]
+        fl = [ids[si] * 4096 + j]
+        # Periodic point scatterers (guardrail posts, barrier joints).
+        per = par[:, 3]
+        has = per > 0
+        if has.any():
+            # Posts/joints sit at a fixed pitch along the object's own length axis.
+            m = np.flatnonzero(has)
+            pc = np.maximum(np.floor(length[m] / per[m]), 0).astype(np.int64)
+            mi = np.repeat(m, pc)
+            first = np.repeat(np.cumsum(pc) - pc, pc)
+            jj = np.arange(mi.size) - first
+            off = _hash_jitter(ids[mi], np.zeros(mi.size, np.int64), 47) * per[mi]
+            frac = np.clip((jj * per[mi] + off) / np.maximum(length[mi], 1e-9), 0, 1)
+            xs.append(a[mi, 0] + frac * ev[mi, 0])
+            ys.append(a[mi, 1] + frac * ev[mi, 1])
+            zs.append(np.clip(np.zeros(mi.size), cub[mi, 5], cub[mi, 6]))
+            ss.append(par[mi, 4])
+            os_.append(ids[mi])
+            fl.append(ids[mi] * 4096 + 2048 + jj)
+        obj = np.concatenate(os_)
+        return self._finish(np.concatenate(xs), np.concatenate(ys), np.concatenate(zs),
+                            np.concatenate(ss), obj, DIRECT, 1.0, np.concatenate(fl))
+
+    def _point_centres(self, cub, ids, mat, kinds) -> Scatterers:
+        n = cub.shape[0]
+        if n == 0:
+            return None
+        d = np.hypot(cub[:, 0], cub[:, 1])
+        rad = 0.25 * (cub[:, 2] + cub[:, 3])
+        x = cub[:, 0] * (1 - rad / np.maximum(d, 1e-6))
+        y = cub[:, 1] * (1 - rad / np.maximum(d, 1e-6))
+        z = np.clip(np.zeros(n), cub[:, 5], cub[:, 6])
+        base = np.array([POINT_RCS.get(int(m), 0.5) for m in mat])
+        size = np.where(kinds == OTHER, np.clip(cub[:, 2] * cub[:, 3] / 0.25, 0.3, 20.0), 1.0)
+        return self._finish(x, y, z, base * size, ids, DIRECT, 1.0, ids * 4 + DIRECT)
+
+    def _reflector_centres(self, cub, ids) -> Scatterers:
+        n = cub.shape[0]
+        if n == 0:
+            return None
+        cfg = self.config
+        x, y = cub[:, 0], cub[:, 1]
+        z = 0.5 * (cub[:, 5] + cub[:, 6])
+        # The reflector's boresight is its yaw; response falls off with the aspect angle.
+        to_r = np.arctan2(-y, -x)
+        asp = np.abs(np.mod(to_r - cub[:, 4] + np.pi, 2 * np.pi) - np.pi)
+        sig = trihedral_peak_rcs(cfg.reflector_edge_m) * np.exp(
+            -math.log(2.0) * (asp / math.radians(cfg.reflector_half_power_deg)) ** 2)
+        return self._finish(x, y, z, sig, ids, DIRECT, 1.0, np.full(n, -1))
+
+    def _visibility(self, vids: np.ndarray, sc: Scatterers, unocc: np.ndarray) -> Visibility:
+        cfg = self.config
+        n = vids.size
+        if n == 0 or len(sc) == 0:
+            e = np.zeros(n)
+            return Visibility(vids, np.full(n, -np.inf), np.full(n, -np.inf), e, np.ones(n, bool))
+        scale = cfg.processing_gain / cfg.noise_power_w
+        pos = np.searchsorted(np.sort(vids), sc.obj)
+        order = np.argsort(vids)
+        sv = np.sort(vids)
+        ok = (pos < n) & (sv[np.minimum(pos, n - 1)] == sc.obj) & (sc.path == DIRECT)
+        idx = order[np.minimum(pos, n - 1)][ok]
+        tot = np.bincount(idx, weights=sc.power_w[ok], minlength=n) * scale
+        tot0 = np.bincount(idx, weights=unocc[ok], minlength=n) * scale
+        lit = np.bincount(idx, weights=(sc.transmission[ok] >= 0.1).astype(float), minlength=n)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            snr = 10 * np.log10(tot)
+            snr0 = 10 * np.log10(tot0)
+            frac = np.where(tot0 > 0, 1.0 - tot / tot0, 1.0)
+        return Visibility(vids, snr, snr0, np.clip(frac, 0.0, 1.0), lit == 0)
+
+    def _ghosts(self, sc: Scatterers, vids, cub, corners, ids, mat, polys, pids, trans) -> Scatterers:
+        """Mirror images of vehicle centres across barrier/wall faces (double and single bounce)."""
+        cfg = self.config
+        # A ghost carries at most |Gamma|^2 <= 0.5 of its source's power (more only where the
+        # mirror direction sees a higher antenna gain): sources 6 dB under the pruning level
+        # cannot make a ghost that survives it.
+        floor = 10 ** ((cfg.prune_snr_db - 6.0) / 10) * cfg.noise_power_w / cfg.processing_gain
+        src = (sc.path == DIRECT) & (sc.rng_m < cfg.ghost_max_range_m)
+        src &= sc.power_w / np.maximum(sc.transmission, 1e-12) > floor
+        src &= np.isin(sc.obj, vids)
+        if not src.any() or cub.shape[0] == 0:
+            return None
+        refl = np.array([SURFACES.get(int(m), (0, 0, 0, 0, 0, 0.0))[5] for m in mat])
+        dface = np.hypot(cub[:, 0], cub[:, 1]) - 0.5 * cub[:, 2]
+        use = (refl > 0) & (dface < cfg.ghost_max_range_m)
+        if not use.any():
+            return None
+        s = sc.select(src)
+        # Reflecting faces: the long face of each surface that looks at the radar.
+        surf = np.flatnonzero(use)
+        fa = np.where(cub[surf, 2] >= cub[surf, 3], 0, 1)
+        p0 = corners[surf]
+        p1 = np.roll(corners[surf], -1, axis=1)
+        ar = np.arange(surf.size)
+        ma = 0.5 * (p0[ar, fa] + p1[ar, fa])
+        mb = 0.5 * (p0[ar, fa + 2] + p1[ar, fa + 2])
+        f = np.where(np.hypot(ma[:, 0], ma[:, 1]) <= np.hypot(mb[:, 0], mb[:, 1]), fa, fa + 2)
+        a = p0[ar, f]
+        ev = p1[ar, f] - a
+        ln = np.hypot(ev[:, 0], ev[:, 1])
+        t = ev / np.maximum(ln[:, None], 1e-9)
+        nrm = np.stack([t[:, 1], -t[:, 0]], axis=1)
+        d0 = -(a * nrm).sum(axis=1)
+        flip = d0 < 0                      # normal toward the radar's side
+        nrm[flip] *= -1.0
+        d0 = np.abs(d0)
+        good = (ln >= 1.0) & (d0 >= 0.3)
+        # All (centre, face) pairs at once.
+        dp = (s.x[:, None] - a[None, :, 0]) * nrm[None, :, 0] + (s.y[:, None] - a[None, :, 1]) * nrm[None, :, 1]
+        ok = (dp > 0.05) & good[None, :]
+        mx = s.x[:, None] - 2 * dp * nrm[None, :, 0]
+        my = s.y[:, None] - 2 * dp * nrm[None, :, 1]
+        lam = d0[None, :] / (d0[None, :] + np.maximum(dp, 1e-9))
+        qx, qy = lam * mx, lam * my
+        along = (qx - a[None, :, 0]) * t[None, :, 0] + (qy - a[None, :, 1]) * t[None, :, 1]
+        ok &= (along >= 0.0) & (along <= ln[None, :])
+        ki, mi = np.nonzero(ok)
+        if ki.size == 0:
+            return None
+        mx, my, qx, qy = mx[ki, mi], my[ki, mi], qx[ki, mi], qy[ki, mi]
+        sid = ids[surf][mi]
+        # The bounce point must be visible from the radar, and the vehicle from it.
+        h1 = _segments_blocked(np.zeros(ki.size), np.zeros(ki.size), qx, qy, polys, pids, sid,
+                               s.obj[ki], from_origin=True)
+        h2 = _segments_blocked(qx, qy, s.x[ki], s.y[ki], polys, pids, sid, s.obj[ki])
+        lt = np.log(trans) if len(trans) else np.zeros(0)
+        tr = np.exp((h1.astype(float) @ lt) + (h2.astype(float) @ lt)) if len(trans) else np.ones(ki.size)
+        unocc_p = s.power_w[ki] / np.maximum(s.transmission[ki], 1e-12)
+        r_d = np.hypot(s.x[ki], s.y[ki])
+        r_m = np.hypot(mx, my)
+        gd = cfg.pattern(np.maximum(s.x[ki] / np.maximum(r_d, 1e-9), 0))
+        gm = cfg.pattern(np.maximum(mx / np.maximum(r_m, 1e-9), 0))
+        g2 = refl[surf][mi]
+        ratio = np.where(gd > 0, gm / np.maximum(gd, 1e-12), 0.0)
+        # Double bounce: out and back via the face, like a target at the mirror point.
+        p_dbl = unocc_p * ratio ** 2 * (r_d / r_m) ** 4 * g2 * g2 * tr
+        # Single bounce: out direct, back via the face (arrives from the mirror direction,
+        # at half the path length: between the vehicle's range and its mirror's).
+        p_sgl = unocc_p * ratio * (r_d / r_m) ** 2 * g2 * tr
+        obj = s.obj[ki]
+        zk = s.z[ki]
+        u_m = my / np.maximum(r_m, 1e-9)
+        f_s = 0.5 * (r_d + r_m) / np.maximum(r_m, 1e-9)
+        rd = s.rdot[ki]
+        dbl = Scatterers(mx, my, zk, p_dbl, obj, np.full(ki.size, GHOST_DOUBLE, np.int8), r_m, u_m,
+                         obj * 4 + GHOST_DOUBLE, tr, rd)
+        sgl = Scatterers(mx * f_s, my * f_s, zk, p_sgl, obj, np.full(ki.size, GHOST_SINGLE, np.int8),
+                         0.5 * (r_d + r_m), u_m, obj * 4 + GHOST_SINGLE, tr, rd)
+        return Scatterers.concat([dbl, sgl])
+
+    # ------------------------------------------------------------------ synthesis
+    def amplitudes(self, sc: Scatterers, rng: np.random.Generator) -> np.ndarray:
+        """Complex ADC-input amplitude (V) per centre: Swerling 1 per fluctuation group and
+        frame, uniform random phase per centre; steady centres keep the geometric phase."""
+        cfg = self.config
+        amp = np.sqrt(sc.power_w) * cfg.volts_per_sqrt_watt
+        n = len(sc)
+        steady = sc.fluct < 0
+        if cfg.fluctuation == "swerling1":
+            groups, inv = np.unique(sc.fluct, return_inverse=True)
+            e = rng.exponential(1.0, size=groups.size)
+            e = np.where(groups < 0, 1.0, e)
+            amp = amp * np.sqrt(e[inv])
+        phase = rng.uniform(0.0, 2 * np.pi, size=n)
+        geo = 4 * np.pi * sc.rng_m / cfg.wavelength
+        phase = np.where(steady, np.mod(geo, 2 * np.pi), phase)
+        return amp * np.exp(1j * phase)
+
+    def synthesize(self, rng_m: np.ndarray, u: np.ndarray, a: np.ndarray,
+                   dtype=np.complex64) -> np.ndarray:
+        """(1024, 32): sum over centres of a exp(j2pi (r/0.15) n/1024) exp(j pi k u), as
+        (1024 x S) @ (S x 32). The range phasors are built from two 32 x S power tables
+        (n = 32 i + j) instead of 1024 x S complex exponentials. Frames are synthesised in
+        complex128: a multi-threaded BLAS sums in another order, and double precision keeps
+        that from ever changing an int16 code, so a seed gives the same files with any thread
+        setting."""
+        s = rng_m.size
+        if s == 0:
+            return np.zeros((N_SAMPLES, N_CHANNELS), dtype=dtype)
+        w = np.exp(2j * np.pi * (rng_m / RANGE_RESOLUTION) / N_SAMPLES)
+        fine = np.empty((32, s), dtype=np.complex128)
+        fine[0] = 1.0
+        fine[1:] = w
+        np.cumprod(fine, axis=0, out=fine)
+        coarse = np.empty((N_SAMPLES // 32, s), dtype=np.complex128)
+        coarse[0] = 1.0
+        coarse[1:] = fine[-1] * w
+        np.cumprod(coarse, axis=0, out=coarse)
+        R = (coarse.astype(dtype)[:, None, :] * fine.astype(dtype)[None, :, :]).reshape(N_SAMPLES, s)
+        z = np.exp(1j * np.pi * u)
+        A = np.empty((N_CHANNELS, s), dtype=np.complex128)
+        A[0] = a
+        A[1:] = z
+        np.cumprod(A, axis=0, out=A)
+        return R @ A.T.astype(dtype)
+
+    def frame(self, snap: WorldSnapshot, rng: np.random.Generator) -> RadarFrame:
+        """One raw ADC frame (int16 I/Q counts) of the snapshot, with its centres and truth."""
+        cfg = self.config
+        sc, vis = self.scatterers(snap)
+        a = self.amplitudes(sc, rng)
+        r_app = sc.rng_m + sc.rdot * cfg.range_doppler_s if cfg.range_doppler else sc.rng_m
+        adc = self.synthesize(r_app, sc.u, a, dtype=np.complex128)
+        if self.artefacts is not None and cfg.artefacts:
+            adc *= self.artefacts.channel_gain[None, :]   # receive-chain errors
+        noise = rng.standard_normal((N_SAMPLES, 2 * N_CHANNELS), dtype=np.float32)
+        adc.view(np.float64)[...] += noise * (cfg.noise_std_lsb * cfg.volts_per_lsb)
+        if self.artefacts is not None and cfg.artefacts:
+            adc += self.artefacts.frame_component(rng)
+        counts, clipped = quantize(adc, cfg.volts_per_lsb)
+        return RadarFrame(counts, clipped, sc, vis)
+
+    def visibility(self, snap: WorldSnapshot) -> Visibility:
+        """Radar visibility of the snapshot's vehicles (truth), without synthesising a frame."""
+        return self.scatterers(snap, ghosts=False)[1]
+
+
+def quantize(adc: np.ndarray, volts_per_lsb: float) -> tuple[np.ndarray, int]:
+    """Complex volts -> (1024, 32, 2) int16 I/Q codes (round to nearest), and the number of
+    I or Q samples that hit the converter's limits."""
+    x = np.empty(adc.shape + (2,), dtype=np.float64)
+    x[..., 0] = adc.real
+    x[..., 1] = adc.imag
+    x *= 1.0 / volts_per_lsb
+    np.rint(x, out=x)
+    clipped = int(np.count_nonzero((x > 32767) | (x < -32768)))
+    np.clip(x, -32768, 32767, out=x)
+    return x.astype(np.int16), clipped
+
+
+def counts_to_complex(counts: np.ndarray, volts_per_lsb: float) -> np.ndarray:
+    """int16 I/Q (..., 2) -> complex64 volts."""
+    c = np.asarray(counts)
+    out = c[..., 0].astype(np.float32) + 1j * c[..., 1].astype(np.float32)
+    return (out * np.float32(volts_per_lsb)).astype(np.complex64)
+
+
+def naive_synthesize(rng_m: np.ndarray, u: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """The same sum, one scatterer at a time (the benchmark's baseline)."""
+    n = np.arange(N_SAMPLES)[:, None]
+    k = np.arange(N_CHANNELS)[None, :]
+    out = np.zeros((N_SAMPLES, N_CHANNELS), dtype=np.complex128)
+    for r, uu, aa in zip(rng_m, u, a):
+        out += aa * np.exp(2j * np.pi * (r / RANGE_RESOLUTION) * n / N_SAMPLES) * np.exp(1j * np.pi * k * uu)
+    return out.astype(np.complex64)
+
+
+__all__ = ["RadarConfig", "RadarModel", "RadarFrame", "Scatterers", "Visibility", "quantize",
+           "counts_to_complex", "naive_synthesize", "trihedral_peak_rcs", "DIRECT", "GHOST_DOUBLE",
+           "GHOST_SINGLE", "CARRIER_HZ"]

@@ -1,0 +1,171 @@
+"""A sensor rig: its true (secret) mounts, its radar's fixed artefacts, and per-drive clocks.
+
+Everything here is a pure function of the rig id (mounts, artefacts) or of the drive seed
+(clock offset, LiDAR phase), so two drives of one rig share the same leakage pattern and the
+same true extrinsics, as one physical vehicle would.
+
+The artefacts are what makes a real corner radar's noise not shift-invariant:
+* Tx->Rx leakage: a strong return at the first range bins (< 0.4 m) with a fixed, non-plane-wave
+  channel profile (coupling through the radome and the PCB), the same in every frame;
+* its phase-noise skirt: noise that falls off with range from the leakage, coherent across
+  channels with the leakage's channel profile, new in every frame but with fixed statistics;
+* mount clutter: a few fixed weak reflections from the bumper fascia and the bracket
+  (0.4..2.5 m, fixed azimuths, fixed phases);
+* a per-channel DC offset and per-channel gain/phase errors of the receive chain.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, asdict
+
+import numpy as np
+
+from radar.frames import pose_matrix
+from radar.params import N_CHANNELS, N_SAMPLES, RANGE_RESOLUTION
+from sim.radar_model import RadarConfig
+
+NOMINAL_RADAR = {"x": 3.75, "y": 0.85, "z": 0.50, "roll": 0.0, "pitch": 0.0, "yaw": math.radians(45.0)}
+NOMINAL_LIDAR = {"x": 1.30, "y": 0.0, "z": 1.95, "roll": 0.0, "pitch": 0.0, "yaw": 0.0}
+
+
+@dataclass(frozen=True)
+class Mount:
+    x: float
+    y: float
+    z: float
+    roll: float
+    pitch: float
+    yaw: float
+
+    def matrix(self) -> np.ndarray:
+        """T_ego_sensor: maps sensor-frame points into the ego frame."""
+        return pose_matrix(self.x, self.y, self.z, self.roll, self.pitch, self.yaw)
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["yaw_deg"] = math.degrees(self.yaw)
+        return d
+
+
+NOMINAL_RADAR_MOUNT = Mount(**NOMINAL_RADAR)
+NOMINAL_LIDAR_MOUNT = Mount(**NOMINAL_LIDAR)
+
+
+def stable_seed(*parts) -> int:
+    """A 63-bit seed from strings/ints, stable across Python runs (unlike hash())."""
+    h = hashlib.sha256("\x1f".join(str(p) for p in parts).encode()).digest()
+    return int.from_bytes(h[:8], "little") >> 1
+
+
+class RigArtefacts:
+    """Fixed radar artefacts of one rig, in volts at the ADC input (see module docstring)."""
+
+    LEAK_RANGES_M = (0.05, 0.18, 0.33)
+
+    def __init__(self, seed: int, config: RadarConfig = RadarConfig()):
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 0xA27E]))
+        self.config = config
+        sig_c2 = config.noise_power_v2          # thermal noise per complex sample (V^2)
+        n = np.arange(N_SAMPLES)[:, None]
+        k = np.arange(N_CHANNELS)
+        # Receive chain errors: ~0.25 dB and ~2 deg rms per channel.
+        self.channel_gain = ((1.0 + 0.03 * rng.standard_normal(N_CHANNELS))
+                             * np.exp(1j * np.radians(2.0) * rng.standard_normal(N_CHANNELS)))
+        # Leakage channel profile: smooth phase curvature plus ripple, +-25 % amplitude.
+        kk = (k - 15.5) / 15.5
+        phase = rng.uniform(-np.pi, np.pi) + rng.uniform(1.0, 3.0) * kk ** 2 + 0.4 * rng.standard_normal(N_CHANNELS)
+        self.leak_profile = (1.0 + 0.25 * rng.standard_normal(N_CHANNELS)) * np.exp(1j * phase)
+        leak_db = 30.0                            # per-sample power over thermal noise
+        amps = np.array([1.0, 0.35, 0.15]) * math.sqrt(10 ** (leak_db / 10) * sig_c2)
+        fixed = np.zeros((N_SAMPLES, N_CHANNELS), dtype=np.complex128)
+        for r, a in zip(self.LEAK_RANGES_M, amps):
+            ph = rng.uniform(0, 2 * np.pi)
+            fixed += (a * np.exp(1j * ph) * np.exp(2j * np.pi * (r / RANGE_RESOLUTION) * n / N_SAMPLES)
+                      * self.leak_profile[None, :])
+        # Mount clutter: 6 fixed reflections, processed SNR 15..35 dB.
+        self.mount_clutter = []
+        for _ in range(6):
+            r = float(rng.uniform(0.4, 2.5))
+            phi = float(rng.uniform(-np.radians(75), np.radians(75)))
+            snr = 10 ** (rng.uniform(15.0, 35.0) / 10)
+            a = math.sqrt(snr / config.processing_gain * sig_c2) * np.exp(1j * rng.uniform(0, 2 * np.pi))
+            fixed += (a * np.exp(2j * np.pi * (r / RANGE_RESOLUTION) * n / N_SAMPLES)
+                      * np.exp(1j * np.pi * k * math.sin(phi)) * self.channel_gain)[:, :]
+            self.mount_clutter.append((r, phi, 10 * math.log10(snr)))
+        # DC offset per channel: 2..8 LSB.
+        lsb = config.volts_per_lsb
+        self.dc = rng.uniform(2.0, 8.0, N_CHANNELS) * lsb * np.exp(1j * rng.uniform(0, 2 * np.pi, N_CHANNELS))
+        fixed += self.dc[None, :]
+        self.fixed_adc = fixed.astype(np.complex64)
+        # Phase-noise skirt: per-bin power (after the range FFT) relative to the thermal floor,
+        # P(b) = P0 / (1 + (b / b0)^2), two-sided around the leakage at bin 0.
+        b = np.arange(N_SAMPLES)
+        bb = np.minimum(b, N_SAMPLES - b).astype(np.float64)
+        self.skirt_p0 = 3.8
+        self.skirt_b0 = 3.0
+        rel = self.skirt_p0 / (1.0 + (bb / self.skirt_b0) ** 2)
+        self._skirt_amp = np.sqrt(rel * N_SAMPLES * sig_c2)
+
+    def skirt(self, rng: np.random.Generator) -> np.ndarray:
+        """One frame of phase-noise skirt (1024, 32) complex64."""
+        y = (rng.standard_normal(N_SAMPLES) + 1j * rng.standard_normal(N_SAMPLES)) * (self._skirt_amp / math.sqrt(2))
+        x = np.fft.ifft(y)
+        return (x[:, None] * self.leak_profile[None, :]).astype(np.complex64)
+
+    def frame_component(self, rng: np.random.Generator) -> np.ndarray:
+        """What the rig adds to every frame: the fixed pattern plus a fresh skirt."""
+        return self.fixed_adc + self.skirt(rng)
+
+
+@dataclass
+class Rig:
+    """One physical sensor rig: id, true mounts and radar artefacts."""
+
+    rig_id: str
+    radar_mount: Mount
+    lidar_mount: Mount
+    artefacts: RigArtefacts
+
+    @classmethod
+    def from_id(cls, rig_id: str, config: RadarConfig = RadarConfig()) -> "Rig":
+        seed = stable_seed("rig", rig_id)
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 0x3017]))
+        nr, nl = NOMINAL_RADAR, NOMINAL_LIDAR
+        radar = Mount(nr["x"] + float(np.clip(rng.normal(0, 0.03), -0.08, 0.08)),
+                      nr["y"] + float(np.clip(rng.normal(0, 0.03), -0.08, 0.08)),
+                      nr["z"] + float(np.clip(rng.normal(0, 0.01), -0.03, 0.03)),
+                      0.0, 0.0, nr["yaw"] + math.radians(float(rng.uniform(-2.0, 2.0))))
+        lidar = Mount(nl["x"] + float(np.clip(rng.normal(0, 0.03), -0.08, 0.08)),
+                      nl["y"] + float(np.clip(rng.normal(0, 0.03), -0.08, 0.08)),
+                      nl["z"] + float(np.clip(rng.normal(0, 0.01), -0.03, 0.03)),
+                      0.0, 0.0, nl["yaw"] + math.radians(float(rng.uniform(-1.0, 1.0))))
+        return cls(rig_id, radar, lidar, RigArtefacts(seed, config))
+
+    @property
+    def T_ego_radar(self) -> np.ndarray:
+        return self.radar_mount.matrix()
+
+    @property
+    def T_ego_lidar(self) -> np.ndarray:
+        return self.lidar_mount.matrix()
+
+
+@dataclass(frozen=True)
+class Clocks:
+    """Per-drive clocks. The radar clock is true time; LiDAR clock = true time + offset."""
+
+    lidar_offset_s: float     # LiDAR clock minus radar clock (constant over the drive)
+    lidar_phase_s: float      # first sweep start relative to the first radar frame, [0, 0.1)
+
+    @classmethod
+    def draw(cls, seed: int) -> "Clocks":
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xC10C]))
+        off = float(rng.uniform(0.020, 0.080)) * (1.0 if rng.random() < 0.5 else -1.0)
+        return cls(off, float(rng.uniform(0.0, 0.1)))
+
+    def radar_clock(self, t_true):
+        return np.asarray(t_true, dtype=np.float64)
+
+    def lidar_clock(self, t_true):
+        return np.asarray(t_true, dtype=np.float64) + self.lidar_offset_s
