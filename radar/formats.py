@@ -109,7 +109,16 @@ class _Frame:
         def run():
             res = self.music_impl(self.range_spec(), self.polar, self.cfg)
             self._cache["music_order"] = res.order
-            return res.pseudo * self.fft_power().max(axis=1, keepdims=True)
+            fft = self.fft_power()
+            power = res.pseudo * fft.max(axis=1, keepdims=True)
+            # Noise floor: MUSIC has no power of its own outside its peaks, and an order-0 row
+            # (no source found) is flat. Both are set to the frame's noise level, the median of
+            # the FFT power (most polar pixels hold only noise), so a noise-only bin reads as
+            # noise and not as a bright ring at its FFT peak (docs/radar-dsp.md).
+            floor = np.float32(np.median(fft))
+            power[res.order == 0] = floor
+            np.maximum(power, floor, out=power)
+            return power
         return self._get("music_power", run)
 
     def polar_db(self, kind: str) -> np.ndarray:

@@ -23,21 +23,31 @@ def _mpl():
     return plt
 
 
-def draw_format(ax, img, fmt: str, floor_db: float = -60.0, boxes: np.ndarray | None = None,
+def display_window(image_db: np.ndarray, span_db: float = 45.0) -> tuple[float, float]:
+    """Colour range for a radar image: from its median (the noise level) to `span_db` above it.
+
+    The frame's 0 dB is usually the Tx leakage at the first range bins, some 70 dB above the
+    noise, so a fixed window either hides the cars or the noise; this one shows both.
+    """
+    lo = float(np.median(image_db))
+    return lo, min(0.0, lo + span_db)
+
+
+def draw_format(ax, img, fmt: str, boxes: np.ndarray | None = None,
                 box_color: str = "lime") -> None:
     """Draw one radar image with metric axes; polar formats show azimuth (deg) x range (m)."""
+    vmin, vmax = display_window(img.image)
     if fmt.startswith("data-"):
         az = np.degrees(img.azimuth_rad)
         extent = (az[0], az[-1], img.range_m[0], img.range_m[-1])
-        ax.imshow(img.image, origin="lower", aspect="auto", extent=extent, vmin=floor_db, vmax=0, cmap="inferno")
+        ax.imshow(img.image, origin="lower", aspect="auto", extent=extent, vmin=vmin, vmax=vmax, cmap="inferno")
         ax.set_xlabel("azimuth (deg, + left)")
         ax.set_ylabel("range (m)")
         ax.set_xlim(az[-1], az[0])  # left is positive azimuth, as seen from above
     else:
         res = abs(img.x_m[0] - img.x_m[1])
         extent = (img.y_m[0] + res / 2, img.y_m[-1] - res / 2, img.x_m[-1] - res / 2, img.x_m[0] + res / 2)
-        ax.imshow(img.image, origin="upper", extent=extent, vmin=floor_db, vmax=0, cmap="inferno")
-        ax.set_xlim(extent[0], extent[1])
+        ax.imshow(img.image, origin="upper", extent=extent, vmin=vmin, vmax=vmax, cmap="inferno")
         ax.set_xlabel("y (m, + left)")
         ax.set_ylabel("x (m, forward)")
         if boxes is not None and len(boxes):
@@ -46,6 +56,8 @@ def draw_format(ax, img, fmt: str, floor_db: float = -60.0, boxes: np.ndarray | 
             for poly in box_corners(np.asarray(boxes)[:, :5]):
                 p = np.vstack([poly, poly[:1]])
                 ax.plot(p[:, 1], p[:, 0], color=box_color, lw=0.8)
+        ax.set_xlim(extent[0], extent[1])
+        ax.set_ylim(extent[2], extent[3])
     ax.set_title(FORMAT_TITLES.get(fmt, fmt), fontsize=9)
 
 

@@ -193,12 +193,19 @@ def test_range_bin_convention_and_sign():
 
 
 def test_music_rows_scaled_to_fft_peak_power():
-    """Each range bin's MUSIC peak equals its FFT peak power, so noise-only bins stay at the
-    noise level instead of peaking as high as the car."""
+    """A range bin where MDL finds a source peaks at its FFT peak power; everything else sits
+    at the frame's noise level (the median FFT power), so noise-only bins never peak as high
+    as the car and show no bright rings."""
     adc = point_targets_adc([20.0], [0.2], [1.0], noise_std=NOISE, rng=np.random.default_rng(8))
     images = compute_all(adc)
     fft, mus = images["data-fft"].image, images["data-music"].image
-    np.testing.assert_allclose(mus.max(axis=1), fft.max(axis=1), atol=1e-4)
+    order = images["data-music"].meta["music_order"]
+    noise_db = float(np.median(fft))
+    src = order > 0
+    assert src.any() and (~src).any()
+    np.testing.assert_allclose(mus[src].max(axis=1), np.maximum(fft[src].max(axis=1), noise_db), atol=1e-3)
+    np.testing.assert_allclose(mus[~src], noise_db, atol=1e-3)
+    assert mus.min() >= noise_db - 1e-3
     far = np.abs(images["data-fft"].range_m - 20.0) > 3.0
     assert mus[far].max() < -25.0
     assert mus.max() == 0.0

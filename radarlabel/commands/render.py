@@ -1,0 +1,36 @@
+"""`radarlabel render-frame`: the four radar formats of one raw frame of a drive, as a PNG."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from radarlabel.app import app
+
+
+@app.command("render-frame")
+def render_frame(
+    drive_dir: Path = typer.Argument(..., help="A drive folder (docs/drive-format.md)."),
+    out: Path = typer.Option(..., "--out", help="PNG to write."),
+    frame: int = typer.Option(-1, "--frame", help="Radar frame index; -1 means the middle frame."),
+    resolution: float = typer.Option(0.25, "--resolution", help="BEV resolution in m/px."),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
+) -> None:
+    """Compute data-fft, img-fft, data-music and img-music of one radar frame and draw them side by side."""
+    from radar.formats import compute_all
+    from radarlabel.figures import four_formats_png
+    from radarlabel.output import emit_json, log
+    from sim.driveformat import open_drive
+
+    drive = open_drive(drive_dir)
+    n = drive.n_radar_frames
+    i = n // 2 if frame < 0 else frame
+    if not 0 <= i < n:
+        raise ValueError(f"--frame {frame} is out of range: the drive has {n} radar frames")
+    images = compute_all(drive.read_radar(i), resolution)
+    t = float(drive.radar_timestamps()[i])
+    path = four_formats_png(images, out, title=f"{Path(drive_dir).name}: radar frame {i} (t = {t:.2f} s)")
+    if json_out:
+        emit_json({"drive": str(drive_dir), "frame": i, "t": t, "out": str(path)})
+    else:
+        log(f"wrote {path}")

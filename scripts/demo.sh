@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# The main job on the embedded synthetic drive (README Quick start). Output goes to $1 (demo-out).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${1:-demo-out}
+RL=.venv/bin/radarlabel
+mkdir -p "$OUT"
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-2}
+
+echo "== 1/2 simulate a 20 s mixed drive" >&2
+if [ ! -f "$OUT/drive/drive.json" ]; then
+  $RL simulate --out "$OUT/drive" --seconds 20 --scene mixed --seed 1
+fi
+$RL validate "$OUT/drive"
+
+echo "== 2/2 the four radar formats of one frame" >&2
+$RL render-frame "$OUT/drive" --out "$OUT/formats.png"
+echo "demo: wrote $OUT/formats.png" >&2
