@@ -252,18 +252,25 @@ def set_split(session: Session, frame_ids: Sequence[int], split: str | None) -> 
     return n
 
 
-def flag_geometry_changed(session: Session, drive_id: int) -> int:
+def flag_geometry_changed(session: Session, drive_id: int, frame_ids: Sequence[int] | None = None) -> int:
     """Flag the drive's frames whose human work needs a second look after the geometry moved.
 
     A frame is flagged when a person verified, skipped or flagged it, or reviewed any of its boxes.
     next_unverified_frame serves flagged frames again; mark_frame(..., 'verified') clears the flag.
+    `frame_ids` limits the flagging to those frames (the ones whose geometry moved); None means all.
     """
     human_touched = exists().where(Box.frame_id == Frame.id, Box.deleted_at.is_(None),
                                    Box.review.in_(("accepted", "rejected", "edited", "added")))
-    stmt = (update(Frame.__table__).where(Frame.__table__.c.drive_id == drive_id)
-            .where(or_(Frame.__table__.c.verification.in_(("verified", "skipped", "flagged")), human_touched))
+    t = Frame.__table__
+    base = (update(t).where(t.c.drive_id == drive_id)
+            .where(or_(t.c.verification.in_(("verified", "skipped", "flagged")), human_touched))
             .values(geometry_changed=True))
-    return session.execute(stmt).rowcount
+    if frame_ids is None:
+        return session.execute(base).rowcount
+    n = 0
+    for chunk in _chunks([int(i) for i in frame_ids], 1000):
+        n += session.execute(base.where(t.c.id.in_(chunk))).rowcount
+    return n
 
 
 # ----------------------------------------------------------------------------- auto labels
