@@ -1,0 +1,507 @@
+"""The viser app: one ClientUI per browser, each with its own ReviewSession (frame, selection,
+undo history) and its own scene and panel (client.scene / client.gui).
+
+Callbacks run on viser's thread pool; each client's actions are serialised by its session's
+lock. Every button and hotkey goes through ClientUI._do, which commits pending number-field
+edits first, runs the action (one DB transaction) and redraws what changed: the whole frame
+after a frame switch, only the boxes and panels otherwise. A refused action shows a red
+notification and the frame's current state. A frame whose files are missing or corrupt shows an
+error panel; the server keeps running.
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import math
+import sys
+import threading
+import traceback
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, Callable
+
+import numpy as np
+
+from db.models import SCENES
+from labeltool import panels
+from labeltool.controller import Controller, ControllerConfig, Result, ReviewSession
+from labeltool.frame_data import IMAGE_FORMATS, FrameDataError, load_image, load_sweep
+from labeltool.view import SceneView, lut, top_down_camera
+
+log = logging.getLogger(__name__)
+EDIT_DEBOUNCE_S = 0.4   # number fields send every keystroke; an edit is committed after a pause
+FIELD_KEYS = ("cx", "cy", "length", "width", "yaw_deg")
+
+
+class ClientUI:
+    """The panel, scene and hotkeys of one browser."""
+
+    def __init__(self, app: "LabelApp", client: Any) -> None:
+        self.app = app
+        self.client = client
+        self.session: ReviewSession = app.controller.session(app.annotator)
+        self.fmt = "img-music"
+        self.dynamic_range_db = 30.0
+        self.add_mode = False
+        self._pending: dict[str, float] = {}
+        self._pending_box: int | None = None
+        self._timer: threading.Timer | None = None
+        self._points: np.ndarray | None = None
+        self._errors: list[str] = []
+        self.frames_drawn = 0
+        self.naive_redraw = False   # benchmark baseline switch
+        self.closed = False
+        self.view = SceneView(client.scene, on_drag_end=self._drag_end)
+        self.view.build()
+        self._build_gui()
+        top_down_camera(client.camera)
+        self.render(self.session.open_first())
+
+    # ------------------------------------------------------------------ GUI
+    def _build_gui(self) -> None:
+        g = self.client.gui
+        self.status = g.add_markdown("Loading ...")
+        self.error_panel = g.add_markdown("", visible=False)
+        b = g.add_button("Accept all", color="green", hint="Accept every pending box of this frame (G)")
+        b.on_click(lambda e: self._do(self.session.accept_all))
+        b = g.add_button("Mark verified", color="blue", hint="Every box decided: finish this frame (V)")
+        b.on_click(lambda e: self._do(lambda: self.session.mark("verified")))
+
+        with g.add_folder("Box"):
+            self.box_info = g.add_markdown(panels.box_text(None))
+            self.f_cx = g.add_number("X (m)", 0.0, step=0.05)
+            self.f_cy = g.add_number("Y (m)", 0.0, step=0.05)
+            self.f_length = g.add_number("Length (m)", 4.5, step=0.05)
+            self.f_width = g.add_number("Width (m)", 1.8, step=0.05)
+            self.f_yaw = g.add_number("Yaw (deg)", 0.0, step=0.5)
+            for key, h in zip(FIELD_KEYS, (self.f_cx, self.f_cy, self.f_length, self.f_width, self.f_yaw)):
+                h.on_update(self._field_cb(key, h))
+            grp = g.add_button_group("Verdict", ("Accept", "Reject", "Delete"))
+            grp.on_click(lambda e: self._do({"Accept": self.session.accept, "Reject": self.session.reject,
+                                             "Delete": self.session.delete}[e.target.value], advance=True))
+            for label, fn in (("Rotate 90 deg", self.session.rotate90), ("Fit to LiDAR", self._fit)):
+                g.add_button(label).on_click(lambda e, fn=fn: self._do(fn))
+            self.add_toggle = g.add_checkbox("Add box on next click", False,
+                                             hint="Or Shift+click on the ground (I toggles)")
+            self.add_toggle.on_update(lambda e: setattr(self, "add_mode", self.add_toggle.value))
+
+        with g.add_folder("Frame"):
+            grp = g.add_button_group("Go to", ("Previous", "Next", "Next unverified"))
+            grp.on_click(lambda e: self._do({"Previous": lambda: self.session.step_frame(-1),
+                                             "Next": lambda: self.session.step_frame(1),
+                                             "Next unverified": self.session.next_unverified}[e.target.value]))
+            grp = g.add_button_group("History", ("Undo", "Redo", "Reload"))
+            grp.on_click(lambda e: self._do({"Undo": self.session.undo, "Redo": self.session.redo,
+                                             "Reload": self.session.reload}[e.target.value]))
+            g.add_button("Copy boxes of previous frame").on_click(lambda e: self._do(self.session.copy_previous))
+            self.note = g.add_text("Note", "", hint="Needed to flag a frame")
+            grp = g.add_button_group("Finish", ("Skip", "Flag"))
+            grp.on_click(lambda e: self._do(self._skip if e.target.value == "Skip" else self._flag))
+            self.scene_pick = g.add_dropdown("Scene", SCENES, initial_value=SCENES[1])
+            self.scene_n = g.add_number("Also the next N frames", 0, min=0, max=10000, step=1)
+            g.add_button("Apply scene").on_click(lambda e: self._do(lambda: self._scene(self.scene_pick.value)))
+
+        with g.add_folder("View"):
+            self.fmt_pick = g.add_dropdown("Radar format", IMAGE_FORMATS, initial_value=self.fmt)
+            self.fmt_pick.on_update(lambda e: self._set_format(self.fmt_pick.value) if e.client else None)
+            self.contrast = g.add_slider("Dynamic range (dB)", 6.0, 80.0, 1.0, self.dynamic_range_db,
+                                         hint="Colour scale from the image's 99.9th percentile down by this much")
+            self.contrast.on_update(lambda e: self._set_contrast(self.contrast.value) if e.client else None)
+            self.t_lidar = g.add_checkbox("LiDAR sweep", True)
+            self.t_lidar.on_update(lambda e: self._layers(lidar=self.t_lidar.value))
+            self.t_ground = g.add_checkbox("LiDAR ground returns", False)
+            self.t_ground.on_update(lambda e: self._layers(ground=self.t_ground.value))
+            self.t_3d = g.add_checkbox("LiDAR at true height", False)
+            self.t_3d.on_update(lambda e: self._layers(points_3d=self.t_3d.value))
+            self.t_rings = g.add_checkbox("Range rings / azimuth lines", True)
+            self.t_rings.on_update(lambda e: self._layers(rings=self.t_rings.value))
+            self.t_region = g.add_checkbox("Effective region (30 m, +-60 deg)", True)
+            self.t_region.on_update(lambda e: self._layers(region=self.t_region.value))
+            g.add_button("Reset top-down camera").on_click(lambda e: top_down_camera(self.client.camera))
+
+        with g.add_folder("Annotator", expand_by_default=False):
+            self.name = g.add_text("Name", self.session.annotator)
+            g.add_button("Use this name").on_click(lambda e: self._do(lambda: self.session.set_annotator(self.name.value)))
+
+        with g.add_folder("Progress", expand_by_default=False):
+            self.progress = g.add_markdown("...")
+            g.add_button("Refresh progress").on_click(lambda e: self.app.submit(self._refresh_progress, True))
+
+        with g.add_folder("Hotkeys", expand_by_default=False):
+            g.add_markdown(panels.hotkey_table())
+
+        actions: dict[str, Callable[[], Any]] = {
+            "next_frame": lambda: self._do(lambda: self.session.step_frame(1)),
+            "prev_frame": lambda: self._do(lambda: self.session.step_frame(-1)),
+            "next_unverified": lambda: self._do(self.session.next_unverified),
+            "next_box": lambda: self._do(lambda: self.session.select_step(1)),
+            "prev_box": lambda: self._do(lambda: self.session.select_step(-1)),
+            "accept": lambda: self._do(self.session.accept, advance=True),
+            "reject": lambda: self._do(self.session.reject, advance=True),
+            "accept_all": lambda: self._do(self.session.accept_all),
+            "verify": lambda: self._do(lambda: self.session.mark("verified")),
+            "skip": lambda: self._do(self._skip),
+            "flag": lambda: self._do(self._flag),
+            "rotate": lambda: self._do(self.session.rotate90),
+            "fit": lambda: self._do(self._fit),
+            "delete": lambda: self._do(self.session.delete, advance=True),
+            "add_mode": self._toggle_add,
+            "copy_prev": lambda: self._do(self.session.copy_previous),
+            "undo": lambda: self._do(self.session.undo),
+            "redo": lambda: self._do(self.session.redo),
+            "reload": lambda: self._do(self.session.reload),
+            "format": lambda: self._set_format("img-fft" if self.fmt == "img-music" else "img-music"),
+            "lidar": lambda: self._toggle_checkbox(self.t_lidar, "lidar"),
+            "camera": lambda: top_down_camera(self.client.camera),
+        }
+        for s in SCENES:
+            actions[f"scene_{s}"] = lambda s=s: self._do(lambda: self._scene(s))
+        for hk in panels.HOTKEYS:
+            cmd = g.add_command(hk.label, hotkey=hk.key, modifier=hk.modifier)
+            cmd.on_trigger(lambda e, fn=actions[hk.action]: self._guard(fn))
+        scene = self.client.scene
+        scene.on_click()(lambda e: self._guard(lambda: self._click(e, add=self.add_mode)))
+        scene.on_click(modifier="shift")(lambda e: self._guard(lambda: self._click(e, add=True)))
+
+    # ------------------------------------------------------------------ actions
+    def _guard(self, fn: Callable[[], Any]) -> None:
+        try:
+            fn()
+        except Exception as exc:  # noqa: BLE001 - a bug in one action must not take the server down
+            traceback.print_exc(file=sys.stderr)
+            self._notify(Result(False, f"internal error: {type(exc).__name__}: {exc}", "error"))
+
+    def _do(self, fn: Callable[[], Result], advance: bool = False) -> None:
+        """Run one action for this browser and redraw (buttons, hotkeys, drags all come here)."""
+        def run() -> None:
+            with self.session.lock:
+                self._flush_fields()
+                r = fn()
+                self.render(r, advance)
+        self._guard(run)
+
+    def _skip(self) -> Result:
+        return self.session.mark("skipped")
+
+    def _flag(self) -> Result:
+        note = (self.note.value or "").strip()
+        if not note:
+            return Result(False, "write a note that says what is wrong, then flag", "warning")
+        r = self.session.mark("flagged", note)
+        if r.ok:
+            self.note.value = ""
+        return r
+
+    def _scene(self, scene: str) -> Result:
+        return self.session.set_scene(scene, int(self.scene_n.value or 0))
+
+    def _fit(self) -> Result:
+        return self.session.fit_to_lidar(self._points)
+
+    def _toggle_add(self) -> None:
+        self.add_mode = not self.add_mode
+        self.add_toggle.value = self.add_mode
+
+    def _toggle_checkbox(self, box: Any, layer: str) -> None:
+        box.value = not box.value
+        self._layers(**{layer: box.value})
+
+    def _click(self, e: Any, add: bool) -> None:
+        o, d = np.asarray(e.ray_origin, float), np.asarray(e.ray_direction, float)
+        if abs(d[2]) < 1e-9:
+            return
+        t = -o[2] / d[2]
+        if t <= 0:
+            return
+        x, y = float(o[0] + t * d[0]), float(o[1] + t * d[1])
+        with self.session.lock:
+            self._flush_fields()
+            r = self.session.click(x, y, add=add)
+            if add and r.ok and self.add_mode:
+                self.add_mode = False
+                self.add_toggle.value = False
+            self.render(r)
+
+    def _drag_end(self, x: float, y: float, yaw: float) -> None:
+        self._do(lambda: self.session.move_to(x, y, yaw))
+
+    # number fields: commit after a pause in typing
+    def _field_cb(self, key: str, handle: Any) -> Callable[[Any], None]:
+        def cb(event: Any) -> None:
+            if event.client is None:   # set by the server (a new selection), not typed
+                return
+            with self.session.lock:
+                b = self.session.selected_box
+                if b is None:
+                    return
+                if self._pending_box not in (None, b.id):
+                    self._flush_fields()
+                self._pending_box = b.id
+                self._pending[key] = float(handle.value)
+                if self._timer is not None:
+                    self._timer.cancel()
+                self._timer = threading.Timer(EDIT_DEBOUNCE_S, lambda: self._guard(self._commit_fields))
+                self._timer.daemon = True
+                self._timer.start()
+        return cb
+
+    def _commit_fields(self) -> None:
+        with self.session.lock:
+            self._flush_fields()   # renders the result itself
+
+    def _flush_fields(self) -> Result | None:
+        """Commit typed number-field values as one edit (before any other action runs)."""
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        if not self._pending:
+            return None
+        vals, bid = dict(self._pending), self._pending_box
+        self._pending.clear()
+        self._pending_box = None
+        if bid is None or self.session.selected != bid:
+            return None
+        if "yaw_deg" in vals:
+            vals["yaw"] = math.radians(vals.pop("yaw_deg"))
+        r = self.session.edit(**vals)
+        self.render(r)
+        return r
+
+    # ------------------------------------------------------------------ view state
+    def _set_format(self, fmt: str) -> None:
+        with self.session.lock:
+            self.fmt = fmt
+            if self.fmt_pick.value != fmt:
+                self.fmt_pick.value = fmt
+            self._draw_image()
+            self._panels()
+
+    def _set_contrast(self, v: float) -> None:
+        with self.session.lock:
+            self.dynamic_range_db = float(v)
+            self._draw_image()
+
+    def _layers(self, **kw: bool) -> None:
+        with self.session.lock:
+            self.view.set_layers(**kw)
+
+    # ------------------------------------------------------------------ drawing
+    def render(self, r: Result, advance: bool = False) -> None:
+        """Redraw after an action: everything on a frame switch, else the boxes and panels.
+        advance: a verdict was given, so select the next pending box."""
+        with self.session.lock:
+            if self.closed:      # the browser is gone (a typed edit was still committed)
+                return
+            if r.frame_changed:
+                self._draw_frame()
+            else:
+                if r.ok and advance:
+                    self._auto_select()
+                self.view.set_boxes(self.session.boxes, self.session.selected_box)
+            self._panels()
+            self._notify(r)
+
+    def _auto_select(self) -> None:
+        """After a verdict, move on to the nearest pending box (keyboard-only review)."""
+        b = self.session.selected_box
+        if b is None or b.review != "pending":
+            self.session.select_first_pending()
+
+    def _load_image(self):  # noqa: ANN202 - RadarImage | None
+        f = self.session.frame
+        self._errors = [e for e in self._errors if not e.startswith("image")]
+        if f is None:
+            return None
+        try:
+            return load_image(f.files, self.fmt)
+        except FrameDataError as exc:
+            self._errors.append(f"image: {exc}")
+            return None
+
+    def _draw_image(self) -> None:
+        img = self._load_image()
+        if img is None:
+            self.view.set_image(None)
+        else:
+            self.view.set_image(img.image, img.x_m, img.y_m, self.dynamic_range_db)
+
+    def _draw_frame(self) -> None:
+        s = self.session
+        self._errors = []
+        self._points = None
+        img = self._load_image()
+        if s.frame is not None:
+            try:
+                self._points = load_sweep(s.frame.files)
+            except FrameDataError as exc:
+                self._errors.append(f"sweep: {exc}")
+        if s.selected is None:
+            s.select_first_pending()
+        if self.naive_redraw:   # the benchmark's baseline: rebuild every node
+            self.view.redraw_naive(None if img is None else img.image, None if img is None else img.x_m,
+                                   None if img is None else img.y_m, self._points, s.boxes, s.selected_box,
+                                   self.dynamic_range_db)
+        else:
+            if img is None:
+                self.view.set_image(None)
+            else:
+                self.view.set_image(img.image, img.x_m, img.y_m, self.dynamic_range_db)
+            self.view.set_points(self._points)
+            self.view.set_boxes(s.boxes, s.selected_box)
+        self.frames_drawn += 1
+        if s.frame is not None:
+            self.app.submit(self._after_frame, s.frame.id)
+
+    def _after_frame(self, frame_id: int) -> None:
+        """Off the latency path: the ground model for point counts, progress, prefetching."""
+        s = self.session
+        pts = self._points
+        if pts is not None and s.frame is not None and s.frame.id == frame_id:
+            s.ground(pts)
+            with s.lock:
+                if s.frame is not None and s.frame.id == frame_id and not self.closed:
+                    self._box_panel()
+        self._refresh_progress()
+        if not self.closed:
+            self.app.prefetch(s, self.fmt)
+
+    def _refresh_progress(self, force: bool = False) -> None:
+        if self.closed:
+            return
+        try:
+            p = self.app.controller.progress(self.session.annotator, max_age_s=0.0 if force else 5.0)
+            if not self.closed:
+                self.progress.content = panels.progress_text(p)
+        except Exception as exc:  # noqa: BLE001 - the panel shows the problem instead
+            self.progress.content = f"progress unavailable: {exc}"
+
+    def _box_panel(self) -> None:
+        s = self.session
+        b = s.selected_box
+        n = None
+        if b is not None and self._points is not None and s._ground_cache is not None:
+            from labeltool.fit import points_in_box
+
+            if s._ground_cache[0] == (s.frame.id if s.frame else None):
+                n = points_in_box(self._points, s._ground_cache[1], b.params)
+        self.box_info.content = panels.box_text(b, n)
+        if b is not None:
+            for h, v in ((self.f_cx, b.cx), (self.f_cy, b.cy), (self.f_length, b.length), (self.f_width, b.width),
+                         (self.f_yaw, math.degrees(b.yaw))):
+                h.value = round(float(v), 3)
+        for h in (self.f_cx, self.f_cy, self.f_length, self.f_width, self.f_yaw):
+            h.disabled = b is None
+
+    def _panels(self) -> None:
+        s = self.session
+        self._box_panel()
+        if self._errors:
+            self.error_panel.content = "**This frame cannot be shown in full:**\n\n" + "\n\n".join(
+                f"- {e}" for e in self._errors)
+            self.error_panel.visible = True
+        else:
+            self.error_panel.visible = False
+        if s.frame is not None and s.frame.scene and self.scene_pick.value != s.frame.scene:
+            self.scene_pick.value = s.frame.scene
+        self.status.content = panels.frame_text(s)
+
+    def _notify(self, r: Result) -> None:
+        if r.ok or not r.message:
+            return
+        color = "red" if r.level == "error" else "yellow" if r.level == "warning" else "blue"
+        title = {"error": "Refused", "warning": "Not done"}.get(r.level, "Note")
+        self.client.add_notification(title, r.message, auto_close_seconds=8.0, color=color)
+
+    def close(self) -> None:
+        self.closed = True
+        if self._timer is not None:
+            self._timer.cancel()
+        with self.session.lock:
+            try:
+                self._flush_fields()
+            except Exception:  # noqa: BLE001 - the browser is gone; the edit is lost like unsent typing
+                pass
+            self.session.close()
+
+
+class LabelApp:
+    """The server: a viser server, the controller, and one ClientUI per connected browser."""
+
+    def __init__(self, engine: Any, *, host: str = "127.0.0.1", port: int = 8080, annotator: str = "annotator",
+                 config: ControllerConfig | None = None, verbose: bool = False) -> None:
+        import viser
+
+        self.annotator = annotator
+        self.controller = Controller(engine, config)
+        for name in ("inferno", "turbo"):  # build the colour tables before the first client waits
+            lut(name)
+        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="labeltool-bg")
+        self.clients: dict[int, ClientUI] = {}
+        self._lock = threading.Lock()
+        # viser prints a banner on stdout whatever `verbose` says; our caller prints the URL itself
+        with contextlib.redirect_stdout(sys.stderr if verbose else io.StringIO()):
+            self.server = viser.ViserServer(host=host, port=port, label="radarlabel", verbose=verbose)
+        self.server.gui.configure_theme(control_width="large", dark_mode=True, show_logo=False,
+                                        show_share_button=False)
+        self.server.on_client_connect(self._connect)
+        self.server.on_client_disconnect(self._disconnect)
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    def _connect(self, client: Any) -> None:
+        try:
+            ui = ClientUI(self, client)
+        except Exception:  # noqa: BLE001
+            traceback.print_exc(file=sys.stderr)
+            client.add_notification("The label tool failed to start for this page", traceback.format_exc(limit=1),
+                                    color="red")
+            return
+        with self._lock:
+            self.clients[client.client_id] = ui
+
+    def _disconnect(self, client: Any) -> None:
+        with self._lock:
+            ui = self.clients.pop(client.client_id, None)
+        if ui is not None:
+            ui.close()
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> None:
+        def run() -> None:
+            try:
+                fn(*args)
+            except Exception:  # noqa: BLE001 - background work is best effort
+                log.debug("background task failed", exc_info=True)
+        try:
+            self._pool.submit(run)
+        except RuntimeError:  # shutting down
+            pass
+
+    def prefetch(self, session: ReviewSession, fmt: str) -> None:
+        """Read and checksum the files of the frames this client will most likely open next."""
+        from db import queries as q
+        from db.engine import session_scope
+
+        f = session.frame
+        if f is None:
+            return
+        with session_scope(self.controller.engine) as s:
+            nxt = [q.next_frame(s, f.id, subset_only=f.in_subset),
+                   q.next_unverified_frame(s, after_frame_id=f.id, annotator=session.annotator)]
+            views = [session._frame_view(s, x) for x in nxt if x is not None]
+        for v in views:
+            try:
+                load_image(v.files, fmt)
+                load_sweep(v.files)
+            except FrameDataError:
+                pass
+
+    def stop(self) -> None:
+        with self._lock:
+            uis = list(self.clients.values())
+            self.clients.clear()
+        for ui in uis:
+            ui.close()
+        self.server.stop()
+        self._pool.shutdown(wait=False, cancel_futures=True)

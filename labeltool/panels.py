@@ -1,0 +1,146 @@
+"""Text of the label tool's side panel: the hotkey table, the selected box's numbers, the frame
+line and the progress panel (markdown strings; no viser import, so they are easy to test)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from db.models import SCENES
+
+
+@dataclass(frozen=True)
+class Hotkey:
+    action: str
+    label: str
+    key: str
+    modifier: str | None = None
+
+    @property
+    def shown(self) -> str:
+        k = {"delete": "Del", "home": "Home", "backspace": "Backspace"}.get(self.key, self.key.upper())
+        return f"Shift+{k}" if self.modifier == "shift" else k
+
+
+# Every review action, its command-palette label and its key. W/A/S/D/Q/E and the arrows belong to
+# the camera, and Ctrl/Cmd+K opens viser's command palette, so none of them is used here.
+HOTKEYS: tuple[Hotkey, ...] = (
+    Hotkey("next_frame", "Next frame", "N"),
+    Hotkey("prev_frame", "Previous frame", "P"),
+    Hotkey("next_unverified", "Next unverified frame", "U"),
+    Hotkey("next_box", "Select next box", "J"),
+    Hotkey("prev_box", "Select previous box", "K"),
+    Hotkey("accept", "Accept box", "Y"),
+    Hotkey("reject", "Reject box", "X"),
+    Hotkey("accept_all", "Accept all", "G"),
+    Hotkey("verify", "Mark verified", "V"),
+    Hotkey("skip", "Skip frame", "O"),
+    Hotkey("flag", "Flag frame (with the note)", "L"),
+    Hotkey("rotate", "Rotate box 90 deg", "R"),
+    Hotkey("fit", "Fit box to LiDAR", "F"),
+    Hotkey("delete", "Delete box", "delete"),
+    Hotkey("add_mode", "Add box on next click", "I"),
+    Hotkey("copy_prev", "Copy boxes of previous frame", "C"),
+    Hotkey("undo", "Undo", "Z"),
+    Hotkey("redo", "Redo", "Z", "shift"),
+    Hotkey("reload", "Reload frame", "R", "shift"),
+    Hotkey("format", "Switch img-music / img-fft", "M"),
+    Hotkey("lidar", "Show / hide LiDAR", "H"),
+    Hotkey("camera", "Reset top-down camera", "home"),
+    *(Hotkey(f"scene_{s}", f"Scene: {s}", str(i + 1)) for i, s in enumerate(SCENES)),
+)
+HOTKEY = {h.action: h for h in HOTKEYS}
+
+
+def hotkey_table() -> str:
+    rows = ["| key | action |", "|---|---|"]
+    rows += [f"| {h.shown} | {h.label} |" for h in HOTKEYS]
+    rows.append("| Shift+click | add a box where you click |")
+    rows.append("| W A S D Q E, arrows | camera |")
+    return "\n".join(rows)
+
+
+def _f(v: float | None, fmt: str = ".2f", unit: str = "") -> str:
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:{fmt}}{unit}"
+
+
+def box_text(b: Any | None, lidar_points: int | None = None) -> str:
+    if b is None:
+        return "*No box selected.* Click a box, or press J / K."
+    prov = b.provenance if isinstance(b.provenance, dict) else {}
+    dets = ", ".join(prov.get("detectors", [])) if prov.get("detectors") else "-"
+    stored = f" (auto-label: {b.lidar_points})" if b.lidar_points is not None else ""
+    return "\n".join([
+        f"**Box {b.id}** · {b.source} · **{b.review}**",
+        "",
+        "| | |", "|---|---|",
+        f"| position | {b.cx:.2f}, {b.cy:.2f} m |",
+        f"| size | {b.length:.2f} x {b.width:.2f} m |",
+        f"| yaw | {math.degrees(b.yaw):.1f} deg |",
+        f"| range / azimuth | {b.range_m:.1f} m / {math.degrees(b.azimuth):.1f} deg |",
+        f"| score | {_f(b.score)} |",
+        f"| radar AUC | {_f(b.auc)} |",
+        f"| LiDAR points | {'-' if lidar_points is None else lidar_points}{stored} |",
+        f"| detectors | {dets} |",
+    ])
+
+
+def frame_text(session: Any) -> str:
+    f = session.frame
+    if f is None:
+        return "**No frame open.**"
+    tags = [f"**{f.drive_name}** · frame {f.index} · t = {f.radar_t:.2f} s"]
+    state = f.verification
+    if session.gold is not None:
+        state = "GOLD re-review (blind)"
+    counts = session.counts()
+    boxes = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no boxes"
+    lines = [" ".join(tags),
+             f"state **{state}** · scene **{f.scene or 'untagged'}** · "
+             f"{'subset #' + str(f.subset_order) if f.in_subset else 'not in the subset'}",
+             f"boxes: {boxes}",
+             f"annotator **{session.annotator}** · saved actions: {session.saved_actions}"]
+    if session.read_only:
+        lines.append(f"**Read-only:** {session.lease_note}")
+    r = session.last_result
+    if r.message:
+        mark = "" if r.ok else "**Refused:** " if r.level == "error" else "**Note:** "
+        lines.append(f"{mark}{r.message}")
+    return "  \n".join(lines)
+
+
+def progress_text(p: dict[str, Any]) -> str:
+    target = p["target"]
+    done = p["subset_verified"]
+    pct = f" ({100.0 * done / target:.1f} %)" if target else ""
+    sc = p["scenes"]
+    head = "| " + " | ".join(s.capitalize() for s in SCENES) + " |"
+    sep = "|" + "---|" * len(SCENES)
+    shares = "| " + " | ".join("-" if sc["shares"][s] is None else f"{100 * sc['shares'][s]:.0f} %"
+                               for s in SCENES) + " |"
+    counts = "| " + " | ".join(str(sc["counts"][s]) for s in SCENES) + " |"
+    rate = p["rate"]
+    c = p["corrections"]
+    lines = [f"**Verified:** {done} of {target} subset frames{pct}", "",
+             f"**Scenes of verified frames** (paper Table 2 form; {sc['untagged']} untagged)", "",
+             head, sep, shares, counts, "",
+             f"**{rate['annotator']}:** {rate['verified']} frames in the last 24 h, "
+             f"{_f(rate['frames_per_hour'], '.1f')} frames/h of active time ({rate['verified_total']} in all)", "",
+             "**Corrections of the auto labels**", "",
+             "| | |", "|---|---|",
+             f"| mean position change | {_f(c['mean_position_change_m'], '.2f', ' m')} ({c['n_corrections']} corrected) |",
+             f"| mean yaw change | {_f(c['mean_yaw_change_deg'], '.1f', ' deg')} |",
+             f"| rejected | {_f(_pct(c['share_rejected']), '.1f', ' %')} of {c['reviewed_auto']} reviewed |",
+             f"| corrected | {_f(_pct(c['share_corrected']), '.1f', ' %')} |",
+             f"| added | {_f(_pct(c['share_added']), '.1f', ' %')} of final labels |"]
+    ag = p["agreement"]["original"]
+    if ag:
+        lines += ["", "**Gold agreement** (verified frames re-reviewed blind by another annotator)", "",
+                  "| annotator | frames | mean IoU | missed | extra |", "|---|---|---|---|---|"]
+        lines += [f"| {who} | {d['frames']} | {_f(d['mean_iou'])} | {d['missed']} | {d['extra']} |"
+                  for who, d in ag.items()]
+    return "\n".join(lines)
+
+
+def _pct(v: float | None) -> float | None:
+    return None if v is None else 100.0 * v

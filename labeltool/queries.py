@@ -1,0 +1,209 @@
+"""Reads the label tool needs beyond db.queries: progress figures, correction statistics of the
+auto labels, annotator throughput, gold-frame selection and agreement.
+
+Built on db's models; nothing here writes. Each function is bounded: counts come from the
+trigger-kept counters or from indexed aggregates, and the per-row loops (correction pairs, gold
+results) stream with yield_per.
+"""
+from __future__ import annotations
+
+import math
+from datetime import datetime, timedelta
+from typing import Any, Iterable
+
+from sqlalchemy import and_, exists, func, select
+from sqlalchemy.orm import Session, aliased
+
+from db import queries as q
+from db.models import SCENES, AuditLog, Box, Frame, GoldReview, utcnow
+from db.validation import wrap_half_pi
+
+ACTIVE_GAP_S = 300.0  # a pause longer than this between two actions is a break, not work
+MIN_ACTIVE_S = 60.0   # below a minute of work a rate means nothing
+
+
+def verified_scene_distribution(session: Session) -> dict[str, Any]:
+    """Scenes of verified frames in the form of the paper's Table 2: counts and shares per scene,
+    plus how many verified frames carry no tag yet. Read from the counters (no scan)."""
+    counts = {s: 0 for s in SCENES}
+    untagged = 0
+    for row in q.frame_state_counts(session):
+        if row["verification"] != "verified":
+            continue
+        if row["scene"]:
+            counts[row["scene"]] += row["n"]
+        else:
+            untagged += row["n"]
+    tagged = sum(counts.values())
+    shares = {s: (counts[s] / tagged if tagged else None) for s in SCENES}
+    return {"counts": counts, "shares": shares, "tagged": tagged, "untagged": untagged}
+
+
+def correction_stats(session: Session) -> dict[str, Any]:
+    """How much people change the auto labels.
+
+    - shares, from the counters: rejected = rejected / reviewed auto boxes, corrected = edited /
+      reviewed auto boxes (reviewed = accepted + rejected + corrected), added = added / final
+      labels (accepted + corrected + added);
+    - mean position change (m) and mean yaw change (deg, pi-periodic) over every live human
+      correction and the auto box it replaced (boxes.corrects_box_id).
+    """
+    summary = q.progress_summary(session)
+    r = summary["review"]
+    reviewed = r["accepted"] + r["rejected"] + r["edited"]
+    final = r["accepted"] + r["edited"] + r["added"]
+    auto = aliased(Box)
+    rows = session.execute(
+        select(Box.cx, Box.cy, Box.yaw, auto.cx, auto.cy, auto.yaw)
+        .join(auto, auto.id == Box.corrects_box_id)
+        .where(Box.source == "human", Box.deleted_at.is_(None), Box.corrects_box_id.is_not(None))
+        .execution_options(yield_per=5000))
+    n = 0
+    sum_pos = sum_yaw = 0.0
+    for hx, hy, hyaw, ax, ay, ayaw in rows:
+        n += 1
+        sum_pos += math.hypot(hx - ax, hy - ay)
+        sum_yaw += abs(wrap_half_pi(hyaw - ayaw))
+    return {
+        "reviewed_auto": reviewed, "accepted": r["accepted"], "rejected": r["rejected"], "corrected": r["edited"],
+        "added": r["added"], "pending": r["pending"],
+        "share_rejected": r["rejected"] / reviewed if reviewed else None,
+        "share_corrected": r["edited"] / reviewed if reviewed else None,
+        "share_added": r["added"] / final if final else None,
+        "n_corrections": n,
+        "mean_position_change_m": sum_pos / n if n else None,
+        "mean_yaw_change_deg": math.degrees(sum_yaw / n) if n else None,
+    }
+
+
+def annotator_rate(session: Session, annotator: str, *, window_h: float = 24.0,
+                   now: datetime | None = None) -> dict[str, Any]:
+    """Frames this annotator verified in the last window_h hours, per hour of active work.
+
+    Active time is the sum of the gaps between the annotator's consecutive actions (audit log),
+    each capped at ACTIVE_GAP_S, so a lunch break does not dilute the rate; below MIN_ACTIVE_S
+    of work the rate is None.
+    """
+    now = now or utcnow()
+    since = now - timedelta(hours=window_h)
+    me = q.find_annotator_id(session, annotator)
+    if me is None:
+        return {"annotator": annotator, "verified": 0, "active_h": 0.0, "frames_per_hour": None,
+                "verified_total": 0}
+    verified = session.scalar(select(func.count()).select_from(Frame).where(
+        Frame.verified_by_id == me, Frame.verification == "verified", Frame.verified_at >= since)) or 0
+    total = session.scalar(select(func.count()).select_from(Frame).where(
+        Frame.verified_by_id == me, Frame.verification == "verified")) or 0
+    active = 0.0
+    prev = None
+    for (at,) in session.execute(select(AuditLog.at).where(AuditLog.annotator_id == me, AuditLog.at >= since)
+                                 .order_by(AuditLog.at).execution_options(yield_per=5000)):
+        if prev is not None:
+            active += min((at - prev).total_seconds(), ACTIVE_GAP_S)
+        prev = at
+    hours = active / 3600.0
+    return {"annotator": annotator, "verified": int(verified), "verified_total": int(total), "active_h": hours,
+            "frames_per_hour": verified / hours if active >= MIN_ACTIVE_S and verified else None}
+
+
+def pending_gold_review(session: Session, annotator: str, exclude: Iterable[int] = ()) -> GoldReview | None:
+    """A gold review assigned to this annotator and not finished (served first), except the
+    ones in `exclude` (skipped for now)."""
+    me = q.find_annotator_id(session, annotator)
+    if me is None:
+        return None
+    stmt = select(GoldReview).where(GoldReview.gold_annotator_id == me, GoldReview.state == "assigned")
+    skip = list(exclude)
+    if skip:
+        stmt = stmt.where(GoldReview.id.not_in(skip))
+    return session.scalars(stmt.order_by(GoldReview.id).limit(1)).first()
+
+
+def gold_due(session: Session, annotator: str, share: float) -> bool:
+    """True when this annotator has re-reviewed fewer than `share` x (frames they verified) gold
+    frames: the next frame they ask for is then a gold frame."""
+    if share <= 0:
+        return False
+    me = q.find_annotator_id(session, annotator)
+    if me is None:
+        return False
+    verified = session.scalar(select(func.count()).select_from(Frame).where(
+        Frame.verified_by_id == me, Frame.verification == "verified")) or 0
+    gold = session.scalar(select(func.count()).select_from(GoldReview).where(
+        GoldReview.gold_annotator_id == me)) or 0
+    return gold < math.floor(share * verified)
+
+
+def gold_candidate(session: Session, annotator: str) -> int | None:
+    """A verified frame another annotator verified and nobody re-reviewed yet, else one this
+    annotator has not re-reviewed; the earliest verified first (stable, so it is reproducible)."""
+    me = q.find_annotator_id(session, annotator)
+    base = select(Frame.id).where(Frame.verification == "verified", Frame.verified_by_id.is_not(None))
+    if me is not None:
+        base = base.where(Frame.verified_by_id != me)
+    never = base.where(~exists().where(GoldReview.frame_id == Frame.id))
+    fid = session.scalar(never.order_by(Frame.verified_at, Frame.id).limit(1))
+    if fid is not None or me is None:
+        return fid
+    not_mine = base.where(~exists().where(and_(GoldReview.frame_id == Frame.id, GoldReview.gold_annotator_id == me)))
+    return session.scalar(not_mine.order_by(Frame.verified_at, Frame.id).limit(1))
+
+
+def original_auto_boxes(session: Session, frame_id: int) -> list[Box]:
+    """The frame's auto boxes as auto-labelling left them (including ones a person later
+    corrected, which are kept superseded with their numbers); for the blind gold view."""
+    return list(session.scalars(select(Box).where(
+        Box.frame_id == frame_id, Box.source == "auto",
+        (Box.deleted_at.is_(None)) | (Box.deleted_reason == "superseded")).order_by(Box.id)))
+
+
+def final_labels(session: Session, frame_id: int) -> list[Box]:
+    """The frame's final labels: live boxes accepted, corrected or added."""
+    return list(session.scalars(select(Box).where(
+        Box.frame_id == frame_id, Box.deleted_at.is_(None), Box.source.in_(("auto", "human")),
+        Box.review.in_(q.FINAL_REVIEW)).order_by(Box.id)))
+
+
+def current_labels(session: Session, frame_id: int) -> list[Box]:
+    """What the frame's labels are now: final ones, plus pending auto boxes on a frame not yet
+    verified (what "copy the previous frame" copies)."""
+    return list(session.scalars(select(Box).where(
+        Box.frame_id == frame_id, Box.deleted_at.is_(None), Box.source.in_(("auto", "human")),
+        Box.review.in_(q.CURRENT_REVIEW)).order_by(Box.id)))
+
+
+def agreement_report(session: Session) -> dict[str, Any]:
+    """Agreement from finished gold reviews, per annotator whose frames were re-reviewed
+    ('original') and per gold annotator: frames, mean IoU of matched boxes, missed and extra
+    boxes (missed = in the original labels but not in the gold ones; extra = the reverse)."""
+    from db.models import Annotator
+
+    names = dict(session.execute(select(Annotator.id, Annotator.name)).all())
+
+    def blank() -> dict[str, Any]:
+        return {"frames": 0, "matched": 0, "missed": 0, "extra": 0, "iou_sum": 0.0}
+
+    per_orig: dict[str, dict[str, Any]] = {}
+    per_gold: dict[str, dict[str, Any]] = {}
+    rows = session.execute(select(GoldReview.original_annotator_id, GoldReview.gold_annotator_id, GoldReview.result)
+                           .where(GoldReview.state == "done").execution_options(yield_per=2000))
+    for orig, gold, result in rows:
+        if not result:
+            continue
+        for table, who in ((per_orig, names.get(orig, str(orig))), (per_gold, names.get(gold, str(gold)))):
+            d = table.setdefault(who, blank())
+            d["frames"] += 1
+            d["matched"] += int(result.get("matched", 0))
+            d["missed"] += int(result.get("missed", 0))
+            d["extra"] += int(result.get("extra", 0))
+            d["iou_sum"] += float(result.get("iou_sum", 0.0))
+
+    def finish(table: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+        out = {}
+        for who, d in sorted(table.items()):
+            m = d.pop("iou_sum")
+            d["mean_iou"] = m / d["matched"] if d["matched"] else None
+            out[who] = d
+        return out
+
+    return {"original": finish(per_orig), "gold": finish(per_gold)}

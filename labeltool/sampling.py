@@ -1,0 +1,239 @@
+"""Choosing the verification subset (`radarlabel sample`): stratified over drives and time,
+avoiding adjacent frames, optionally doubtful frames first, and never reshuffling finished work.
+
+- Quotas: each drive gets `fraction` of its frames (largest-remainder rounding), minus what it
+  already has in the subset.
+- Time: a drive's frames, in index order, are cut into as many equal bins as its quota and one
+  frame is drawn from each bin, so the subset covers the whole drive.
+- Adjacency: a frame next to one already in the subset (index +-1) is drawn only when its bin
+  has nothing else; above a fraction of 1/2 that cannot be avoided, and the report says how many
+  adjacent pairs there are (a warning, never a failure).
+- Doubt: a frame's auto labels are doubtful when a box has a low fused score, a low radar
+  response (AUC), or was found by only one of the two LiDAR detectors (box provenance). The
+  doubt score (number of reasons, plus 1 - lowest score as a tie-break) is stored as
+  subset_priority; with doubtful_first the new frames are queued most doubtful first, else in a
+  seeded random order (so a partly verified subset is itself a random sample).
+- Re-runs: frames already in the subset keep their place (db add_to_subset); a re-run with the
+  same fraction adds nothing, a larger one appends.
+
+The draw is seeded per drive (seed, drive id), so it does not depend on other drives.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Iterable
+
+import numpy as np
+from sqlalchemy import func, select
+from sqlalchemy.engine import Engine
+
+from db import queries as q
+from db.engine import run_write, session_scope
+from db.models import Box, Drive, Frame
+
+DEFAULT_SCORE_THRESHOLD = 0.5
+DEFAULT_AUC_THRESHOLD = 0.3   # autolabel/config.yaml radar_filter.auc_threshold (placeholder there too)
+_CHUNK = 900
+
+
+@dataclass
+class SampleReport:
+    fraction: float
+    frames: int
+    target: int
+    before: int
+    added: int
+    after: int
+    adjacent_pairs: int
+    relaxed: int                      # draws that had to take a frame next to a subset frame
+    doubtful_added: int
+    per_drive: dict[str, dict[str, int]] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+def _quotas(sizes: dict[int, int], have: dict[int, int], fraction: float, need: int) -> dict[int, int]:
+    """New frames per drive: fraction of each drive minus what it has, rounded by largest
+    remainder so they sum to `need` (capped by what each drive has left)."""
+    want = {d: max(0.0, fraction * n - have.get(d, 0)) for d, n in sizes.items()}
+    room = {d: sizes[d] - have.get(d, 0) for d in sizes}
+    base = {d: min(room[d], int(math.floor(w))) for d, w in want.items()}
+    left = need - sum(base.values())
+    order = sorted(sizes, key=lambda d: (-(want[d] - math.floor(want[d])), d))
+    while left > 0:
+        progressed = False
+        for d in order:
+            if left <= 0:
+                break
+            if base[d] < room[d]:
+                base[d] += 1
+                left -= 1
+                progressed = True
+        if not progressed:
+            break
+    return base
+
+
+def _draw(indices: np.ndarray, in_subset: np.ndarray, quota: int, rng: np.random.Generator) -> tuple[list[int], int]:
+    """Positions (into the drive's index-sorted frames) of `quota` new frames, one per time bin,
+    avoiding neighbours of subset frames where the bin allows. Returns (positions, relaxed)."""
+    n = len(indices)
+    taken = set(indices[in_subset].tolist())
+    chosen: list[int] = []
+    relaxed = 0
+    free = ~in_subset.copy()
+    edges = np.floor(np.arange(quota + 1) * n / max(quota, 1)).astype(int)
+    carry = 0
+    for k in range(quota):
+        lo, hi = edges[k], edges[k + 1]
+        cand = np.flatnonzero(free[lo:hi]) + lo
+        want = 1 + carry
+        carry = 0
+        for _ in range(want):
+            if not len(cand):
+                carry += 1
+                break
+            ok = [p for p in cand if indices[p] - 1 not in taken and indices[p] + 1 not in taken]
+            if ok:
+                p = int(ok[int(rng.integers(len(ok)))])
+            else:
+                p = int(cand[int(rng.integers(len(cand)))])
+                relaxed += 1
+            chosen.append(p)
+            taken.add(int(indices[p]))
+            free[p] = False
+            cand = cand[cand != p]
+    if carry:  # bins that ran out of frames: take any frame left, non-adjacent first
+        rest = np.flatnonzero(free)
+        rng.shuffle(rest)
+        for p in sorted(rest.tolist(), key=lambda p: (indices[p] - 1 in taken or indices[p] + 1 in taken)):
+            if carry == 0:
+                break
+            if indices[p] - 1 in taken or indices[p] + 1 in taken:
+                relaxed += 1
+            chosen.append(int(p))
+            taken.add(int(indices[p]))
+            carry -= 1
+    return chosen, relaxed
+
+
+def _disagree(prov: Any) -> bool:
+    """True when the box's provenance shows one LiDAR detector found it and another did not."""
+    if not isinstance(prov, dict):
+        return False
+    variants = prov.get("variants")
+    if isinstance(variants, dict) and len(variants) >= 2:
+        counts = [int(v or 0) for v in variants.values()]
+        return min(counts) == 0 and max(counts) > 0
+    return False
+
+
+def doubt_scores(session, frame_ids: Iterable[int], *, score_threshold: float = DEFAULT_SCORE_THRESHOLD,  # noqa: ANN001
+                 auc_threshold: float = DEFAULT_AUC_THRESHOLD) -> dict[int, float]:
+    """Doubt per frame from its live auto boxes: +1 for a fused score below score_threshold,
+    +1 for a radar response below auc_threshold, +1 when the LiDAR detectors disagree on a box,
+    plus (1 - lowest score) / 2 as a tie-break. 0 for a frame without auto boxes."""
+    ids = list(frame_ids)
+    out = {i: 0.0 for i in ids}
+    for st in range(0, len(ids), _CHUNK):
+        chunk = ids[st:st + _CHUNK]
+        per: dict[int, list] = {}
+        for fid, score, auc, prov in session.execute(
+                select(Box.frame_id, Box.score, Box.auc, Box.provenance)
+                .where(Box.frame_id.in_(chunk), Box.source == "auto", Box.deleted_at.is_(None))):
+            fused = prov.get("fused_score") if isinstance(prov, dict) else None
+            s = fused if fused is not None else score
+            per.setdefault(fid, []).append((s, auc, _disagree(prov)))
+        for fid, rows in per.items():
+            scores = [r[0] for r in rows if r[0] is not None]
+            aucs = [r[1] for r in rows if r[1] is not None]
+            lo = min(scores) if scores else 1.0
+            d = 0.0
+            d += 1.0 if scores and lo < score_threshold else 0.0
+            d += 1.0 if aucs and min(aucs) < auc_threshold else 0.0
+            d += 1.0 if any(r[2] for r in rows) else 0.0
+            out[fid] = d + 0.5 * (1.0 - min(max(lo, 0.0), 1.0))
+    return out
+
+
+def adjacent_pairs(session) -> int:  # noqa: ANN001
+    """Pairs of subset frames that are neighbours in their drive (index differs by 1)."""
+    n = 0
+    for (drive_id,) in session.execute(select(Drive.id)):
+        idx = np.array(session.scalars(select(Frame.index).where(Frame.drive_id == drive_id, Frame.in_subset.is_(True))
+                                       .order_by(Frame.index)).all(), dtype=np.int64)
+        n += int((np.diff(idx) == 1).sum()) if len(idx) > 1 else 0
+    return n
+
+
+def sample_subset(engine: Engine, fraction: float, *, seed: int = 0, doubtful_first: bool = False,
+                  score_threshold: float = DEFAULT_SCORE_THRESHOLD,
+                  auc_threshold: float = DEFAULT_AUC_THRESHOLD) -> SampleReport:
+    """Grow the verification subset to `fraction` of all frames (see the module doc)."""
+    try:
+        fraction = float(fraction)
+    except (TypeError, ValueError):
+        raise ValueError(f"--fraction must be a number in (0, 1], got {fraction!r}") from None
+    if not (0.0 < fraction <= 1.0) or not math.isfinite(fraction):
+        raise ValueError(f"--fraction must be in (0, 1], got {fraction}")
+    warnings: list[str] = []
+    with session_scope(engine) as s:
+        sizes = dict(s.execute(select(Frame.drive_id, func.count()).group_by(Frame.drive_id)).all())
+        have = dict(s.execute(select(Frame.drive_id, func.count()).where(Frame.in_subset.is_(True))
+                              .group_by(Frame.drive_id)).all())
+        names = dict(s.execute(select(Drive.id, Drive.name)).all())
+    total = int(sum(sizes.values()))
+    before = int(sum(have.values()))
+    if total == 0:
+        raise ValueError("the database holds no frames; run `radarlabel build` first")
+    target = int(round(fraction * total))
+    need = target - before
+    if need <= 0:
+        if need < 0:
+            warnings.append(f"the subset already holds {before} frames ({100.0 * before / total:.1f} %), more than "
+                            f"{100 * fraction:.1f} %; a re-run never removes frames")
+        with session_scope(engine) as s:
+            adj = adjacent_pairs(s)
+        return SampleReport(fraction, total, target, before, 0, before, adj, 0, 0, {}, warnings)
+    if fraction > 0.5:
+        warnings.append(f"a fraction of {fraction:.2f} cannot avoid adjacent frames (more than every other frame); "
+                        "adjacent frames are allowed where needed")
+    quotas = _quotas(sizes, have, fraction, need)
+    new_ids: list[int] = []
+    relaxed = 0
+    per_drive: dict[str, dict[str, int]] = {}
+    with session_scope(engine) as s:
+        for drive_id in sorted(sizes):
+            quota = quotas.get(drive_id, 0)
+            per_drive[names.get(drive_id, str(drive_id))] = {"frames": int(sizes[drive_id]),
+                                                             "before": int(have.get(drive_id, 0)), "added": quota}
+            if quota <= 0:
+                continue
+            rows = s.execute(select(Frame.id, Frame.index, Frame.in_subset).where(Frame.drive_id == drive_id)
+                             .order_by(Frame.index)).all()
+            ids = np.array([r[0] for r in rows], dtype=np.int64)
+            idx = np.array([r[1] for r in rows], dtype=np.int64)
+            ins = np.array([bool(r[2]) for r in rows], dtype=bool)
+            rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, int(drive_id)])
+            pos, rel = _draw(idx, ins, quota, rng)
+            relaxed += rel
+            new_ids.extend(int(ids[p]) for p in pos)
+        doubt = doubt_scores(s, new_ids, score_threshold=score_threshold, auc_threshold=auc_threshold)
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x5EED])
+    key = rng.random(len(new_ids))
+    if doubtful_first:
+        order = sorted(range(len(new_ids)), key=lambda i: (-doubt[new_ids[i]], key[i]))
+    else:
+        order = sorted(range(len(new_ids)), key=lambda i: key[i])
+    ordered = [new_ids[i] for i in order]
+    added = run_write(engine, q.add_to_subset, ordered, [doubt[i] for i in ordered])
+    if relaxed and fraction <= 0.5:
+        warnings.append(f"{relaxed} frame(s) had to be taken next to a subset frame (their time bins had no other)")
+    with session_scope(engine) as s:
+        adj = adjacent_pairs(s)
+        after = int(s.scalar(select(func.count()).select_from(Frame).where(Frame.in_subset.is_(True))) or 0)
+    return SampleReport(fraction, total, target, before, int(added), after, adj, relaxed,
+                        sum(1 for i in new_ids if doubt[i] >= 1.0), per_drive, warnings)

@@ -1,0 +1,55 @@
+"""Fixtures for the label-tool tests: a small review project (labeltool.synthetic) built once per
+session and copied per test, so every test gets its own real SQLite file.
+
+Import with `from labeltool_fixtures import *` (pytest puts tests/ on sys.path).
+"""
+from __future__ import annotations
+
+import shutil
+from datetime import datetime, timedelta, timezone
+
+import pytest
+
+from db.engine import open_db
+from labeltool.controller import Controller, ControllerConfig
+from labeltool.synthetic import write_fixture
+
+__all__ = ["project_template", "project", "engine_of", "Clock", "make_controller"]
+
+
+@pytest.fixture(scope="session")
+def project_template(tmp_path_factory):
+    """2 drives x 8 frames, 3 pending auto boxes each, every frame in the subset."""
+    root = tmp_path_factory.mktemp("labeltool-project")
+    return write_fixture(root / "review.db", root / "data", n_drives=2, n_frames=8, boxes_per_frame=3,
+                         n_points=3000, seed=3)
+
+
+@pytest.fixture
+def project(project_template, tmp_path):
+    """A private copy of the template DB (the arrays are shared and read-only)."""
+    db = tmp_path / "review.db"
+    shutil.copy(project_template.db_url, db)
+    return db
+
+
+class Clock:
+    """A settable UTC clock for leases and throughput."""
+
+    def __init__(self) -> None:
+        self.t = datetime(2026, 1, 5, 9, 0, tzinfo=timezone.utc)
+
+    def __call__(self) -> datetime:
+        return self.t
+
+    def advance(self, seconds: float) -> None:
+        self.t = self.t + timedelta(seconds=seconds)
+
+
+def engine_of(db):  # noqa: ANN001, ANN201
+    return open_db(db)
+
+
+def make_controller(db, clock=None, **cfg) -> Controller:  # noqa: ANN001
+    cfg.setdefault("gold_share", 0.0)
+    return Controller(open_db(db), ControllerConfig(**cfg), clock=clock or Clock())
