@@ -7,14 +7,38 @@ fusion:
   soft_nms_method: gaussian    # gaussian | linear
   soft_nms_score_threshold: 0.001
   merge_iou: 0.3               # boxes overlapping more than this are one object
-  min_fused_score: 0.0
+  min_fused_score: 0.0         # not used by autolabel/run.py (its score cut is pipeline.min_score)
 
 radar_filter:
   enlarge: 1.2                 # box enlarged by 20 % in length and width (paper)
-  floor_db: -40.0              # dB below the frame maximum that maps to 0
-  # PLACEHOLDER: the filter threshold is chosen by autolabel.radar_response.pick_threshold
-  # (F1 maximum against truth) on held-out drives; the committed value replaces this one.
-  auc_threshold: 0.3
+  floor_reference: noise       # 0 <- the frame's median pixel (its noise level) + noise_offset_db; 1 <- 0 dB
+  noise_offset_db: 0.0
+  floor_db: -40.0              # used only with floor_reference: peak (dB below the frame maximum)
+  # auc_threshold, pipeline.min_score, pipeline.weight_geometric and pipeline.radar_format: F1 maximum against
+  # truth on held-out drives (autolabel.radar_response.pick_threshold's rule over f1_curve, extended to the
+  # label score and the radar format; docs/autolabel.md, "Threshold procedure"), made with
+  #   radarlabel simulate --out drives/thr-4201 --seconds 90 --scene mixed --seed 4201
+  #   radarlabel simulate --out drives/thr-4202 --seconds 60 --scene mixed --seed 4202
+  #   radarlabel build drives/thr-4201 drives/thr-4202 --db thr.db --data thr-data
+  #   radarlabel autolabel --db thr.db --workers 2
+  # chosen by `radarlabel autolabel-threshold --db /tmp/al4/thr.db --write` (F1 0.916, P 0.950, R 0.885 at IoU 0.5) on 300 frames of held-out drives thr-4201, thr-4202 (simulator seeds 4201, 4202)
+  auc_threshold: 0.00489
+
+lidar_bev:
+  checkpoint: checkpoints/lidar-bev.pt   # relative to the repository root
+  score_threshold: 0.3         # the learned detector's detections kept per TTA variant
+  nms_iou: 0.1
+  batch_tta: true              # rasterise once, the 8 variants as one batch (exact pixel permutations)
+
+pipeline:
+  radar_format: img-fft
+  # label score = 1 - (1 - weight_geometric * s_geometric) * (1 - weight_bev * s_bev), s_d the
+  # fusion's per-detector score; a box is kept when label score >= min_score and AUC >= auc_threshold
+  weight_geometric: 0.20
+  weight_bev: 1.0
+  min_score: 0.1985
+  min_sweep_points: 100        # fewer finite returns: a degenerate sweep, no boxes, a warning
+  write_stages: true           # per-frame stage files (DATA/<drive>/autolabel/) for autolabel-report
 
 geometric:
   sensor_height: 1.95

@@ -70,6 +70,9 @@ class FusedDetections:
     support (K, D) int, per detector the number of its variants that found the object;
     members: per object the indices of its boxes in the pooled input (set order, then row).
     `detectors` names the columns of `support`; `sets_per_detector` how many sets each gave.
+    detector_score (K, D): per detector, the fused score its own sets alone would give, i.e.
+    the mean over its supporting sets of their best member score x (supporting sets / its sets);
+    0 where it did not find the object.
     """
 
     boxes: np.ndarray
@@ -81,6 +84,11 @@ class FusedDetections:
     detectors: tuple[str, ...]
     sets_per_detector: tuple[int, ...]
     members: list[np.ndarray] = field(default_factory=list)
+    detector_score: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.detector_score is None:
+            self.detector_score = np.zeros((len(self.boxes), len(self.detectors)))
 
     def __len__(self) -> int:
         return int(self.boxes.shape[0])
@@ -99,13 +107,15 @@ class FusedDetections:
                 "variants": {d: int(c) for d, c in zip(self.detectors, self.support[i])},
                 "n_sets": int(self.n_sets[i]), "n_total_sets": self.n_total_sets,
                 "n_members": int(self.n_members[i]), "fused_score": float(self.score[i]),
-                "soft_nms_score": float(self.soft_nms_score[i])}
+                "soft_nms_score": float(self.soft_nms_score[i]),
+                "detector_scores": {d: float(v) for d, v in zip(self.detectors, self.detector_score[i])}}
 
     def select(self, mask) -> "FusedDetections":
         m = np.asarray(mask, dtype=bool)
         return FusedDetections(self.boxes[m], self.score[m], self.soft_nms_score[m], self.n_sets[m],
                                self.n_members[m], self.support[m], self.detectors,
-                               self.sets_per_detector, [x for x, k in zip(self.members, m) if k])
+                               self.sets_per_detector, [x for x, k in zip(self.members, m) if k],
+                               self.detector_score[m])
 
 
 def _empty(detectors: tuple[str, ...], per: tuple[int, ...]) -> FusedDetections:
@@ -195,6 +205,7 @@ def fuse_detections(sets: Mapping[str, Sequence[np.ndarray]], config: FusionConf
     n_sets = np.zeros(K, np.int64)
     n_mem = np.zeros(K, np.int64)
     support = np.zeros((K, D), np.int64)
+    det_score = np.zeros((K, D))
     members = []
     for k in range(K):
         idx = np.flatnonzero(owner == k)
@@ -207,10 +218,12 @@ def fuse_detections(sets: Mapping[str, Sequence[np.ndarray]], config: FusionConf
         n_mem[k] = len(idx)
         fscore[k] = float(np.mean(list(best.values()))) * len(best) / n_sets_total
         np.add.at(support[k], set_detector[list(best)], 1)
+        for s_idx, v in best.items():
+            det_score[k, set_detector[s_idx]] += v / per[set_detector[s_idx]]
     order = np.argsort(-fscore, kind="stable")               # highest fused score first
     out = FusedDetections(normalize_boxes(fused)[order], fscore[order], np.array(seed_scores)[order],
                           n_sets[order], n_mem[order], support[order], detectors, per,
-                          [members[i] for i in order])
+                          [members[i] for i in order], det_score[order])
     if cfg.min_fused_score > 0:
         out = out.select(out.score >= cfg.min_fused_score)
     return out

@@ -38,8 +38,23 @@ class RadarFilterConfig:
     enlarge: float = 1.2               # the paper's 20 % in length and width
     floor_db: float = DEFAULT_FLOOR_DB
     auc_threshold: float = 0.3         # keep a box when its strength >= this
+    # "peak": the floor is floor_db below the frame maximum (0 dB). "noise": the floor is the
+    # frame's median pixel (its noise level) plus noise_offset_db (`frame_floor_db`).
+    floor_reference: str = "peak"
+    noise_offset_db: float = 0.0
+
+    def frame_floor_db(self, image_db) -> float:
+        """The floor (dB, below the frame maximum) that maps to 0 for this frame's image."""
+        if self.floor_reference == "peak":
+            return self.floor_db
+        level = float(np.median(np.asarray(image_db, dtype=np.float64))) + self.noise_offset_db
+        return min(level, -1.0) if math.isfinite(level) else self.floor_db
 
     def __post_init__(self) -> None:
+        if self.floor_reference not in ("peak", "noise"):
+            raise ValueError(f"radar filter floor_reference must be 'peak' or 'noise', got {self.floor_reference!r}")
+        if not math.isfinite(self.noise_offset_db):
+            raise ValueError(f"radar filter noise_offset_db must be finite, got {self.noise_offset_db!r}")
         if not (math.isfinite(self.enlarge) and self.enlarge > 0):
             raise ValueError(f"radar filter enlarge must be positive, got {self.enlarge!r}")
         if not (math.isfinite(self.floor_db) and self.floor_db < 0):

@@ -96,3 +96,70 @@ def _save(fig, out) -> Path:
     plt.close(fig)
     os.replace(tmp, out)
     return out
+
+
+def _outline(ax, boxes, color: str, lw: float = 1.0, ls: str = "-") -> None:
+    from detector.boxes import box_corners
+
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, np.shape(boxes)[-1] if np.size(boxes) else 5)
+    if len(b) == 0:
+        return
+    for poly in box_corners(b[:, :5]):
+        p = np.vstack([poly, poly[:1]])
+        ax.plot(p[:, 1], p[:, 0], color=color, lw=lw, ls=ls)
+
+
+def autolabel_filter_png(images: dict, grid, points_radar: np.ndarray, fused: np.ndarray,
+                         kept: np.ndarray, auc: np.ndarray, out: str | os.PathLike, truth: np.ndarray | None = None,
+                         title: str = "", threshold: str | None = None, filter_format: str = "img-fft",
+                         scores: np.ndarray | None = None) -> Path:
+    """Auto boxes before (top row) and after (bottom row) the false-positive filter, over the
+    radar images in `images` ({format: dB image on `grid`}, the filter's format first) and the
+    LiDAR sweep (last column, radar frame, same axes). Kept boxes green, dropped ones red, with
+    their AUC on the filter's image; truth (radar-visible vehicles) thin cyan dashes when given."""
+    plt = _mpl()
+    fused = np.asarray(fused, dtype=np.float64).reshape(-1, 6)
+    kept = np.asarray(kept, dtype=bool)
+    extent = (grid.y_half, -grid.y_half, 0.0, grid.x_max)
+    pts = np.asarray(points_radar)
+    inside = (pts[:, 0] >= 0) & (pts[:, 0] < grid.x_max) & (np.abs(pts[:, 1]) < grid.y_half)
+    pts = pts[inside]
+    above = pts[:, 2] > np.percentile(pts[:, 2], 5) + 0.3 if len(pts) else np.zeros(0, bool)
+    names = list(images)
+    ncol = len(names) + 1
+    fig, axes = plt.subplots(2, ncol, figsize=(6.4 * ncol, 7.6), squeeze=False)
+    for r, label in enumerate(("before the filter", "after the filter")):
+        show = np.ones(len(fused), bool) if r == 0 else kept
+        for c in range(ncol):
+            ax = axes[r, c]
+            if c < len(names):
+                img = images[names[c]]
+                vmin, vmax = display_window(img)
+                ax.imshow(img, origin="upper", extent=extent, vmin=vmin, vmax=vmax, cmap="inferno")
+                ax.set_title(f"{names[c]}, auto boxes {label}", fontsize=10)
+            else:
+                ax.set_facecolor("black")
+                ax.scatter(pts[~above, 1], pts[~above, 0], s=0.05, c="#555555", linewidths=0)
+                ax.scatter(pts[above, 1], pts[above, 0], s=0.4, c="#eeeeee", linewidths=0)
+                ax.set_title(f"LiDAR sweep (radar frame), auto boxes {label}", fontsize=10)
+            if truth is not None:
+                _outline(ax, truth, "cyan", 0.8, "--")
+            _outline(ax, fused[show & kept], "lime", 1.4)
+            if r == 0:
+                _outline(ax, fused[~kept], "red", 1.2)
+                if c == 0:
+                    sc = fused[:, 5] if scores is None else np.asarray(scores)
+                    for b, a, v in zip(fused[~kept], np.asarray(auc)[~kept], sc[~kept]):
+                        if 0 <= b[0] < grid.x_max - 2.5 and abs(b[1]) < grid.y_half:
+                            ax.text(b[1], b[0] + 2.2, f"{v:.2f} | {a:.3f}", color="red", fontsize=6, ha="center",
+                                    clip_on=True)
+            ax.set_xlim(extent[0], extent[1])
+            ax.set_ylim(extent[2], extent[3])
+            ax.set_xlabel("y (m, + left)")
+            ax.set_ylabel("x (m, forward)")
+            ax.set_aspect("equal")
+    thr = f" ({threshold})" if threshold else ""
+    fig.suptitle((title + "\n" if title else "") + "green: kept, red: dropped by the false-positive filter" + thr
+                 + f"; red numbers: label score | AUC on {filter_format}; cyan dashed: truth (radar-visible)", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, out)

@@ -1,0 +1,444 @@
+"""The full LiDAR auto-labelling of built frames (paper Sec. 3.3, issue 4): `radarlabel autolabel`.
+
+Per frame (`label_sweep`; docs/autolabel.md "Full pipeline"):
+1. the frame's re-packed sweep (stored in the radar frame by the buildup, with the 4x4
+   T_radar_lidar it was transformed with) is mapped back into the LiDAR frame;
+   a degenerate sweep (no points, no finite point, too few distinct returns, all at one spot)
+   gives no boxes and a logged warning; non-finite rows are dropped;
+2. the geometric detector runs once and counts as its 8 TTA sets (it is invariant to them);
+   the learned BEV detector runs on the 8 variants (one batch of pixel-permuted images);
+3. the 16 sets are fused by soft-NMS at IoU 0.9 (autolabel.fusion);
+4. the fused boxes go into the radar frame with the same calibration (detector.boxes.transform_boxes);
+5. the false-positive filter keeps a box when its label score (a noisy-OR of the detectors'
+   weighted per-detector fused scores, PipelineConfig.label_score) reaches pipeline.min_score
+   and its radar response (AUC) on the frame's radar image (pipeline.radar_format) reaches
+   radar_filter.auc_threshold; the weights and both thresholds are chosen on held-out drives
+   and committed in autolabel/config.yaml;
+6. the kept boxes replace the frame's pending auto boxes (db.ingest.replace_pending_auto_boxes:
+   boxes a human reviewed are never touched; a verified frame is left alone), with provenance:
+   detectors and variants that found each, fused and per-detector scores, label score, AUC.
+A stage file per frame (`<data_dir>/autolabel/<index>.npz`) keeps the intermediate sets for
+the quality report (radarlabel/autolabel_quality.py): the geometric set, the BEV detector's 8
+sets, the fused boxes with their AUC and whether the filter kept them.
+
+Parallel runs: batches of frames go to worker processes (spawn; each dies with its parent,
+autolabel.runner.set_parent_death_signal), each with its own detectors and DB engine; every
+batch's DB writes are one short transaction.
+
+This module never reads truth (neither sim.truth nor db.eval_truth).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from autolabel.config import AutolabelConfig, load_autolabel_config
+from autolabel.fusion import fuse_detections
+from autolabel.tta import run_tta
+from detector.boxes import points_in_boxes, transform_boxes
+from radar.frames import Pose2D, apply, invert
+from radar.grid import DEFAULT_RESOLUTION, BEVGrid
+
+__all__ = ["Detectors", "FrameLabels", "load_detectors", "sweep_problem", "label_sweep", "label_frame",
+           "run_autolabel", "stage_path", "STAGE_DIR", "DETECTOR_NAMES", "config_key"]
+
+log = logging.getLogger(__name__)
+
+STAGE_DIR = "autolabel"
+DETECTOR_NAMES = ("geometric", "bev")
+_KIND_OF_FORMAT = {"img-music": "img_music", "img-fft": "img_fft"}
+
+
+@dataclass
+class Detectors:
+    """The two LiDAR detectors of one process (the BEV network is loaded once per worker)."""
+
+    geometric: object
+    bev: object
+
+
+def load_detectors(cfg: AutolabelConfig) -> Detectors:
+    import torch
+
+    from autolabel.lidar_bev import LidarBEVDetector
+    from autolabel.lidar_geometric import GeometricDetector
+
+    torch.set_num_threads(1)
+    return Detectors(GeometricDetector(cfg.geometric, with_height=True),
+                     LidarBEVDetector.from_checkpoint(config=cfg.lidar_bev))
+
+
+def config_key(cfg: AutolabelConfig, checkpoint_sha: str | None) -> str:
+    """12 hex digits naming a configuration + checkpoint (the model run of the labels)."""
+    payload = json.dumps({"config": cfg.to_dict(), "checkpoint": checkpoint_sha}, sort_keys=True, default=str)
+    return hashlib.sha256(payload.encode()).hexdigest()[:12]
+
+
+# ----------------------------------------------------------------------------- one frame
+
+@dataclass
+class FrameLabels:
+    """What auto-labelling made of one frame. boxes (K, 5) radar frame, the kept ones; rows the
+    DB dicts; stages the stage-file arrays; warning set for a degenerate sweep."""
+
+    boxes: np.ndarray
+    rows: list[dict]
+    stages: dict[str, np.ndarray] = field(default_factory=dict)
+    warning: str | None = None
+    n_fused: int = 0
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def sweep_problem(points, min_points: int = 100) -> tuple[np.ndarray | None, str | None]:
+    """(clean points, None) or (None, reason) for a sweep (P, >=3) that cannot be labelled.
+
+    Non-finite rows are dropped (the reason then says so only when too few remain).
+    """
+    try:
+        pts = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None, "sweep is not numeric"
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        return None, f"sweep has shape {pts.shape}, not (P, >=3)"
+    if len(pts) == 0:
+        return None, "sweep has no points"
+    ok = np.isfinite(pts[:, :3]).all(axis=1)
+    if not ok.any():
+        return None, f"sweep has no finite point ({len(pts)} rows of NaN/inf)"
+    pts = pts[ok]
+    if pts.shape[1] > 3:
+        pts[:, 3:] = np.nan_to_num(pts[:, 3:], nan=0.0, posinf=0.0, neginf=0.0)
+    if float(np.ptp(pts[:, :3], axis=0).max()) < 1e-3:
+        return None, f"all {len(pts)} points of the sweep lie at one spot"
+    if len(pts) < min_points:
+        return None, f"sweep has only {len(pts)} finite points (< {min_points})"
+    return pts, None
+
+
+def _rows(boxes_r, fused, keep, auc, label, n_pts, zs, run_id: int | None, fmt: str) -> list[dict]:
+    rows = []
+    for i in np.flatnonzero(keep):
+        prov = fused.provenance(int(i))
+        prov.update({"auc": float(auc[i]), "radar_format": fmt, "label_score": float(label[i])})
+        row = {"cx": float(boxes_r[i, 0]), "cy": float(boxes_r[i, 1]), "length": float(boxes_r[i, 2]),
+               "width": float(boxes_r[i, 3]), "yaw": float(boxes_r[i, 4]), "score": float(label[i]),
+               "auc": float(auc[i]), "provenance": prov}
+        if n_pts[i] >= 0:
+            row["lidar_points"] = int(n_pts[i])
+        if zs is not None and np.isfinite(zs[i]).all():
+            row["z"], row["height"] = float(zs[i, 0]), float(zs[i, 1])
+        if run_id is not None:
+            row["model_run_id"] = int(run_id)
+        rows.append(row)
+    return rows
+
+
+def label_sweep(points_lidar, T_radar_lidar, radar_image_db, detectors: Detectors, cfg: AutolabelConfig,
+                grid: BEVGrid | None = None, run_id: int | None = None, name: str = "sweep") -> FrameLabels:
+    """Auto labels of one frame: sweep (P, >=3; LiDAR frame), the calibration it came with,
+    the radar BEV image (dB, grid.shape). See the module docstring. `name` goes into the warning."""
+    from autolabel.radar_response import radar_response_auc
+
+    t0 = time.perf_counter()
+    grid = grid or BEVGrid()
+    pts, problem = sweep_problem(points_lidar, cfg.pipeline.min_sweep_points)
+    if problem is not None:
+        problem = f"{name}: {problem}"
+        log.warning("degenerate sweep, no boxes: %s", problem)
+        return FrameLabels(np.zeros((0, 5)), [], {}, problem)
+    t1 = time.perf_counter()
+    geo = detectors.geometric(pts)                       # (M, 8): box, score, z_min, z_max
+    geo_sets = run_tta(lambda _p: geo[:, :6], pts, invariant=True)
+    t2 = time.perf_counter()
+    bev_sets = detectors.bev.detect_tta(pts, batched=cfg.lidar_bev.batch_tta)
+    t3 = time.perf_counter()
+    # All fused objects are kept here (and in the stage file); the score cut is applied with the
+    # radar response below, as the two halves of the false-positive filter.
+    fused = fuse_detections({"geometric": geo_sets, "bev": bev_sets}, replace(cfg.fusion, min_fused_score=0.0))
+    t4 = time.perf_counter()
+    pose = Pose2D.from_matrix(np.asarray(T_radar_lidar, dtype=np.float64))
+    boxes_r = transform_boxes(fused.boxes, pose) if len(fused) else np.zeros((0, 5))
+    rf = cfg.radar_filter
+    floor = rf.frame_floor_db(radar_image_db)
+    auc = radar_response_auc(radar_image_db, grid, boxes_r, rf.enlarge, floor) if len(fused) else np.zeros(0)
+    label = cfg.pipeline.label_score(fused.detector_score, fused.detectors)
+    keep = (auc >= rf.auc_threshold) & (label >= cfg.pipeline.min_score)
+    t5 = time.perf_counter()
+    # LiDAR returns in each kept box (non-ground, LiDAR frame) and its vertical extent (radar frame).
+    n_pts = np.full(len(fused), -1, np.int64)
+    zs = np.full((len(fused), 2), np.nan)
+    kept_idx = np.flatnonzero(keep)
+    if len(kept_idx):
+        ground = -cfg.geometric.sensor_height
+        kb = fused.boxes[kept_idx]
+        reach = 0.5 * np.hypot(kb[:, 2], kb[:, 3])
+        near = np.zeros(len(pts), bool)
+        for b, r in zip(kb, reach):          # cheap bounding-circle pre-selection
+            near |= (pts[:, 0] - b[0]) ** 2 + (pts[:, 1] - b[1]) ** 2 <= r * r
+        sub = pts[near]
+        sub = sub[(sub[:, 2] > ground + cfg.geometric.ground_threshold) & (sub[:, 2] < ground + 4.6)]
+        inside = points_in_boxes(sub[:, :2], kb) if len(sub) else np.zeros((0, len(kb)), bool)
+        n_pts[kept_idx] = inside.sum(axis=0)
+        dz = float(np.asarray(T_radar_lidar)[2, 3])
+        for k, i in enumerate(kept_idx):
+            if n_pts[i] > 0:
+                top = float(np.percentile(sub[inside[:, k], 2], 98)) + dz
+                bottom = ground + dz
+                if top - bottom > 0.3:
+                    zs[i] = (0.5 * (top + bottom), top - bottom)
+    rows = _rows(boxes_r, fused, keep, auc, label, n_pts, zs, run_id, cfg.pipeline.radar_format)
+    stages = {}
+    if cfg.pipeline.write_stages:
+        geo_r = transform_boxes(geo[:, :6], pose) if len(geo) else np.zeros((0, 6))
+        bev_r = [transform_boxes(s, pose) if len(s) else np.zeros((0, 6)) for s in bev_sets]
+        stages = {"geometric": geo_r, "bev": np.concatenate(bev_r + [np.zeros((0, 6))]),
+                  "bev_set": np.concatenate([np.full(len(s), k) for k, s in enumerate(bev_r)] + [np.zeros(0)]),
+                  "fused": np.c_[boxes_r, fused.score].reshape(-1, 6), "support": fused.support.reshape(-1, 2),
+                  "detector_score": fused.detector_score.reshape(-1, 2), "label_score": label,
+                  "auc": auc, "kept": keep, "lidar_points": n_pts, "floor_db": np.float64(floor)}
+    t6 = time.perf_counter()
+    return FrameLabels(boxes_r[keep], rows, stages, None, len(fused),
+                       {"check": t1 - t0, "geometric": t2 - t1, "bev": t3 - t2, "fusion": t4 - t3,
+                        "filter": t5 - t4, "rows": t6 - t5, "total": t6 - t0})
+
+
+def stage_path(data_dir: str | os.PathLike, index: int) -> Path:
+    return Path(data_dir) / STAGE_DIR / f"{int(index):06d}.npz"
+
+
+def _write_stages(path: Path, stages: dict, meta: dict) -> None:
+    from autolabel.arrays import npz_bytes, write_atomic
+
+    arrays = {k: np.asarray(v) for k, v in stages.items()}
+    arrays["meta"] = np.array(json.dumps(meta, sort_keys=True))
+    write_atomic(path, npz_bytes(arrays))
+
+
+def label_frame(frame: dict, detectors: Detectors, cfg: AutolabelConfig, run_id: int | None = None,
+                grid: BEVGrid | None = None) -> FrameLabels:
+    """Label a frame given as {id, index, data_dir, sweep_path, <kind>_path}: load its sweep and
+    radar image, label it, write its stage file. FileNotFoundError / ValueError for missing or
+    unreadable arrays."""
+    from autolabel.arrays import load_array, load_sweep
+
+    data_dir = Path(frame["data_dir"])
+    kind = _KIND_OF_FORMAT[cfg.pipeline.radar_format]
+    sweep_rel, img_rel = frame.get("sweep_path"), frame.get(f"{kind}_path")
+    if not sweep_rel or not img_rel:
+        raise FileNotFoundError(f"frame {frame['index']} has no stored sweep or {cfg.pipeline.radar_format} image")
+    try:
+        sw = load_sweep(data_dir / sweep_rel)
+        img = load_array(data_dir / img_rel)
+    except (OSError, ValueError, KeyError) as exc:
+        raise FileNotFoundError(f"frame {frame['index']}: cannot read its arrays ({exc})") from None
+    T = np.asarray(sw.get("T_radar_lidar"), dtype=np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise ValueError(f"frame {frame['index']}: sweep file has no valid T_radar_lidar")
+    pts = np.asarray(sw.get("points", np.zeros((0, 4))), dtype=np.float64)
+    if pts.ndim == 2 and pts.shape[1] >= 3 and len(pts):
+        pts = apply(invert(T), pts)
+    grid = grid or BEVGrid(float(frame.get("resolution") or DEFAULT_RESOLUTION))
+    if img.ndim != 2 or img.shape != grid.shape:
+        raise ValueError(f"frame {frame['index']}: {cfg.pipeline.radar_format} image has shape {img.shape}, "
+                         f"the BEV grid at {grid.resolution} m/px needs {grid.shape}")
+    res = label_sweep(pts, T, img, detectors, cfg, grid, run_id, name=f"frame {frame['index']} of {frame.get('drive')}")
+    if cfg.pipeline.write_stages:
+        meta = {"frame_id": frame["id"], "index": frame["index"], "run": frame.get("run_name"),
+                "auc_threshold": cfg.radar_filter.auc_threshold, "radar_format": cfg.pipeline.radar_format,
+                "warning": res.warning}
+        _write_stages(stage_path(data_dir, frame["index"]), res.stages, meta)
+    return res
+
+
+# ----------------------------------------------------------------------------- many frames
+
+_WORKER: dict = {}
+
+
+def _init_worker(parent_pid: int, cfg_path: str | None, quiet: bool) -> None:
+    from autolabel.runner import set_parent_death_signal
+
+    set_parent_death_signal(signal.SIGKILL)
+    if os.getppid() != parent_pid:
+        os._exit(1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if quiet:  # the parent logs the warnings the worker returns
+        logging.getLogger("autolabel").setLevel(logging.ERROR)
+    _WORKER.clear()
+    _WORKER["cfg_path"] = cfg_path
+
+
+def _worker_state(cfg_path: str | None, url: str):
+    key = (cfg_path, url)
+    if _WORKER.get("key") != key:
+        from db.engine import open_db
+
+        cfg = load_autolabel_config(cfg_path)
+        _WORKER.update(key=key, cfg=cfg, detectors=load_detectors(cfg), engine=open_db(url))
+    return _WORKER["cfg"], _WORKER["detectors"], _WORKER["engine"]
+
+
+def _label_batch(frames: list[dict], url: str, cfg_path: str | None, run_id: int) -> dict:
+    """Label frames and write their boxes (one transaction); returns counts and warnings."""
+    from db.engine import run_write
+    from db.ingest import replace_pending_auto_boxes
+
+    cfg, detectors, engine = _worker_state(cfg_path, url)
+    results, warnings, errors = [], [], []
+    seconds = 0.0
+    for fr in frames:
+        t0 = time.perf_counter()
+        try:
+            res = label_frame(fr, detectors, cfg, run_id)
+        except (OSError, ValueError) as exc:
+            errors.append(str(exc).splitlines()[0])
+            continue
+        seconds += time.perf_counter() - t0
+        if res.warning:
+            warnings.append(res.warning)
+        results.append((fr["id"], res))
+
+    def write(session):
+        out = []
+        for fid, res in results:
+            out.append(replace_pending_auto_boxes(session, fid, res.rows, model_run_id=run_id))
+        return out
+
+    reps = run_write(engine, write) if results else []
+    out = {"frames": len(frames), "labelled": len(results), "warnings": warnings, "errors": errors,
+           "added": sum(r.added for r in reps), "removed": sum(r.removed for r in reps),
+           "retired": sum(r.retired for r in reps), "kept_reviewed": sum(r.kept_reviewed for r in reps),
+           "skipped_verified": sum(1 for r in reps if r.skipped_verified),
+           "fused": sum(res.n_fused for _, res in results),
+           "dropped_by_filter": sum(res.n_fused - len(res.rows) for _, res in results),
+           "label_seconds": seconds}
+    return out
+
+
+def _select_frames(engine, drives: Sequence[str] | None, run_name: str) -> list[dict]:
+    from sqlalchemy import select
+
+    from db.engine import session_scope
+    from db.models import Drive, Frame
+
+    with session_scope(engine) as s:
+        q = (select(Frame.id, Frame.index, Frame.sweep_path, Frame.img_music_path, Frame.img_fft_path,
+                    Drive.data_dir, Drive.name, Drive.meta)
+             .join(Drive, Drive.id == Frame.drive_id)
+             .where(Frame.verification != "verified", Frame.sweep_path.is_not(None))
+             .order_by(Drive.id, Frame.index))
+        if drives:
+            q = q.where(Drive.name.in_(list(drives)))
+        rows = s.execute(q).all()
+        if drives:
+            known = set(s.scalars(select(Drive.name).where(Drive.name.in_(list(drives)))))
+            missing = sorted(set(drives) - known)
+            if missing:
+                raise LookupError(f"no drive {missing[0]!r} in the database")
+    out = []
+    for r in rows:
+        meta = r.meta if isinstance(r.meta, dict) else {}
+        out.append({"id": int(r.id), "index": int(r.index), "sweep_path": r.sweep_path,
+                    "img_music_path": r.img_music_path, "img_fft_path": r.img_fft_path, "data_dir": r.data_dir,
+                    "drive": r.name, "run_name": run_name,
+                    "resolution": (meta.get("options") or {}).get("resolution_m")})
+    return out
+
+
+def run_autolabel(db_url: str, workers: int = 1, config_path: str | os.PathLike | None = None,
+                  drives: Sequence[str] | None = None, batch: int = 6, progress: bool = True,
+                  log_fn: Callable[[str], None] | None = None) -> dict:
+    """Auto-label every unverified frame with a stored sweep (of `drives`, or all); returns a report."""
+    from autolabel.lidar_bev import file_sha256
+    from db.engine import normalize_url, open_db, run_write
+    from db.ingest import upsert_model_run
+
+    say = log_fn or (lambda m: None)
+    t0 = time.perf_counter()
+    cfg_path = None if config_path is None else str(Path(config_path).resolve())
+    cfg = load_autolabel_config(cfg_path)
+    ckpt = cfg.lidar_bev.checkpoint_path()
+    if not ckpt.is_file():
+        raise FileNotFoundError(f"LiDAR BEV checkpoint not found: {ckpt} (train one with `radarlabel train-lidar`)")
+    sha = file_sha256(ckpt)
+    url = normalize_url(db_url)
+    engine = open_db(url)
+    try:
+        run_name = f"autolabel-{config_key(cfg, sha)}"
+        run = run_write(engine, lambda s: upsert_model_run(
+            s, run_name, kind="autolabel", config=cfg.to_dict(), checkpoint_path=str(ckpt),
+            checkpoint_sha256=sha, data_format="lidar-bev",
+            notes="LiDAR auto-labelling: geometric + BEV detectors, 8-way TTA, soft-NMS 0.9, radar AUC filter").id)
+        frames = _select_frames(engine, drives, run_name)
+    finally:
+        engine.dispose()
+    totals = {"frames": len(frames), "labelled": 0, "added": 0, "removed": 0, "retired": 0, "kept_reviewed": 0,
+              "skipped_verified": 0, "fused": 0, "dropped_by_filter": 0, "label_seconds": 0.0}
+    warnings: list[str] = []
+    errors: list[str] = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(frames), unit="frame", desc="autolabel", file=sys.stderr, dynamic_ncols=True)
+    chunks = [frames[i:i + batch] for i in range(0, len(frames), batch)]
+
+    def merge(r: dict, in_process: bool) -> None:
+        for k in totals:
+            if k != "frames":
+                totals[k] += r[k]
+        if not in_process:
+            for w in r["warnings"]:
+                logging.getLogger(__name__).warning("degenerate sweep, no boxes: %s", w)
+        warnings.extend(r["warnings"])
+        errors.extend(r["errors"])
+        for e in r["errors"]:
+            say(f"warning: {e}")
+        if bar is not None:
+            bar.update(r["frames"])
+
+    n_workers = max(1, min(int(workers), len(chunks) or 1))
+    try:
+        if n_workers == 1:
+            for c in chunks:
+                merge(_label_batch(c, url, cfg_path, run), True)
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+            for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+                os.environ.setdefault(var, "1")
+            ex = ProcessPoolExecutor(max_workers=n_workers, mp_context=mp.get_context("spawn"),
+                                     initializer=_init_worker, initargs=(os.getpid(), cfg_path, True))
+            try:
+                pending = {ex.submit(_label_batch, c, url, cfg_path, run) for c in chunks}
+                while pending:
+                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for f in done:
+                        merge(f.result(), False)
+            except BaseException:
+                for p in list(getattr(ex, "_processes", {}).values()):
+                    p.kill()
+                ex.shutdown(wait=False, cancel_futures=True)
+                raise
+            ex.shutdown(wait=True)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - t0
+    out = {"db": url, "model_run": run_name, "model_run_id": run, "checkpoint": str(ckpt), "workers": n_workers,
+           **totals, "warnings": len(warnings), "warning_messages": warnings[:50], "errors": len(errors),
+           "error_messages": errors[:50], "auc_threshold": cfg.radar_filter.auc_threshold,
+           "radar_format": cfg.pipeline.radar_format, "wall_s": wall,
+           "frames_per_s": totals["labelled"] / wall if wall > 0 else math.nan}
+    return out

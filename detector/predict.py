@@ -1,0 +1,159 @@
+"""Inference: `radarlabel predict` (DB frames -> a new model run) and `radarlabel detect` (one raw frame).
+
+Boxes come from detector.decode.decode_outputs: score >= 0.5, rotated NMS at IoU 0.0001, stored
+form (length >= width, yaw in [-pi/2, pi/2)). Each prediction row keeps the score, the six raw
+sigmas (sigma_x_o, sigma_y_o, sigma_w_o, sigma_h_o, sigma_cos, sigma_sin: exp of the network's
+log-sigmas, in offset units) and the uncertainty in DESIGN.md's form (var_x, cov_xy, var_y in
+m^2 in the radar frame; sigma_length, sigma_width in m; sigma_yaw in rad), propagated from the
+loss-implied error density (docs/detector.md, "Inference and uncertainty"). A model trained
+without variance stores NULL uncertainty.
+
+Every `predict` call writes a new model run (db.ingest.upsert_model_run) holding the checkpoint
+path and sha256, its config and data format, and in `metrics.coverage` the split it covered,
+the number of frames and the largest frame id at the time, which is how `eval` knows which
+frames the run covers (frames without a prediction included).
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from detector.checkpoint import file_sha256, load_checkpoint, model_from_checkpoint
+from detector.decode import RAW_SIGMA_COLUMNS, UNCERTAINTY_COLUMNS, Detections, decode_outputs
+
+__all__ = ["detection_rows", "predict", "detect", "run_network"]
+
+
+def _f(v: float) -> float | None:
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def detection_rows(det: Detections) -> list[dict[str, Any]]:
+    """One dict per detection with the DB's prediction columns (NaN -> None)."""
+    rows = []
+    for i in range(len(det)):
+        b = det.boxes[i]
+        row: dict[str, Any] = {"cx": float(b[0]), "cy": float(b[1]), "length": float(b[2]), "width": float(b[3]),
+                               "yaw": float(b[4]), "score": float(det.scores[i])}
+        for j, k in enumerate(UNCERTAINTY_COLUMNS):
+            row[k] = _f(det.uncertainty[i, j])
+        for j, k in enumerate(RAW_SIGMA_COLUMNS):
+            row[f"sigma_{k}"] = _f(det.raw_sigmas[i, j])
+        rows.append(row)
+    return rows
+
+
+def run_network(net, cfg, anchors, x: np.ndarray, device: Any = "cpu") -> list[Detections]:
+    """Detections for a batch of inputs (B, C, H, W) float32."""
+    import torch
+
+    with torch.inference_mode():
+        out = net(torch.as_tensor(x, device=device))
+    return decode_outputs(out, cfg, anchors)
+
+
+def _device(device: str | None):
+    import torch
+
+    return torch.device(device) if device else torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def predict(db: str, model: str, split: str | None = None, *, run_name: str | None = None, batch_size: int = 8,
+            threads: int | None = None, device: str | None = None, progress: bool = True,
+            frame_ids: Sequence[int] | None = None) -> dict[str, Any]:
+    """Predict every frame of `split` (None: all) and store the boxes as a new model run."""
+    import torch
+    from sqlalchemy import func, select
+    from tqdm import tqdm
+
+    from db.engine import open_db, run_write
+    from db.ingest import replace_predictions, upsert_model_run
+    from db.models import SPLITS, Frame
+    from detector.dataset import frame_records, load_input
+
+    if split is not None and split not in SPLITS:
+        raise ValueError(f"split {split!r} is not one of {', '.join(SPLITS)}")
+    if threads:
+        torch.set_num_threads(int(threads))
+    dev = _device(device)
+    ckpt = load_checkpoint(model)
+    net, cfg, anchors = model_from_checkpoint(ckpt, dev)
+    engine = open_db(db)
+    try:
+        records = frame_records(engine, cfg.data_format, split=split, frame_ids=frame_ids, db_url=db)
+        if not records:
+            raise ValueError(f"no frames to predict in the {split or 'whole'} split" if split else
+                             "the database holds no frames to predict")
+        lacking = [r for r in records if not r.path]
+        if lacking:
+            raise ValueError(f"{len(lacking)} of {len(records)} frames have no {cfg.data_format} array "
+                             f"(first: frame {lacking[0].frame_id}); {ckpt['path']} needs {cfg.data_format} inputs")
+        load_input(records[0], cfg)  # a checkpoint for another grid fails here, before any write
+        with engine.connect() as conn:
+            max_id = int(conn.execute(select(func.max(Frame.id))).scalar() or 0)
+        sha = file_sha256(model)
+        stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
+        name = run_name or f"{Path(model).stem}-{sha[:8]}-{stamp}"
+        coverage = {"split": split, "frames": len(records), "max_frame_id": max_id,
+                    "frame_ids": list(frame_ids) if frame_ids is not None else None}
+        run_id = run_write(engine, lambda s: upsert_model_run(
+            s, name, kind="radar_detector", config=cfg.to_dict(), checkpoint_path=str(Path(model).resolve()),
+            checkpoint_sha256=sha, data_format=cfg.data_format,
+            metrics={"coverage": coverage, "iteration": ckpt.get("iteration")},
+            notes=f"radarlabel predict, {cfg.name} {cfg.data_format}, score >= {cfg.score_threshold}, "
+                  f"NMS IoU {cfg.nms_iou}").id)
+        t0 = time.monotonic()
+        n_pred = 0
+        bar = tqdm(total=len(records), desc="predict", file=sys.stderr, unit="frame", disable=not progress)
+        for start in range(0, len(records), batch_size):
+            chunk = records[start:start + batch_size]
+            x = np.stack([load_input(r, cfg) for r in chunk])
+            dets = run_network(net, cfg, anchors, x, dev)
+            rows = [(r.frame_id, detection_rows(d)) for r, d in zip(chunk, dets)]
+
+            def write(s, rows=rows):  # noqa: ANN001, ANN202
+                return sum(replace_predictions(s, run_id, fid, boxes) for fid, boxes in rows)
+
+            n_pred += run_write(engine, write)
+            bar.update(len(chunk))
+        bar.close()
+        seconds = time.monotonic() - t0
+    finally:
+        engine.dispose()
+    return {"run": name, "run_id": run_id, "frames": len(records), "predictions": n_pred, "split": split,
+            "data_format": cfg.data_format, "checkpoint": str(model), "checkpoint_sha256": sha,
+            "seconds": seconds, "ms_per_frame": 1000.0 * seconds / len(records),
+            "uncertainty": bool(cfg.use_variance)}
+
+
+def detect(adc_path: str, model: str, *, threads: int | None = None, device: str | None = None) -> dict[str, Any]:
+    """One raw ADC frame (.npy, complex (1024, 32)) end to end: DSP into the checkpoint's format,
+    network, decoding; returns the boxes with uncertainty and the timings."""
+    import torch
+
+    from detector.dataset import check_input
+    from radar.formats import compute_format
+    from radar.validate import load_adc
+
+    if threads:
+        torch.set_num_threads(int(threads))
+    dev = _device(device)
+    ckpt = load_checkpoint(model)
+    net, cfg, anchors = model_from_checkpoint(ckpt, dev)
+    adc = load_adc(adc_path)
+    t0 = time.monotonic()
+    img = compute_format(adc, cfg.data_format, cfg.bev_resolution)
+    t1 = time.monotonic()
+    x = check_input(np.asarray(img.image, dtype=np.float32), cfg, f"{adc_path} after the DSP")
+    det = run_network(net, cfg, anchors, x[None], dev)[0]
+    t2 = time.monotonic()
+    return {"adc": str(adc_path), "checkpoint": str(model), "data_format": cfg.data_format,
+            "boxes": detection_rows(det), "dsp_ms": 1000 * (t1 - t0), "network_ms": 1000 * (t2 - t1),
+            "uncertainty": bool(cfg.use_variance)}

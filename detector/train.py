@@ -1,0 +1,395 @@
+"""Training the radar detector on the DB's labels: `radarlabel train` (docs/training.md).
+
+Adam (lr 5e-4) with cosine annealing and warm restarts (torch CosineAnnealingWarmRestarts,
+T_0 = config.cosine_period, stepped every iteration), batch 4, the loss of detector/loss.py.
+Labels come from db.queries.training_set on the train split (detector.dataset.collect_records);
+anchors from the training boxes (detector.anchors.compute_anchors), or the documented default
+when there are fewer than MIN_ANCHOR_BOXES boxes.
+
+Checkpoints (detector/checkpoint.py) go to OUT/checkpoint.pt every `checkpoint_every`
+iterations and at the end, atomically; OUT/model.pt is the slim copy for prediction, and
+OUT/train_log.jsonl gets one line of mean losses per `log_every` iterations. `resume=True`
+restores model, optimiser, scheduler, iteration and RNG state and continues the same epoch at
+the same batch (the sampler order is a function of seed and epoch only, and augmentation draws a
+function of (seed, epoch, frame)), so a killed run continues where its last checkpoint left off.
+
+Devices: CUDA when present, else CPU. Multi-GPU: run under `torchrun --nproc_per_node=G`; with
+WORLD_SIZE > 1 the process group is initialised (NCCL on CUDA, Gloo on CPU), the model is wrapped
+in DistributedDataParallel (BatchNorm converted to SyncBatchNorm), each rank reads its share of
+every epoch through a DistributedSampler, and rank 0 alone writes checkpoints and logs. (This
+path could not be run on the development machine, which has no GPU.)
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from detector.anchors import AnchorSet, compute_anchors, default_anchors
+from detector.checkpoint import (check_compatible, load_checkpoint, save_checkpoint, slim_checkpoint)
+from detector.config import DetectorConfig, preset
+from detector.dataset import AugmentConfig, RadarFrameDataset, collate, collect_records, records_boxes
+
+__all__ = ["TrainOptions", "train", "MIN_ANCHOR_BOXES", "anchors_for", "parse_overrides", "make_config",
+           "mean_loss", "soften_negatives"]
+
+MIN_ANCHOR_BOXES = 20
+CHECKPOINT_NAME = "checkpoint.pt"
+MODEL_NAME = "model.pt"
+LOG_NAME = "train_log.jsonl"
+
+
+@dataclass
+class TrainOptions:
+    db: str
+    out: str
+    config: str = "cpu-small"
+    labels: str = "verified"
+    data_format: str | None = None
+    use_variance: bool = True
+    augment: bool = True
+    phase_augment: bool = False
+    iterations: int | None = None
+    resume: bool = False
+    overrides: dict[str, Any] = field(default_factory=dict)
+    workers: int = 0
+    checkpoint_every: int = 500
+    log_every: int = 50
+    threads: int | None = None
+    device: str | None = None
+    progress: bool = True
+    max_seconds: float | None = None   # stop (with a checkpoint) after this much wall time
+    grad_clip: float = 0.0             # max gradient norm; 0 = off
+    soft_negatives: float = 0.0        # p > 0: negatives overlapping a box get objectness weight (1 - IoU)^p
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """["base_channels=8", "nll_weighting=none"] -> typed dict (JSON values, else strings)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"config override {item!r} is not KEY=VALUE")
+        k, v = item.split("=", 1)
+        try:
+            out[k.strip()] = json.loads(v)
+        except ValueError:
+            out[k.strip()] = v
+    return out
+
+
+def make_config(name: str, data_format: str | None = None, use_variance: bool = True,
+                iterations: int | None = None, overrides: dict[str, Any] | None = None) -> DetectorConfig:
+    changes = dict(overrides or {})
+    if data_format is not None:
+        changes["data_format"] = data_format
+    if not use_variance:
+        changes["use_variance"] = False
+    if iterations is not None:
+        changes["iterations"] = int(iterations)
+    for k in ("anchor_length", "anchor_width", "anchor_yaws"):
+        if k in changes:
+            raise ValueError(f"{k} is learned from the training split (see `radarlabel anchors`), not an override")
+    try:
+        return preset(name, **changes)
+    except TypeError as exc:
+        raise ValueError(f"bad config override: {exc}") from None
+
+
+def anchors_for(boxes: np.ndarray, k: int = 3, seed: int = 0) -> tuple[AnchorSet, str]:
+    """(anchors, how): k-means of the training boxes, or the paper's default with too few boxes."""
+    if len(boxes) >= MIN_ANCHOR_BOXES:
+        return compute_anchors(boxes, k=k, seed=seed), f"k-means of {len(boxes)} training boxes"
+    return default_anchors(), (f"default (4.6 x 1.9 m, paper orientations): only {len(boxes)} training boxes, "
+                               f"fewer than {MIN_ANCHOR_BOXES}")
+
+
+def mean_loss(net, records, cfg: DetectorConfig, anchors: AnchorSet, batch_size: int = 4) -> dict[str, float]:
+    """Mean loss parts over `records` (no augmentation, no gradient; BatchNorm on batch statistics,
+    as in training, without touching its running averages)."""
+    import torch
+
+    from detector.anchors import build_targets
+    from detector.loss import detection_loss
+
+    ds = RadarFrameDataset(records, cfg, None)
+    saved = {k: v.clone() for k, v in net.state_dict().items()}
+    net.train()
+    sums: dict[str, float] = {}
+    n = 0
+    with torch.no_grad():
+        for start in range(0, len(ds), batch_size):
+            x, boxes, _ = collate([ds[i] for i in range(start, min(len(ds), start + batch_size))])
+            parts = detection_loss(net(x), build_targets(boxes, anchors, cfg.head_grid()), cfg)
+            for k in ("total", "obj", "reg", "nll"):
+                sums[k] = sums.get(k, 0.0) + float(parts[k])
+            n += 1
+    net.load_state_dict(saved)
+    net.eval()
+    return {k: v / max(n, 1) for k, v in sums.items()}
+
+
+def soften_negatives(targets, boxes_list, anchors: AnchorSet, grid, power: float):
+    """Down-weight the objectness loss of negative anchors that overlap a ground-truth box.
+
+    Each box keeps its single positive anchor (detector.anchors.assign). Every other anchor whose
+    box, at its own cell centre and orientation, overlaps a ground-truth box with rotated IoU u
+    gets the weight (1 - u)^power instead of 1 (the smallest over boxes), in the spirit of
+    CenterNet's penalty reduction near object centres: the cells next to a car's centre cell see
+    almost the same input, and pushing them to 0 with full weight holds the positive's score near
+    the share of positives among its look-alikes (about 0.2 measured) instead of above the 0.5
+    inference threshold. Anchors that do not overlap a box keep weight 1.
+    """
+    import torch
+
+    from detector.anchors import overlapping_anchors
+
+    if power <= 0:
+        return targets
+    w = targets.weight.numpy().copy()
+    pos = targets.pos.numpy()
+    for f, boxes in enumerate(boxes_list):
+        for box in np.asarray(boxes, dtype=np.float64).reshape(-1, 5):
+            a, r, c, iou = overlapping_anchors(box, anchors, grid)
+            keep = ~pos[f, a, r, c]
+            a, r, c, iou = a[keep], r[keep], c[keep], iou[keep]
+            w[f, a, r, c] = np.minimum(w[f, a, r, c], (1.0 - iou) ** power)
+    targets.weight = torch.from_numpy(w)
+    return targets
+
+
+class _BatchList:
+    """A batch sampler over precomputed batches (so a resumed epoch can skip batches unread)."""
+
+    def __init__(self, batches: list[list[int]]) -> None:
+        self.batches = batches
+
+    def __iter__(self):
+        return iter(self.batches)
+
+    def __len__(self) -> int:
+        return len(self.batches)
+
+
+def _epoch_batches(n: int, bs: int, epoch: int, seed: int, world: int, rank: int) -> list[list[int]]:
+    from torch.utils.data.distributed import DistributedSampler
+
+    sampler = DistributedSampler(range(n), num_replicas=world, rank=rank, shuffle=True, seed=seed, drop_last=True)
+    sampler.set_epoch(epoch)
+    idx = list(sampler)
+    return [idx[i:i + bs] for i in range(0, len(idx) - bs + 1, bs)]
+
+
+def _dist_setup(device: str | None):
+    import torch
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1:
+        import torch.distributed as dist
+
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        if not dist.is_initialized():
+            dist.init_process_group(backend=backend)
+        rank = dist.get_rank()
+        local = int(os.environ.get("LOCAL_RANK", rank))
+        if torch.cuda.is_available():
+            torch.cuda.set_device(local)
+            dev = torch.device("cuda", local)
+        else:
+            dev = torch.device("cpu")
+        return world, rank, dev
+    if device:
+        return 1, 0, torch.device(device)
+    return 1, 0, torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def train(opts: TrainOptions) -> dict[str, Any]:
+    """Train (or resume) and return a summary dict; see the module docstring."""
+    import torch
+    from tqdm import tqdm
+
+    from db.engine import open_db
+    from detector.anchors import build_targets
+    from detector.loss import detection_loss
+    from detector.net import build_network
+
+    if opts.threads:
+        torch.set_num_threads(int(opts.threads))
+    world, rank, device = _dist_setup(opts.device)
+    out = Path(opts.out)
+    ckpt_path, model_path, log_path = out / CHECKPOINT_NAME, out / MODEL_NAME, out / LOG_NAME
+    cfg = make_config(opts.config, opts.data_format, opts.use_variance, opts.iterations, opts.overrides)
+    aug = AugmentConfig(phase=opts.phase_augment) if opts.augment else AugmentConfig(
+        jitter=False, flip=False, phase=opts.phase_augment)
+
+    if rank == 0 and out.is_dir():  # partial files of a writer killed mid-save (never read as checkpoints)
+        for tmp in out.glob(".tmp-*.pt"):
+            tmp.unlink(missing_ok=True)
+    ckpt = None
+    if ckpt_path.exists():
+        if not opts.resume:
+            raise ValueError(f"{out} already holds a checkpoint; pass --resume to continue it or choose another --out")
+        ckpt = load_checkpoint(ckpt_path)
+        ck_cfg = check_compatible(ckpt, data_format=cfg.data_format, config=cfg, where=f"(resuming into {out})")
+        prev = ckpt.get("train", {}).get("options", {})
+        if prev.get("labels") not in (None, opts.labels):
+            raise ValueError(f"{ckpt_path} was trained with --labels {prev.get('labels')}, not {opts.labels}")
+        if float(prev.get("soft_negatives", 0.0)) != float(opts.soft_negatives):
+            raise ValueError(f"{ckpt_path} was trained with --soft-negatives {prev.get('soft_negatives', 0.0)}, "
+                             f"not {opts.soft_negatives}")
+        cfg = ck_cfg.replace(iterations=cfg.iterations)
+    elif opts.resume:
+        _log(f"train: no checkpoint in {out} yet; starting from scratch")
+
+    engine = open_db(opts.db)
+    try:
+        records = collect_records(engine, cfg.data_format, opts.labels, "train", db_url=opts.db)
+    finally:
+        engine.dispose()
+    if ckpt is None:
+        anchors, how = anchors_for(records_boxes(records), k=3, seed=cfg.seed)
+        cfg = cfg.with_anchors(anchors)
+    else:
+        anchors, how = AnchorSet.from_dict(ckpt["anchors"]), "from the checkpoint"
+    if rank == 0:
+        _log(f"train: {len(records)} frames, {len(records_boxes(records))} boxes ({opts.labels} labels), "
+             f"{cfg.data_format}, anchors {how}: {anchors.length:.2f} x {anchors.width:.2f} m, yaws "
+             f"{', '.join(f'{math.degrees(y):.0f}' for y in anchors.yaws)} deg; device {device}, world {world}")
+
+    dataset_records = list(records)
+    need = cfg.batch_size * world
+    if len(dataset_records) < need:  # fewer frames than one batch: repeat them
+        dataset_records = dataset_records * math.ceil(need / len(dataset_records))
+    dataset = RadarFrameDataset(dataset_records, cfg, aug, seed=cfg.seed)
+    n_batches = len(_epoch_batches(len(dataset), cfg.batch_size, 0, cfg.seed, world, rank))
+
+    torch.manual_seed(cfg.seed)
+    net = build_network(cfg).to(device)
+    model = net
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        net = torch.nn.SyncBatchNorm.convert_sync_batchnorm(net).to(device)
+        model = DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(opt, T_0=cfg.cosine_period)
+    it = 0
+    history: list[dict[str, float]] = []
+    elapsed_before = 0.0
+    if ckpt is not None:
+        net.load_state_dict(ckpt["model"])
+        if "optimizer" not in ckpt or "scheduler" not in ckpt:
+            raise ValueError(f"{ckpt_path} is a slim (prediction-only) checkpoint; it cannot be resumed")
+        opt.load_state_dict(ckpt["optimizer"])
+        sched.load_state_dict(ckpt["scheduler"])
+        it = int(ckpt.get("iteration", 0))
+        history = list(ckpt.get("train", {}).get("history", []))
+        elapsed_before = float(ckpt.get("train", {}).get("seconds", 0.0))
+        if "rng" in ckpt:
+            torch.set_rng_state(ckpt["rng"])
+    train_drives = sorted({r.drive for r in records})
+    options = {k: v for k, v in asdict(opts).items() if k not in ("db", "progress")}
+
+    def snapshot(seconds: float) -> dict[str, Any]:
+        return {"config": cfg.to_dict(), "anchors": anchors.to_dict(), "data_format": cfg.data_format,
+                "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
+                "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "iteration": it,
+                "rng": torch.get_rng_state(),
+                "train": {"options": options, "history": history, "seconds": seconds, "frames": len(records),
+                          "boxes": int(len(records_boxes(records))), "drives": train_drives,
+                          "anchors_from": how}}
+
+    def save(seconds: float) -> None:
+        if rank == 0:
+            body = snapshot(seconds)
+            save_checkpoint(ckpt_path, body)
+            save_checkpoint(model_path, slim_checkpoint(body))
+
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    head_grid = cfg.head_grid()
+    t0 = time.monotonic()
+    sums: dict[str, float] = {}
+    n_sum = 0
+    bar = tqdm(total=cfg.iterations, initial=it, desc="train", file=sys.stderr, dynamic_ncols=True,
+               disable=not opts.progress or rank != 0, unit="it")
+    model.train()
+    stopped = "done"
+    last_saved = it
+    try:
+        while it < cfg.iterations:
+            epoch, skip = divmod(it, n_batches)
+            dataset.set_epoch(epoch)
+            batches = _epoch_batches(len(dataset), cfg.batch_size, epoch, cfg.seed, world, rank)[skip:]
+            loader = torch.utils.data.DataLoader(dataset, batch_sampler=_BatchList(batches), collate_fn=collate,
+                                                 num_workers=opts.workers)
+            for x, boxes, _ids in loader:
+                targets = soften_negatives(build_targets(boxes, anchors, head_grid), boxes, anchors, head_grid,
+                                           opts.soft_negatives).to(device)
+                parts = detection_loss(model(x.to(device, non_blocking=True)), targets, cfg)
+                loss = parts["total"]
+                if not torch.isfinite(loss):
+                    raise RuntimeError(f"the loss became {loss.item()} at iteration {it}; lower the learning rate "
+                                       "or check the inputs")
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                if opts.grad_clip > 0:
+                    torch.nn.utils.clip_grad_norm_(net.parameters(), opts.grad_clip)
+                opt.step()
+                sched.step()
+                it += 1
+                for k in ("total", "obj", "reg", "nll", "sl1"):
+                    sums[k] = sums.get(k, 0.0) + float(parts[k].detach())
+                sums["num_pos"] = sums.get("num_pos", 0.0) + float(parts["num_pos"])
+                n_sum += 1
+                bar.update(1)
+                if it % max(1, opts.log_every) == 0 or it == cfg.iterations:
+                    row = {"iteration": it, **{k: v / n_sum for k, v in sums.items()},
+                           "lr": float(opt.param_groups[0]["lr"]), "seconds": elapsed_before + time.monotonic() - t0}
+                    history.append(row)
+                    bar.set_postfix(loss=f"{row['total']:.3f}", obj=f"{row['obj']:.3f}", reg=f"{row['reg']:.2f}")
+                    if rank == 0:
+                        with open(log_path, "a") as f:
+                            f.write(json.dumps(row) + "\n")
+                    sums, n_sum = {}, 0
+                if it % max(1, opts.checkpoint_every) == 0:
+                    save(elapsed_before + time.monotonic() - t0)
+                    last_saved = it
+                if opts.max_seconds is not None and time.monotonic() - t0 > opts.max_seconds:
+                    stopped = "time limit"
+                    break
+                if it >= cfg.iterations:
+                    break
+            if stopped != "done":
+                break
+    except KeyboardInterrupt:  # Ctrl-C: keep what was learned, then stop
+        bar.close()
+        save(elapsed_before + time.monotonic() - t0)
+        raise
+    bar.close()
+    if it != last_saved or not ckpt_path.exists():
+        save(elapsed_before + time.monotonic() - t0)
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+    ran = time.monotonic() - t0
+    done = it - int(ckpt.get("iteration", 0) if ckpt else 0)
+    last = history[-1] if history else {}
+    return {"out": str(out), "checkpoint": str(ckpt_path), "model": str(model_path), "iterations": it,
+            "target_iterations": cfg.iterations, "stopped": stopped, "iterations_this_run": done,
+            "seconds_this_run": ran, "it_per_s": done / ran if ran > 0 else None, "frames": len(records),
+            "boxes": int(len(records_boxes(records))), "labels": opts.labels, "data_format": cfg.data_format,
+            "use_variance": cfg.use_variance, "augment": opts.augment, "phase_augment": opts.phase_augment,
+            "anchors": anchors.to_dict(), "anchors_from": how, "final_loss": last, "train_drives": train_drives,
+            "device": str(device), "world_size": world}

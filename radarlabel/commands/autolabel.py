@@ -1,0 +1,80 @@
+"""`radarlabel autolabel`, `autolabel-report`, `autolabel-threshold`: LiDAR auto-labelling of built
+frames, its quality against truth, and the choice of the radar-response threshold (docs/autolabel.md)."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from radarlabel.app import app
+
+DB_HELP = "SQLAlchemy URL (sqlite:///x.db, postgresql://...) or a path to a SQLite file."
+CONFIG_HELP = "Auto-labelling config (default: the committed autolabel/config.yaml)."
+
+
+@app.command("autolabel")
+def autolabel(db_url: str = typer.Option(..., "--db", help=DB_HELP),
+              workers: int = typer.Option(1, "--workers", min=1, help="Worker processes (1: in this process)."),
+              drive: Optional[List[str]] = typer.Option(None, "--drive", help="Only this drive (by name); repeat "
+                                                        "for several."),
+              config: Optional[Path] = typer.Option(None, "--config", help=CONFIG_HELP),
+              batch: int = typer.Option(6, "--batch", min=1, help="Frames per worker task (one DB transaction)."),
+              as_json: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
+    """Auto-label the built frames: geometric + learned BEV LiDAR detectors, 8-way TTA, soft-NMS
+    fusion at 0.9, radar-response filter; replaces only pending auto boxes (never a reviewed one)."""
+    from autolabel.run import run_autolabel
+    from radarlabel.output import emit_json, log
+
+    rep = run_autolabel(db_url, workers=workers, config_path=config, drives=drive, batch=batch, progress=True,
+                        log_fn=log)
+    if as_json:
+        emit_json(rep)
+        return
+    typer.echo(f"{rep['labelled']} of {rep['frames']} frames labelled by {rep['model_run']} with {rep['workers']} "
+               f"worker(s) in {rep['wall_s']:.1f} s ({rep['frames_per_s']:.2f} frames/s): {rep['added']} auto boxes "
+               f"written, {rep['dropped_by_filter']} dropped by the radar filter, {rep['kept_reviewed']} reviewed "
+               f"boxes left alone, {rep['warnings']} degenerate sweep(s), {rep['errors']} error(s)")
+
+
+@app.command("autolabel-report")
+def autolabel_report(db_url: str = typer.Option(..., "--db", help=DB_HELP),
+                     drive: Optional[List[str]] = typer.Option(None, "--drive", help="Only this drive (by name)."),
+                     as_json: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
+    """Quality of the auto labels against simulator truth (evaluation only): precision, recall and
+    mean IoU at IoU 0.3/0.5/0.7 overall, per scene type, per range band and per pipeline stage."""
+    from radarlabel.autolabel_quality import format_report, quality_report
+    from radarlabel.output import emit_json
+
+    rep = quality_report(db_url, drives=drive)
+    if as_json:
+        emit_json(rep)
+        return
+    typer.echo(format_report(rep))
+
+
+@app.command("autolabel-threshold")
+def autolabel_threshold(db_url: str = typer.Option(..., "--db", help=DB_HELP + " Held-out drives, built "
+                                                   "and auto-labelled (their truth imported)."),
+                        write: bool = typer.Option(False, "--write", help="Write the chosen threshold(s) into "
+                                                   "the config file."),
+                        config: Optional[Path] = typer.Option(None, "--config", help=CONFIG_HELP),
+                        as_json: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
+    """Pick the radar-response (AUC) threshold, and the minimum fused score, by the F1 maximum
+    against truth on held-out drives (evaluation only); optionally commit them to the config."""
+    from radarlabel.autolabel_quality import choose_thresholds, write_thresholds
+    from radarlabel.output import emit_json
+
+    rep = choose_thresholds(db_url, config_path=config)
+    if write:
+        rep["written_to"] = str(write_thresholds(rep, config, command=" ".join(
+            ["radarlabel autolabel-threshold", "--db", str(db_url), "--write"]
+            + (["--config", str(config)] if config else []))))
+    if as_json:
+        emit_json(rep)
+        return
+    b = rep["best"]
+    typer.echo(f"{rep['radar_format']} AUC threshold {b['auc_threshold']:.5f}, min label score {b['min_score']:.4f}, "
+               f"geometric weight {b['weight_geometric']:.1f}: F1 {b['f1']:.3f}, precision {b['precision']:.3f}, "
+               f"recall {b['recall']:.3f} on {rep['frames']} frames of {', '.join(rep['drives'])}"
+               + (f"; written to {rep['written_to']}" if write else ""))
