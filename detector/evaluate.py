@@ -245,7 +245,8 @@ def evaluate(db: str, run: str | int | None = None, split: str | None = None, tr
                 sc = f.scene or (scene_of(f.drive_id, f.radar_t) if scene_of else None)
                 scenes.append(sc or "untagged")
             run_info = {"id": mrun.id, "name": mrun.name, "data_format": mrun.data_format,
-                        "checkpoint": mrun.checkpoint_path}
+                        "checkpoint": mrun.checkpoint_path,
+                        "score_threshold": ((mrun.metrics or {}).get("coverage") or {}).get("score_threshold")}
     finally:
         engine.dispose()
 

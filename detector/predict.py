@@ -50,13 +50,14 @@ def detection_rows(det: Detections) -> list[dict[str, Any]]:
     return rows
 
 
-def run_network(net, cfg, anchors, x: np.ndarray, device: Any = "cpu") -> list[Detections]:
+def run_network(net, cfg, anchors, x: np.ndarray, device: Any = "cpu",
+                score_threshold: float | None = None) -> list[Detections]:
     """Detections for a batch of inputs (B, C, H, W) float32."""
     import torch
 
     with torch.inference_mode():
         out = net(torch.as_tensor(x, device=device))
-    return decode_outputs(out, cfg, anchors)
+    return decode_outputs(out, cfg, anchors, score_threshold=score_threshold)
 
 
 def _device(device: str | None):
@@ -67,8 +68,11 @@ def _device(device: str | None):
 
 def predict(db: str, model: str, split: str | None = None, *, run_name: str | None = None, batch_size: int = 8,
             threads: int | None = None, device: str | None = None, progress: bool = True,
-            frame_ids: Sequence[int] | None = None) -> dict[str, Any]:
-    """Predict every frame of `split` (None: all) and store the boxes as a new model run."""
+            frame_ids: Sequence[int] | None = None, score_threshold: float | None = None) -> dict[str, Any]:
+    """Predict every frame of `split` (None: all) and store the boxes as a new model run.
+
+    score_threshold None: the config's (0.5, the paper's); a lower one keeps more boxes, e.g. to
+    measure how well the scores rank detections independently of the operating point."""
     import torch
     from sqlalchemy import func, select
     from tqdm import tqdm
@@ -80,11 +84,14 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
 
     if split is not None and split not in SPLITS:
         raise ValueError(f"split {split!r} is not one of {', '.join(SPLITS)}")
+    if score_threshold is not None and not 0.0 < float(score_threshold) < 1.0:
+        raise ValueError(f"score threshold must be in (0, 1), got {score_threshold}")
     if threads:
         torch.set_num_threads(int(threads))
     dev = _device(device)
     ckpt = load_checkpoint(model)
     net, cfg, anchors = model_from_checkpoint(ckpt, dev)
+    thr = cfg.score_threshold if score_threshold is None else float(score_threshold)
     engine = open_db(db)
     try:
         records = frame_records(engine, cfg.data_format, split=split, frame_ids=frame_ids, db_url=db)
@@ -102,12 +109,12 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
         stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
         name = run_name or f"{Path(model).stem}-{sha[:8]}-{stamp}"
         coverage = {"split": split, "frames": len(records), "max_frame_id": max_id,
-                    "frame_ids": list(frame_ids) if frame_ids is not None else None}
+                    "frame_ids": list(frame_ids) if frame_ids is not None else None, "score_threshold": thr}
         run_id = run_write(engine, lambda s: upsert_model_run(
             s, name, kind="radar_detector", config=cfg.to_dict(), checkpoint_path=str(Path(model).resolve()),
             checkpoint_sha256=sha, data_format=cfg.data_format,
             metrics={"coverage": coverage, "iteration": ckpt.get("iteration")},
-            notes=f"radarlabel predict, {cfg.name} {cfg.data_format}, score >= {cfg.score_threshold}, "
+            notes=f"radarlabel predict, {cfg.name} {cfg.data_format}, score >= {thr}, "
                   f"NMS IoU {cfg.nms_iou}").id)
         t0 = time.monotonic()
         n_pred = 0
@@ -115,7 +122,7 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
         for start in range(0, len(records), batch_size):
             chunk = records[start:start + batch_size]
             x = np.stack([load_input(r, cfg) for r in chunk])
-            dets = run_network(net, cfg, anchors, x, dev)
+            dets = run_network(net, cfg, anchors, x, dev, thr)
             rows = [(r.frame_id, detection_rows(d)) for r, d in zip(chunk, dets)]
 
             def write(s, rows=rows):  # noqa: ANN001, ANN202
@@ -130,7 +137,7 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
     return {"run": name, "run_id": run_id, "frames": len(records), "predictions": n_pred, "split": split,
             "data_format": cfg.data_format, "checkpoint": str(model), "checkpoint_sha256": sha,
             "seconds": seconds, "ms_per_frame": 1000.0 * seconds / len(records),
-            "uncertainty": bool(cfg.use_variance)}
+            "uncertainty": bool(cfg.use_variance), "score_threshold": thr}
 
 
 def detect(adc_path: str, model: str, *, threads: int | None = None, device: str | None = None) -> dict[str, Any]:

@@ -15,7 +15,7 @@ function of (seed, epoch, frame)), so a killed run continues where its last chec
 
 Devices: CUDA when present, else CPU. Multi-GPU: run under `torchrun --nproc_per_node=G`; with
 WORLD_SIZE > 1 the process group is initialised (NCCL on CUDA, Gloo on CPU), the model is wrapped
-in DistributedDataParallel (BatchNorm converted to SyncBatchNorm), each rank reads its share of
+in DistributedDataParallel (BatchNorm converted to SyncBatchNorm on CUDA), each rank reads its share of
 every epoch through a DistributedSampler, and rank 0 alone writes checkpoints and logs. (This
 path could not be run on the development machine, which has no GPU.)
 """
@@ -68,6 +68,7 @@ class TrainOptions:
     max_seconds: float | None = None   # stop (with a checkpoint) after this much wall time
     grad_clip: float = 0.0             # max gradient norm; 0 = off
     soft_negatives: float = 0.0        # p > 0: negatives overlapping a box get objectness weight (1 - IoU)^p
+    ignore_iou: float = 1.0            # negatives overlapping a box with IoU >= this get weight 0 (1: none)
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
@@ -135,7 +136,7 @@ def mean_loss(net, records, cfg: DetectorConfig, anchors: AnchorSet, batch_size:
     return {k: v / max(n, 1) for k, v in sums.items()}
 
 
-def soften_negatives(targets, boxes_list, anchors: AnchorSet, grid, power: float):
+def soften_negatives(targets, boxes_list, anchors: AnchorSet, grid, power: float, ignore_iou: float = 1.0):
     """Down-weight the objectness loss of negative anchors that overlap a ground-truth box.
 
     Each box keeps its single positive anchor (detector.anchors.assign). Every other anchor whose
@@ -145,12 +146,15 @@ def soften_negatives(targets, boxes_list, anchors: AnchorSet, grid, power: float
     almost the same input, and pushing them to 0 with full weight holds the positive's score near
     the share of positives among its look-alikes (about 0.2 measured) instead of above the 0.5
     inference threshold. Anchors that do not overlap a box keep weight 1.
+
+    ignore_iou < 1 adds RetinaNet's ignore band: a negative whose IoU with a box is at least
+    ignore_iou gets weight 0 (it is neither pushed up nor down).
     """
     import torch
 
     from detector.anchors import overlapping_anchors
 
-    if power <= 0:
+    if power <= 0 and ignore_iou >= 1.0:
         return targets
     w = targets.weight.numpy().copy()
     pos = targets.pos.numpy()
@@ -159,7 +163,8 @@ def soften_negatives(targets, boxes_list, anchors: AnchorSet, grid, power: float
             a, r, c, iou = overlapping_anchors(box, anchors, grid)
             keep = ~pos[f, a, r, c]
             a, r, c, iou = a[keep], r[keep], c[keep], iou[keep]
-            w[f, a, r, c] = np.minimum(w[f, a, r, c], (1.0 - iou) ** power)
+            soft = (1.0 - iou) ** power if power > 0 else np.ones_like(iou)
+            w[f, a, r, c] = np.minimum(w[f, a, r, c], np.where(iou >= ignore_iou, 0.0, soft))
     targets.weight = torch.from_numpy(w)
     return targets
 
@@ -244,9 +249,10 @@ def train(opts: TrainOptions) -> dict[str, Any]:
         prev = ckpt.get("train", {}).get("options", {})
         if prev.get("labels") not in (None, opts.labels):
             raise ValueError(f"{ckpt_path} was trained with --labels {prev.get('labels')}, not {opts.labels}")
-        if float(prev.get("soft_negatives", 0.0)) != float(opts.soft_negatives):
-            raise ValueError(f"{ckpt_path} was trained with --soft-negatives {prev.get('soft_negatives', 0.0)}, "
-                             f"not {opts.soft_negatives}")
+        for key, flag, default in (("soft_negatives", "--soft-negatives", 0.0), ("ignore_iou", "--ignore-iou", 1.0)):
+            if float(prev.get(key, default)) != float(getattr(opts, key)):
+                raise ValueError(f"{ckpt_path} was trained with {flag} {prev.get(key, default)}, "
+                                 f"not {getattr(opts, key)}")
         cfg = ck_cfg.replace(iterations=cfg.iterations)
     elif opts.resume:
         _log(f"train: no checkpoint in {out} yet; starting from scratch")
@@ -279,7 +285,8 @@ def train(opts: TrainOptions) -> dict[str, Any]:
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
 
-        net = torch.nn.SyncBatchNorm.convert_sync_batchnorm(net).to(device)
+        if device.type == "cuda":  # SyncBatchNorm is GPU-only; Gloo on CPU keeps per-rank BatchNorm
+            net = torch.nn.SyncBatchNorm.convert_sync_batchnorm(net).to(device)
         model = DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(opt, T_0=cfg.cosine_period)
@@ -335,7 +342,7 @@ def train(opts: TrainOptions) -> dict[str, Any]:
                                                  num_workers=opts.workers)
             for x, boxes, _ids in loader:
                 targets = soften_negatives(build_targets(boxes, anchors, head_grid), boxes, anchors, head_grid,
-                                           opts.soft_negatives).to(device)
+                                           opts.soft_negatives, opts.ignore_iou).to(device)
                 parts = detection_loss(model(x.to(device, non_blocking=True)), targets, cfg)
                 loss = parts["total"]
                 if not torch.isfinite(loss):

@@ -15,8 +15,9 @@ cd "$(dirname "$0")/.."
 RL="$PWD/.venv/bin/radarlabel"
 PY="$PWD/.venv/bin/python"
 W=${W:-/work/detector-data}          # work folder: drives, data folders, DBs, runs, logs
-ITER=${ITER:-1500}                   # iterations of one ablation row (<= 30 min here)
-BEST_ITER=${BEST_ITER:-5000}         # iterations of the best model
+ITER=${ITER:-2000}                   # iterations of one ablation row (<= 30 min here)
+BEST_ITER=${BEST_ITER:-12000}        # iterations of the best model (the cpu-small preset's 12k / 3k)
+RECIPE=(--soft-negatives 4)          # our addition to the paper's loss (docs/training.md), in every row
 export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
 mkdir -p "$W/drives" "$W/runs" "$W/logs"
 BENCH="$W/bench.db"                   # 5 Hz, four formats, every frame oracle-verified (truth labels)
@@ -29,63 +30,80 @@ sim() {  # name seed seconds
     > "$W/logs/sim-$1.json" 2> "$W/logs/sim-$1.err"
 }
 
-# train NAME DB ARGS...: a resumable training, then predict + eval --truth on the DB's test split
+# run NAME DB ARGS...: a resumable training, then predict the DB's test split twice (the paper's
+# score threshold 0.5, and 0.05 to see the ranking apart from the operating point) and
+# eval --truth both
 run() {
   local name=$1 db=$2; shift 2
   local out="$W/runs/$name"
-  if [ ! -f "$W/runs/$name.eval.json" ]; then
+  if [ ! -f "$W/runs/$name.eval05.json" ]; then
     "$RL" train --db "$db" --config cpu-small --out "$out" --threads 1 --checkpoint-every 250 --resume --json "$@" \
       > "$W/runs/$name.train.json" 2> "$W/runs/$name.log"
-    local run_name="$name-$(date +%s)"
-    "$RL" predict --db "$db" --model "$out/model.pt" --split test --name "$run_name" --threads 1 --json \
+    local stamp; stamp=$(date +%s)
+    "$RL" predict --db "$db" --model "$out/model.pt" --split test --name "$name-$stamp" --threads 1 --json \
       > "$W/runs/$name.predict.json" 2>> "$W/runs/$name.log"
-    "$RL" eval --db "$db" --run "$run_name" --split test --truth --json > "$W/runs/$name.eval.json"
+    "$RL" eval --db "$db" --run "$name-$stamp" --split test --truth --json > "$W/runs/$name.eval.json"
+    "$RL" predict --db "$db" --model "$out/model.pt" --split test --name "$name-$stamp-t005" --score-threshold 0.05 \
+      --threads 1 --json > "$W/runs/$name.predict05.json" 2>> "$W/runs/$name.log"
+    "$RL" eval --db "$db" --run "$name-$stamp-t005" --split test --truth --json > "$W/runs/$name.eval05.json"
   fi
-  "$PY" -c "import json,sys; d=json.load(open(sys.argv[1])); a=d['ap']; e=d['effective_region'];
-print(f\"{sys.argv[2]:28s} AP@0.3/0.5/0.7 = {100*a['0.3']:.2f}/{100*a['0.5']:.2f}/{100*a['0.7']:.2f}\",
-      f\"(effective region {100*e['0.3']:.2f}/{100*e['0.5']:.2f}/{100*e['0.7']:.2f})\")" "$W/runs/$name.eval.json" "$name"
+  "$PY" -c "import json,sys
+for f, what in ((sys.argv[1], 'score>=0.5 '), (sys.argv[2], 'score>=0.05')):
+    d = json.load(open(f)); a = d['ap']; e = d['effective_region']
+    print(f\"{sys.argv[3]:18s} {what} AP@0.3/0.5/0.7 = {100*a['0.3']:.2f}/{100*a['0.5']:.2f}/{100*a['0.7']:.2f}\",
+          f\"(effective region {100*e['0.3']:.2f}/{100*e['0.5']:.2f}/{100*e['0.7']:.2f})\")" \
+    "$W/runs/$name.eval.json" "$W/runs/$name.eval05.json" "$name"
 }
 
 stage_drives() {
-  # five 120 s training drives, one 60 s val, one 60 s test, one 60 s fresh drive; mixed scenes
+  # training: five 120 s drives (seeds 101-105) and twelve 60 s drives (111-122); val 201 and
+  # test 301 (60 s); the fresh drive 401 (60 s); all mixed scenes. The raw LiDAR sweeps of the
+  # 60 s training drives are deleted after simulating (3 MB each; the benchmark DB needs only
+  # the radar ADC and the truth); the others keep them until labels.db and fresh.db are built.
   for s in 101 102 103 104 105; do sim "train-s$s" "$s" 120; done
+  for s in $(seq 111 122); do sim "train-s$s" "$s" 60; rm -rf "$W/drives/train-s$s/lidar"; done
   sim val-s201 201 60
   sim test-s301 301 60
   sim fresh-s401 401 60
 }
 
-stage_bench() {
+stage_bench() {  # 5 Hz, all four formats, simulator truth; split by name; the oracle verifies every frame
   "$PY" scripts/build_detector_benchmark.py --db "$BENCH" --data "$W/data" --rate-hz 5 \
-    "$W"/drives/train-s10[1-4] "$W/drives/val-s201" "$W/drives/test-s301"
+    "$W"/drives/train-s10[1-5] "$W"/drives/train-s1[12][0-9] "$W/drives/val-s201" "$W/drives/test-s301"
   "$RL" split --db "$BENCH" --train 'train-*' --val 'val-*' --test 'test-*'
   "$RL" oracle-review --db "$BENCH" --fraction 1.0 --json > "$W/logs/bench-oracle.json"
 }
 
 stage_best() {
-  run best "$BENCH" --labels verified --iterations "$BEST_ITER" --set cosine_period=$((BEST_ITER / 2))
+  run best "$BENCH" --labels verified --iterations "$BEST_ITER" --set cosine_period=$((BEST_ITER / 4)) "${RECIPE[@]}"
   # the committed checkpoint: the slim model.pt (no optimiser state)
   cp "$W/runs/best/model.pt" checkpoints/radar-cpu-small.pt
 }
 
-stage_fresh() {
+stage_fresh() {  # the goal: eval --truth of the committed checkpoint on a drive no model saw
   [ -f "$FRESH" ] || "$RL" build "$W/drives/fresh-s401" --db "$FRESH" --data "$W/fresh-data" --workers 1 --json \
     > "$W/logs/fresh-build.json"
-  local run_name="fresh-$(date +%s)"
-  "$RL" predict --db "$FRESH" --model checkpoints/radar-cpu-small.pt --name "$run_name" --threads 1 --json \
+  local stamp; stamp=$(date +%s)
+  "$RL" predict --db "$FRESH" --model checkpoints/radar-cpu-small.pt --name "fresh-$stamp" --threads 1 --json \
     > "$W/runs/fresh.predict.json"
-  "$RL" eval --db "$FRESH" --run "$run_name" --truth --json > "$W/runs/fresh.eval.json"
-  "$RL" eval --db "$FRESH" --run "$run_name" --truth
+  "$RL" eval --db "$FRESH" --run "fresh-$stamp" --truth --json > "$W/runs/fresh.eval.json"
+  "$RL" eval --db "$FRESH" --run "fresh-$stamp" --truth
+  "$RL" predict --db "$FRESH" --model checkpoints/radar-cpu-small.pt --name "fresh-$stamp-t005" --score-threshold 0.05 \
+    --threads 1 --json > "$W/runs/fresh.predict05.json"
+  "$RL" eval --db "$FRESH" --run "fresh-$stamp-t005" --truth --json > "$W/runs/fresh.eval05.json"
 }
 
 stage_formats() {  # Table 3: the four data formats (img-music = the variance table's "w/ variance")
   for f in img-music img-fft data-music data-fft; do
-    run "fmt-$f" "$BENCH" --labels verified --format "$f" --iterations "$ITER" --set cosine_period=$((ITER / 2))
+    run "fmt-$f" "$BENCH" --labels verified --format "$f" --iterations "$ITER" --set cosine_period=$((ITER / 2)) "${RECIPE[@]}"
   done
 }
 
 stage_variance() {  # Table 4: without variance (plain smooth-L1); "with" is fmt-img-music
-  run novar "$BENCH" --labels verified --no-variance --iterations "$ITER" --set cosine_period=$((ITER / 2))
-  run eq1 "$BENCH" --labels verified --set nll_weighting=none --iterations "$ITER" --set cosine_period=$((ITER / 2))
+  run novar "$BENCH" --labels verified --no-variance --iterations "$ITER" --set cosine_period=$((ITER / 2)) "${RECIPE[@]}"
+  run eq1 "$BENCH" --labels verified --set nll_weighting=none --iterations "$ITER" --set cosine_period=$((ITER / 2)) \
+    "${RECIPE[@]}"
+  run plainfocal "$BENCH" --labels verified --iterations "$ITER" --set cosine_period=$((ITER / 2))  # no soft negatives
 }
 
 stage_labels() {  # Table 5: verified quarter only, + augmentation, + auto labels
@@ -97,12 +115,12 @@ stage_labels() {  # Table 5: verified quarter only, + augmentation, + auto label
     "$RL" sample --db "$LABELS" --fraction 0.25 --json > "$W/logs/labels-sample.json"
     "$RL" oracle-review --db "$LABELS" --json > "$W/logs/labels-oracle.json"
   fi
-  run lab-verified "$LABELS" --labels verified --no-augment --iterations "$ITER" --set cosine_period=$((ITER / 2))
-  run lab-verified-aug "$LABELS" --labels verified --iterations "$ITER" --set cosine_period=$((ITER / 2))
-  run lab-both-aug "$LABELS" --labels both --iterations "$ITER" --set cosine_period=$((ITER / 2))
+  run lab-verified "$LABELS" --labels verified --no-augment --iterations "$ITER" --set cosine_period=$((ITER / 2)) "${RECIPE[@]}"
+  run lab-verified-aug "$LABELS" --labels verified --iterations "$ITER" --set cosine_period=$((ITER / 2)) "${RECIPE[@]}"
+  run lab-both-aug "$LABELS" --labels both --iterations "$ITER" --set cosine_period=$((ITER / 2)) "${RECIPE[@]}"
 }
 
-stages=${*:-drives bench best fresh formats variance labels}
+stages=${*:-drives bench labels best fresh formats variance}
 for s in $stages; do
   echo "== $s" >&2
   "stage_$s"

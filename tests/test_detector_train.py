@@ -222,6 +222,22 @@ def test_soft_negatives_lower_only_negatives_overlapping_a_box():
     assert w[a, r + 10, c] == 1.0 and (w < 1.0).sum() < 150   # everything far away is untouched
 
 
+def test_ignore_band_zeroes_only_negatives_with_high_iou():
+    from detector.anchors import build_targets, default_anchors, overlapping_anchors
+
+    grid = BEVGrid(1.0)
+    anchors = default_anchors()
+    box = np.array([20.3, 5.2, 4.6, 1.9, anchors.yaws[1]])
+    t = soften_negatives(build_targets([box[None]], anchors, grid), [box[None]], anchors, grid, 0.0, ignore_iou=0.4)
+    w, pos = t.weight.numpy()[0], t.pos.numpy()[0]
+    assert pos.sum() == 1 and w[pos].item() == 1.0  # the single positive keeps its full weight
+    a, r, c, iou = overlapping_anchors(box, anchors, grid)
+    neg = ~pos[a, r, c]
+    got = w[a[neg], r[neg], c[neg]]
+    assert (iou[neg] >= 0.4).any() and (iou[neg] < 0.4).any()
+    assert np.all(got[iou[neg] >= 0.4] == 0.0) and np.all(got[iou[neg] < 0.4] == 1.0)
+
+
 # ----------------------------------------------------------------------------- training errors
 
 def test_train_refuses_empty_split_and_missing_labels(sim_db, tmp_path, capsys):
@@ -312,6 +328,22 @@ def test_killed_training_resumes_from_its_last_checkpoint(reviewed, tmp_path):
                              threads=1, progress=False))
     assert res["iterations"] == done + 2 and res["iterations_this_run"] == 2
     assert not list(out.glob(".tmp-*"))  # a partial file of a save cut by the kill is cleaned up
+
+
+def test_distributed_data_parallel_on_two_cpu_processes(reviewed, tmp_path):
+    """The torchrun path (WORLD_SIZE > 1: process group, DistributedSampler, DDP) with Gloo on CPU."""
+    out = tmp_path / "ddp"
+    torchrun = str(Path(sys.executable).with_name("torchrun"))
+    cmd = [torchrun, "--nproc_per_node=2", "--master_port=29531", "-m", "radarlabel", "train", "--db", reviewed.db,
+           "--out", str(out), "--iterations", "3", "--json", *TINY_ARGS]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=240,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"}, cwd=str(Path(__file__).resolve().parents[1]))
+    assert res.returncode == 0, res.stderr[-2000:]
+    lines = [x for x in res.stdout.splitlines() if x.startswith("{")]
+    assert len(lines) == 1  # rank 0 alone reports
+    rep = json.loads(lines[0])
+    assert rep["world_size"] == 2 and rep["iterations"] == 3
+    assert load_checkpoint(out / "checkpoint.pt")["iteration"] == 3
 
 
 # ----------------------------------------------------------------------------- predict / eval

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from enum import Enum
 from typing import List, Optional
 
@@ -131,6 +132,8 @@ def train_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
                                                  "base_channels=16 or nll_weighting=none; repeatable."),
               soft_negatives: float = typer.Option(0.0, "--soft-negatives", help="P > 0: negative anchors "
                                                    "overlapping a box get objectness weight (1 - IoU)^P (docs/training.md)."),
+              ignore_iou: float = typer.Option(1.0, "--ignore-iou", help="Negative anchors overlapping a box "
+                                               "with IoU >= this are ignored in the objectness loss (1: none)."),
               checkpoint_every: int = typer.Option(500, "--checkpoint-every", help="Iterations between checkpoints."),
               max_minutes: Optional[float] = typer.Option(None, "--max-minutes", help="Stop (with a checkpoint) "
                                                           "after this many minutes; --resume continues."),
@@ -151,8 +154,10 @@ def train_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
                              augment=not no_augment, phase_augment=phase_augment, iterations=iterations,
                              resume=resume, overrides=parse_overrides(override), workers=workers,
                              checkpoint_every=checkpoint_every, threads=threads, device=device,
-                             soft_negatives=soft_negatives,
+                             soft_negatives=soft_negatives, ignore_iou=ignore_iou,
                              max_seconds=None if max_minutes is None else 60.0 * max_minutes))
+    if int(os.environ.get("RANK", "0")) != 0:  # torchrun: rank 0 reports
+        return
     if as_json:
         emit_json(res)
         return
@@ -169,6 +174,8 @@ def predict_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
                 name: Optional[str] = typer.Option(None, "--name", help="Model run name (default: from the "
                                                    "checkpoint and the time)."),
                 batch: int = typer.Option(8, "--batch", help="Frames per forward pass."),
+                score_threshold: Optional[float] = typer.Option(None, "--score-threshold", help="Keep boxes scoring "
+                                                                "at least this (default: the config's 0.5)."),
                 threads: Optional[int] = typer.Option(None, "--threads", help="torch CPU threads."),
                 device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda (default: CUDA when present)."),
                 as_json: bool = typer.Option(False, "--json", help=JSON_HELP)) -> None:
@@ -180,7 +187,7 @@ def predict_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
     if batch < 1:
         raise ValueError(f"--batch must be positive, got {batch}")
     res = predict(db_url, model, split.value if split else None, run_name=name, batch_size=batch,
-                  threads=threads, device=device)
+                  threads=threads, device=device, score_threshold=score_threshold)
     if as_json:
         emit_json(res)
         return
