@@ -19,6 +19,7 @@ saving leaves the previous checkpoint intact.
 from __future__ import annotations
 
 import hashlib
+import io
 import os
 import tempfile
 from pathlib import Path
@@ -26,6 +27,7 @@ from typing import Any
 
 from detector.anchors import AnchorSet
 from detector.config import DetectorConfig
+from sim.driveformat import atomic_replace
 
 __all__ = ["CHECKPOINT_FORMAT", "CHECKPOINT_VERSION", "save_checkpoint", "load_checkpoint", "slim_checkpoint",
            "check_compatible", "model_from_checkpoint", "file_sha256"]
@@ -48,18 +50,21 @@ def save_checkpoint(path: str | os.PathLike, ckpt: dict[str, Any]) -> str:
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    body = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, **ckpt}
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".pt", dir=path.parent)
+    body = {**{k: v for k, v in ckpt.items() if k != "path"}, "format": CHECKPOINT_FORMAT,
+            "version": CHECKPOINT_VERSION}
+    # Serialised in memory first: a full disk then fails as an OSError naming the file, not as
+    # torch's RuntimeError "[enforce fail at inline_container.cc] unexpected pos".
+    buf = io.BytesIO()
+    torch.save(body, buf)
     try:
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".pt", dir=path.parent)
+    except OSError as exc:   # a read-only folder: name the checkpoint, not a random temporary name
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
+    with atomic_replace(tmp, path):
         with os.fdopen(fd, "wb") as f:
-            torch.save(body, f)
+            f.write(buf.getbuffer())
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return str(path)
 
 
@@ -93,7 +98,7 @@ def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict[
 
 def slim_checkpoint(ckpt: dict[str, Any]) -> dict[str, Any]:
     """The prediction-only part (no optimizer / scheduler state, no RNG): a third of the size."""
-    keep = ("config", "anchors", "data_format", "model", "iteration", "train")
+    keep = ("config", "anchors", "data_format", "model", "iteration", "train", "score_calibration")
     return {k: ckpt[k] for k in keep if k in ckpt}
 
 

@@ -181,9 +181,15 @@ class Detections:
 
 
 def decode_outputs(out, cfg: DetectorConfig, anchors: AnchorSet | None = None, *,
-                   score_threshold: float | None = None, nms_iou: float | None = None) -> list[Detections]:
-    """Network output (detector.net.HeadOutput, batched) -> one Detections per frame."""
+                   score_threshold: float | None = None, nms_iou: float | None = None,
+                   calibration: dict | None = None) -> list[Detections]:
+    """Network output (detector.net.HeadOutput, batched) -> one Detections per frame.
+
+    calibration: a checkpoint's `score_calibration` (detector.score_calibration); the scores are
+    mapped through it before the threshold, so the threshold applies to calibrated scores."""
     import torch
+
+    from detector.score_calibration import apply_calibration
 
     anchors = anchors or AnchorSet.from_config(cfg)
     thr = cfg.score_threshold if score_threshold is None else score_threshold
@@ -196,7 +202,7 @@ def decode_outputs(out, cfg: DetectorConfig, anchors: AnchorSet | None = None, *
         sig_all = torch.exp(out.log_sigma.detach().float()).permute(0, 1, 3, 4, 2).flatten(1, 3).cpu().numpy()
     result = []
     for b in range(scores_all.shape[0]):
-        sc = scores_all[b].astype(np.float64)
+        sc = apply_calibration(scores_all[b], calibration)
         idx = np.nonzero(sc >= thr)[0]
         if len(idx) > cfg.pre_nms_top_k:
             idx = idx[np.argsort(-sc[idx], kind="stable")[:cfg.pre_nms_top_k]]

@@ -44,7 +44,8 @@ from sqlalchemy.orm import Session
 from detector.metrics import (average_precisions, effective_region_subset, match_frame, range_band_subsets,
                               threshold_key)
 
-__all__ = ["evaluate", "newest_run", "calibration_report", "IOU_THRESHOLDS", "frame_scene_lookup"]
+__all__ = ["evaluate", "newest_run", "calibration_report", "IOU_THRESHOLDS", "frame_scene_lookup",
+           "reference_boxes"]
 
 IOU_THRESHOLDS = (0.3, 0.5, 0.7)
 _PRED_COLS = ("cx", "cy", "length", "width", "yaw", "score", "var_x", "cov_xy", "var_y", "sigma_length",
@@ -195,13 +196,46 @@ def calibration_report(gts: list[np.ndarray], preds: list[np.ndarray], beta: flo
     return out
 
 
+def reference_boxes(s: Session, frames: Sequence, truth: bool, what: str = "selected"
+                    ) -> tuple[list, dict[int, np.ndarray], dict[int, np.ndarray]]:
+    """(frames that have a reference, truth boxes per frame id, ignore boxes per frame id).
+
+    truth=True: the simulator's truth table (radar-visible, centred in the grid; the rest are
+    ignore boxes). truth=False: the final labels of verified frames (no ignore boxes); frames
+    that are not verified are left out. The one place both eval and score calibration get it.
+    """
+    from db.eval_truth import iter_truth
+    from db.models import TruthBox
+    from db.queries import training_set
+
+    ids = [f.id for f in frames]
+    gts: dict[int, np.ndarray] = {}
+    ign: dict[int, np.ndarray] = {}
+    if truth:
+        if s.scalar(select(TruthBox.id).limit(1)) is None:
+            raise ValueError("the database holds no simulator truth (truth_boxes is empty); "
+                             "use the verified labels (no --truth)")
+        for fid, rows in iter_truth(s, ids):
+            b = np.array([[t.cx, t.cy, t.length, t.width, t.yaw] for t in rows]).reshape(-1, 5)
+            keep = np.array([bool(t.radar_visible and t.in_grid) for t in rows], dtype=bool)
+            gts[fid], ign[fid] = b[keep], b[~keep]
+        return list(frames), gts, ign
+    wanted = set(ids)
+    for f, boxes in training_set(s, labels="verified", split=None):
+        if f.id in wanted:
+            gts[f.id] = np.array([b.params for b in boxes]).reshape(-1, 5)
+    used = [f for f in frames if f.id in gts]
+    if not used:
+        raise ValueError(f"none of the {len(frames)} frames {what} is verified; "
+                         "verify frames first or use the simulator truth with --truth")
+    return used, gts, ign
+
+
 def evaluate(db: str, run: str | int | None = None, split: str | None = None, truth: bool = False, *,
              iou_thresholds: Sequence[float] = IOU_THRESHOLDS, calibration_iou: float = 0.3) -> dict[str, Any]:
     """The eval report of one model run (module docstring); values are in [0, 1] or None."""
     from db.engine import open_db, session_scope
-    from db.eval_truth import iter_truth
-    from db.models import SPLITS, TruthBox
-    from db.queries import training_set
+    from db.models import SPLITS
     from detector.config import DetectorConfig
 
     if split is not None and split not in SPLITS:
@@ -217,27 +251,7 @@ def evaluate(db: str, run: str | int | None = None, split: str | None = None, tr
                 beta = DetectorConfig.from_dict(mrun.config).sl1_beta
             except (TypeError, ValueError):  # a run without a detector config (e.g. written by a script)
                 beta = DetectorConfig().sl1_beta
-            ids = [f.id for f in frames]
-            gts: dict[int, np.ndarray] = {}
-            ign: dict[int, np.ndarray] = {}
-            if truth:
-                if s.scalar(select(TruthBox.id).limit(1)) is None:
-                    raise ValueError("the database holds no simulator truth (truth_boxes is empty); "
-                                     "evaluate against verified labels without --truth")
-                for fid, rows in iter_truth(s, ids):
-                    b = np.array([[t.cx, t.cy, t.length, t.width, t.yaw] for t in rows]).reshape(-1, 5)
-                    keep = np.array([bool(t.radar_visible and t.in_grid) for t in rows], dtype=bool)
-                    gts[fid], ign[fid] = b[keep], b[~keep]
-                used = frames
-            else:
-                wanted = set(ids)
-                for f, boxes in training_set(s, labels="verified", split=None):
-                    if f.id in wanted:
-                        gts[f.id] = np.array([b.params for b in boxes]).reshape(-1, 5)
-                used = [f for f in frames if f.id in gts]
-                if not used:
-                    raise ValueError(f"none of the {len(frames)} frames model run {mrun.name} covers is verified; "
-                                     "verify frames first or evaluate against simulator truth with --truth")
+            used, gts, ign = reference_boxes(s, frames, truth, what=f"model run {mrun.name} covers")
             preds = _predictions(s, mrun.id, [f.id for f in used])
             scene_of = frame_scene_lookup(s) if truth else None
             scenes = []

@@ -51,13 +51,14 @@ def detection_rows(det: Detections) -> list[dict[str, Any]]:
 
 
 def run_network(net, cfg, anchors, x: np.ndarray, device: Any = "cpu",
-                score_threshold: float | None = None) -> list[Detections]:
-    """Detections for a batch of inputs (B, C, H, W) float32."""
+                score_threshold: float | None = None, calibration: dict | None = None) -> list[Detections]:
+    """Detections for a batch of inputs (B, C, H, W) float32; scores mapped by `calibration`
+    (a checkpoint's score_calibration) when given."""
     import torch
 
     with torch.inference_mode():
         out = net(torch.as_tensor(x, device=device))
-    return decode_outputs(out, cfg, anchors, score_threshold=score_threshold)
+    return decode_outputs(out, cfg, anchors, score_threshold=score_threshold, calibration=calibration)
 
 
 def _device(device: str | None):
@@ -113,7 +114,8 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
         run_id = run_write(engine, lambda s: upsert_model_run(
             s, name, kind="radar_detector", config=cfg.to_dict(), checkpoint_path=str(Path(model).resolve()),
             checkpoint_sha256=sha, data_format=cfg.data_format,
-            metrics={"coverage": coverage, "iteration": ckpt.get("iteration")},
+            metrics={"coverage": coverage, "iteration": ckpt.get("iteration"),
+                     "score_calibration": ckpt.get("score_calibration")},
             notes=f"radarlabel predict, {cfg.name} {cfg.data_format}, score >= {thr}, "
                   f"NMS IoU {cfg.nms_iou}").id)
         t0 = time.monotonic()
@@ -122,7 +124,7 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
         for start in range(0, len(records), batch_size):
             chunk = records[start:start + batch_size]
             x = np.stack([load_input(r, cfg) for r in chunk])
-            dets = run_network(net, cfg, anchors, x, dev, thr)
+            dets = run_network(net, cfg, anchors, x, dev, thr, ckpt.get("score_calibration"))
             rows = [(r.frame_id, detection_rows(d)) for r, d in zip(chunk, dets)]
 
             def write(s, rows=rows):  # noqa: ANN001, ANN202
@@ -137,7 +139,8 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
     return {"run": name, "run_id": run_id, "frames": len(records), "predictions": n_pred, "split": split,
             "data_format": cfg.data_format, "checkpoint": str(model), "checkpoint_sha256": sha,
             "seconds": seconds, "ms_per_frame": 1000.0 * seconds / len(records),
-            "uncertainty": bool(cfg.use_variance), "score_threshold": thr}
+            "uncertainty": bool(cfg.use_variance), "score_threshold": thr,
+            "score_calibrated": ckpt.get("score_calibration") is not None}
 
 
 def detect(adc_path: str, model: str, *, threads: int | None = None, device: str | None = None) -> dict[str, Any]:
@@ -159,7 +162,7 @@ def detect(adc_path: str, model: str, *, threads: int | None = None, device: str
     img = compute_format(adc, cfg.data_format, cfg.bev_resolution)
     t1 = time.monotonic()
     x = check_input(np.asarray(img.image, dtype=np.float32), cfg, f"{adc_path} after the DSP")
-    det = run_network(net, cfg, anchors, x[None], dev)[0]
+    det = run_network(net, cfg, anchors, x[None], dev, calibration=ckpt.get("score_calibration"))[0]
     t2 = time.monotonic()
     return {"adc": str(adc_path), "checkpoint": str(model), "data_format": cfg.data_format,
             "boxes": detection_rows(det), "dsp_ms": 1000 * (t1 - t0), "network_ms": 1000 * (t2 - t1),

@@ -12,12 +12,12 @@
 # training is started with --resume, so a killed run is continued by running the stage again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-RL="$PWD/.venv/bin/radarlabel"
-PY="$PWD/.venv/bin/python"
+RL=${RL:-$PWD/.venv/bin/radarlabel}
+PY=${PY:-$PWD/.venv/bin/python}
 W=${W:-/work/detector-data}          # work folder: drives, data folders, DBs, runs, logs
-ITER=${ITER:-2000}                   # iterations of one ablation row (<= 30 min here)
-BEST_ITER=${BEST_ITER:-12000}        # iterations of the best model (the cpu-small preset's 12k / 3k)
-RECIPE=(--soft-negatives 4)          # our addition to the paper's loss (docs/training.md), in every row
+ITER=${ITER:-1500}                   # iterations of one ablation row (<= 30 min here)
+BEST_ITER=${BEST_ITER:-8000}         # iterations of the best model (one cosine period)
+RECIPE=()                            # extra training flags in every row (empty: the paper's loss)
 export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
 mkdir -p "$W/drives" "$W/runs" "$W/logs"
 BENCH="$W/bench.db"                   # 5 Hz, four formats, every frame oracle-verified (truth labels)
@@ -75,7 +75,7 @@ stage_bench() {  # 5 Hz, all four formats, simulator truth; split by name; the o
 }
 
 stage_best() {
-  run best "$BENCH" --labels verified --iterations "$BEST_ITER" --set cosine_period=$((BEST_ITER / 4)) "${RECIPE[@]}"
+  run best "$BENCH" --labels verified --iterations "$BEST_ITER" --set cosine_period=$BEST_ITER "${RECIPE[@]}"
   # the committed checkpoint: the slim model.pt (no optimiser state)
   cp "$W/runs/best/model.pt" checkpoints/radar-cpu-small.pt
 }

@@ -195,6 +195,31 @@ def predict_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
                f"frames, {res['ms_per_frame']:.1f} ms/frame")
 
 
+@app.command("calibrate-scores")
+def calibrate_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
+                  model: str = typer.Option(..., "--model", help="Checkpoint to calibrate (rewritten in place)."),
+                  split: Split = typer.Option(Split.val, "--split", help="Held-out split to fit on (not test)."),
+                  truth: bool = typer.Option(False, "--truth", help="Fit against the simulator truth instead of "
+                                             "the verified labels."),
+                  iou: float = typer.Option(0.5, "--iou", help="IoU at which a detection counts as right."),
+                  threads: Optional[int] = typer.Option(None, "--threads", help="torch CPU threads."),
+                  as_json: bool = typer.Option(False, "--json", help=JSON_HELP)) -> None:
+    """Fit the score calibration sigmoid(a logit(p) + b) on a held-out split and store it in the
+    checkpoint, so that the 0.5 threshold means "as likely right as not" (docs/training.md)."""
+    from detector.score_calibration import calibrate_checkpoint
+    from radarlabel.output import emit_json
+
+    res = calibrate_checkpoint(db_url, model, split=split.value, truth=truth, iou=iou, threads=threads)
+    if as_json:
+        emit_json(res)
+        return
+    k = res["kept_at_threshold"]
+    typer.echo(f"{res['checkpoint']}: a={res['a']:.3f} b={res['b']:.3f} from {res['detections']} detections "
+               f"({res['true_positives']} right at IoU {res['iou']}) on {res['frames']} {res['split']} frames; "
+               f"raw score {res['raw_score_at_0.5']:.3f} now scores 0.5; at {k['threshold']} it keeps "
+               f"{k['detections']} detections ({k['true_positives']} right; {k['raw_detections']} before)")
+
+
 @app.command("detect")
 def detect_cmd(adc: str = typer.Argument(..., help="Raw ADC frame: .npy, complex (1024, 32)."),
                model: str = typer.Option(..., "--model", help="Checkpoint."),
