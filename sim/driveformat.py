@@ -13,6 +13,7 @@ the validator reports.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -38,22 +39,38 @@ _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 # ---------------------------------------------------------------------- writing
 
+@contextlib.contextmanager
+def atomic_replace(tmp: str | Path, path: str | Path) -> Iterator[None]:
+    """Wrap the writing of the temporary file `tmp`, then move it onto `path` (os.replace). On
+    failure `tmp` is removed and an OSError (a full disk, a read-only folder) names `path`:
+    write(2) errors name no file. The one place this is done; other atomic writers use it."""
+    try:
+        yield
+        os.replace(tmp, path)
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.errno is not None:
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
+        raise
+
+
 def write_npz(path: str | Path, arrays: dict[str, np.ndarray], compress: bool = False) -> int:
     """Atomically write an .npz (readable by np.load) with fixed zip timestamps, so the same
     arrays give byte-identical files. Returns the file size in bytes."""
     path = Path(path)
     tmp = path.with_name(path.name + TMP_SUFFIX)
     method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
-    with open(tmp, "wb") as fh:
-        with zipfile.ZipFile(fh, mode="w", compression=method, allowZip64=True) as zf:
-            for name, arr in arrays.items():
-                info = zipfile.ZipInfo(name + ".npy", date_time=_ZIP_DATE)
-                info.compress_type = method
-                info.external_attr = 0o644 << 16
-                with zf.open(info, "w", force_zip64=True) as out:
-                    np.lib.format.write_array(out, np.asanyarray(arr), allow_pickle=False)
-        fh.flush()
-    os.replace(tmp, path)
+    with atomic_replace(tmp, path):
+        with open(tmp, "wb") as fh:
+            with zipfile.ZipFile(fh, mode="w", compression=method, allowZip64=True) as zf:
+                for name, arr in arrays.items():
+                    info = zipfile.ZipInfo(name + ".npy", date_time=_ZIP_DATE)
+                    info.compress_type = method
+                    info.external_attr = 0o644 << 16
+                    with zf.open(info, "w", force_zip64=True) as out:
+                        np.lib.format.write_array(out, np.asanyarray(arr), allow_pickle=False)
+            fh.flush()
     return path.stat().st_size
 
 
@@ -61,13 +78,13 @@ def write_json(path: str | Path, obj: dict, fsync: bool = False) -> None:
     """Atomically write a JSON file (sorted keys, so it is deterministic)."""
     path = Path(path)
     tmp = path.with_name(path.name + TMP_SUFFIX)
-    with open(tmp, "w") as fh:
-        json.dump(obj, fh, indent=1, sort_keys=True, allow_nan=False)
-        fh.write("\n")
-        fh.flush()
-        if fsync:
-            os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    with atomic_replace(tmp, path):
+        with open(tmp, "w") as fh:
+            json.dump(obj, fh, indent=1, sort_keys=True, allow_nan=False)
+            fh.write("\n")
+            fh.flush()
+            if fsync:
+                os.fsync(fh.fileno())
 
 
 class DriveWriter:
@@ -589,4 +606,5 @@ def validate_drive(path: str | Path) -> list[Problem]:
 
 
 __all__ = ["open_drive", "validate_drive", "Drive", "Recording", "LidarSweep", "LidarSweeps",
-           "Problem", "DriveWriter", "write_npz", "write_json", "FORMAT_NAME", "FORMAT_VERSION"]
+           "Problem", "DriveWriter", "write_npz", "write_json", "atomic_replace", "FORMAT_NAME",
+           "FORMAT_VERSION"]
