@@ -30,15 +30,19 @@ sim() {  # name seed seconds
     > "$W/logs/sim-$1.json" 2> "$W/logs/sim-$1.err"
 }
 
-# run NAME DB ARGS...: a resumable training, then predict the DB's test split twice (the paper's
-# score threshold 0.5, and 0.05 to see the ranking apart from the operating point) and
-# eval --truth both
+# run NAME DB ARGS...: a resumable training, score calibration on val, then predict the DB's test
+# split twice (the paper's score threshold 0.5, and 0.05 to see the ranking apart from the
+# operating point) and eval --truth both
 run() {
   local name=$1 db=$2; shift 2
   local out="$W/runs/$name"
   if [ ! -f "$W/runs/$name.eval05.json" ]; then
     "$RL" train --db "$db" --config cpu-small --out "$out" --threads 1 --checkpoint-every 250 --resume --json "$@" \
       > "$W/runs/$name.train.json" 2> "$W/runs/$name.log"
+    # Platt-calibrate the scores on the val split (detector/score_calibration.py), so that the
+    # paper's 0.5 threshold is a meaningful operating point; the ranking (AP at 0.05) is unchanged
+    "$RL" calibrate-scores --db "$db" --model "$out/model.pt" --threads 1 --json \
+      > "$W/runs/$name.calibrate.json" 2>> "$W/runs/$name.log" || echo "$name: score calibration failed" >&2
     local stamp; stamp=$(date +%s)
     "$RL" predict --db "$db" --model "$out/model.pt" --split test --name "$name-$stamp" --threads 1 --json \
       > "$W/runs/$name.predict.json" 2>> "$W/runs/$name.log"
