@@ -27,6 +27,7 @@ import numpy as np
 __all__ = ["fit_platt", "apply_calibration", "calibrate_checkpoint", "FLOOR_SCORE"]
 
 FLOOR_SCORE = 0.01   # raw scores kept for fitting: far below any operating point
+MIN_EACH = 20        # true and false positives a fit needs at least
 
 
 def _logit(p: np.ndarray) -> np.ndarray:
@@ -39,26 +40,28 @@ def apply_calibration(scores: np.ndarray, calibration: dict[str, Any] | None) ->
     p = np.asarray(scores, dtype=np.float64)
     if not calibration:
         return p
-    z = float(calibration["a"]) * _logit(p) + float(calibration["b"])
-    return 1.0 / (1.0 + np.exp(-z))
+    from scipy.special import expit
+
+    return expit(float(calibration["a"]) * _logit(p) + float(calibration["b"]))
 
 
 def fit_platt(scores: np.ndarray, is_tp: np.ndarray) -> tuple[float, float]:
     """(a, b) minimising the mean log loss of sigmoid(a * logit(score) + b) against is_tp."""
     from scipy.optimize import minimize
+    from scipy.special import expit
 
     x = _logit(scores)
     y = np.asarray(is_tp, dtype=np.float64)
-    if len(x) < 20 or y.sum() < 5 or (1 - y).sum() < 5:
+    if y.sum() < MIN_EACH or (1 - y).sum() < MIN_EACH:
         raise ValueError(f"too few detections to calibrate scores ({int(y.sum())} true and {int((1 - y).sum())} "
-                         "false positives; need at least 5 of each and 20 in all): is the split verified, "
-                         "and is the model trained?")
+                         f"false positives; need at least {MIN_EACH} of each): is the split verified, and is the "
+                         "model trained?")
 
     def loss(theta: np.ndarray) -> tuple[float, np.ndarray]:
         z = theta[0] * x + theta[1]
         # log(1 + e^z) - y z, stably; gradient (sigmoid(z) - y) * (x, 1)
         val = np.logaddexp(0.0, z) - y * z
-        r = 1.0 / (1.0 + np.exp(-z)) - y
+        r = expit(z) - y
         return float(val.mean()), np.array([(r * x).mean(), r.mean()])
 
     res = minimize(loss, np.array([1.0, 0.0]), jac=True, method="L-BFGS-B")
