@@ -15,8 +15,8 @@ cd "$(dirname "$0")/.."
 RL=${RL:-$PWD/.venv/bin/radarlabel}
 PY=${PY:-$PWD/.venv/bin/python}
 W=${W:-/work/detector-data}          # work folder: drives, data folders, DBs, runs, logs
-ITER=${ITER:-1500}                   # iterations of one ablation row (<= 30 min here)
-BEST_ITER=${BEST_ITER:-8000}         # iterations of the best model (one cosine period)
+ITER=${ITER:-1000}                   # iterations of one ablation row (<= 30 min here, one cosine period)
+BEST_ITER=${BEST_ITER:-6000}         # iterations of the best model (one cosine period)
 RECIPE=()                            # extra training flags in every row (empty: the paper's loss)
 export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
 mkdir -p "$W/drives" "$W/runs" "$W/logs"
@@ -99,15 +99,12 @@ stage_fresh() {  # the goal: eval --truth of the committed checkpoint on a drive
 
 stage_formats() {  # Table 3: the four data formats (img-music = the variance table's "w/ variance")
   for f in img-music img-fft data-music data-fft; do
-    run "fmt-$f" "$BENCH" --labels verified --format "$f" --iterations "$ITER" --set cosine_period=$((ITER / 2)) "${RECIPE[@]}"
+    run "fmt-$f" "$BENCH" --labels verified --format "$f" --iterations "$ITER" --set cosine_period=$ITER "${RECIPE[@]}"
   done
 }
 
 stage_variance() {  # Table 4: without variance (plain smooth-L1); "with" is fmt-img-music
-  run novar "$BENCH" --labels verified --no-variance --iterations "$ITER" --set cosine_period=$((ITER / 2)) "${RECIPE[@]}"
-  run eq1 "$BENCH" --labels verified --set nll_weighting=none --iterations "$ITER" --set cosine_period=$((ITER / 2)) \
-    "${RECIPE[@]}"
-  run plainfocal "$BENCH" --labels verified --iterations "$ITER" --set cosine_period=$((ITER / 2))  # no soft negatives
+  run novar "$BENCH" --labels verified --no-variance --iterations "$ITER" --set cosine_period=$ITER "${RECIPE[@]}"
 }
 
 stage_labels() {  # Table 5: verified quarter only, + augmentation, + auto labels
@@ -119,9 +116,9 @@ stage_labels() {  # Table 5: verified quarter only, + augmentation, + auto label
     "$RL" sample --db "$LABELS" --fraction 0.25 --json > "$W/logs/labels-sample.json"
     "$RL" oracle-review --db "$LABELS" --json > "$W/logs/labels-oracle.json"
   fi
-  run lab-verified "$LABELS" --labels verified --no-augment --iterations "$ITER" --set cosine_period=$((ITER / 2)) "${RECIPE[@]}"
-  run lab-verified-aug "$LABELS" --labels verified --iterations "$ITER" --set cosine_period=$((ITER / 2)) "${RECIPE[@]}"
-  run lab-both-aug "$LABELS" --labels both --iterations "$ITER" --set cosine_period=$((ITER / 2)) "${RECIPE[@]}"
+  run lab-verified "$LABELS" --labels verified --no-augment --iterations "$ITER" --set cosine_period=$ITER "${RECIPE[@]}"
+  run lab-verified-aug "$LABELS" --labels verified --iterations "$ITER" --set cosine_period=$ITER "${RECIPE[@]}"
+  run lab-both-aug "$LABELS" --labels both --iterations "$ITER" --set cosine_period=$ITER "${RECIPE[@]}"
 }
 
 stages=${*:-drives bench labels best fresh formats variance}
