@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from typing import Any, Iterable, Iterator, Mapping, Sequence
 
+import numpy as np
+
 from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
@@ -65,3 +67,16 @@ def iter_truth(session: Session, frame_ids: Sequence[int], *, batch_size: int = 
                                  .order_by(TruthBox.frame_id, TruthBox.object_id)):
             by[t.frame_id].append(t)
         yield from by.items()
+
+
+def is_scored(t: TruthBox) -> bool:
+    """The evaluation rule: a truth vehicle is a box to find when the radar sees it and its centre
+    is in the BEV grid; every other vehicle is an ignore box (detections of it count neither way)."""
+    return bool(t.radar_visible and t.in_grid)
+
+
+def truth_and_ignore(rows: Sequence[TruthBox]) -> tuple[np.ndarray, np.ndarray]:
+    """(truth (N, 5), ignore (K, 5)) boxes (cx, cy, length, width, yaw) of one frame's truth rows."""
+    b = np.array([[t.cx, t.cy, t.length, t.width, t.yaw] for t in rows], dtype=np.float64).reshape(-1, 5)
+    keep = np.array([is_scored(t) for t in rows], dtype=bool)
+    return b[keep], b[~keep]

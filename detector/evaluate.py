@@ -204,7 +204,7 @@ def reference_boxes(s: Session, frames: Sequence, truth: bool, what: str = "sele
     ignore boxes). truth=False: the final labels of verified frames (no ignore boxes); frames
     that are not verified are left out. The one place both eval and score calibration get it.
     """
-    from db.eval_truth import iter_truth
+    from db.eval_truth import iter_truth, truth_and_ignore
     from db.models import TruthBox
     from db.queries import training_set
 
@@ -216,9 +216,7 @@ def reference_boxes(s: Session, frames: Sequence, truth: bool, what: str = "sele
             raise ValueError("the database holds no simulator truth (truth_boxes is empty); "
                              "use the verified labels (no --truth)")
         for fid, rows in iter_truth(s, ids):
-            b = np.array([[t.cx, t.cy, t.length, t.width, t.yaw] for t in rows]).reshape(-1, 5)
-            keep = np.array([bool(t.radar_visible and t.in_grid) for t in rows], dtype=bool)
-            gts[fid], ign[fid] = b[keep], b[~keep]
+            gts[fid], ign[fid] = truth_and_ignore(rows)
         return list(frames), gts, ign
     wanted = set(ids)
     for f, boxes in training_set(s, labels="verified", split=None):

@@ -116,7 +116,7 @@ def oracle_review(db: str, *, annotator: str = "oracle", fraction: float | None 
     from db import actions
     from db.engine import open_db, run_write, session_scope
     from db.errors import LeaseHeldError
-    from db.eval_truth import truth_for_frame
+    from db.eval_truth import truth_and_ignore, truth_for_frame
     from db.models import Box, Frame, TruthBox
     from detector.evaluate import frame_scene_lookup
 
@@ -161,8 +161,7 @@ def oracle_review(db: str, *, annotator: str = "oracle", fraction: float | None 
                                               .order_by(Box.id)))
                     human_rows = list(s.execute(select(Box.id, Box.version).where(
                         Box.frame_id == fid, Box.source == "human", Box.deleted_at.is_(None))))
-                targets = np.array([[t.cx, t.cy, t.length, t.width, t.yaw] for t in truth
-                                    if t.radar_visible and t.in_grid]).reshape(-1, 5)
+                targets = truth_and_ignore(truth)[0]
                 auto = np.array([r[2:] for r in auto_rows], dtype=np.float64).reshape(-1, 5)
                 if human_rows:  # someone already corrected this frame: start from the auto labels again
                     for hid, ver in human_rows:

@@ -34,7 +34,7 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["ViewerServer", "start_viewer", "serve", "viewer_url", "free_port", "rerun_binary",
+__all__ = ["ViewerServer", "start_viewer", "serve", "viewer_url", "free_port", "check_port", "rerun_binary",
            "capture_screenshot", "CHROMIUM", "CHROMIUM_ARGS"]
 
 CHROMIUM = "/usr/bin/chromium"
@@ -50,7 +50,9 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _check_port(port: int, what: str) -> int:
+def check_port(port: int, what: str) -> int:
+    """Return `port` if it is a valid TCP port that is free on the loopback interface, else raise
+    ValueError naming `what` (e.g. "--web-port")."""
     if not (isinstance(port, int) and 0 < port < 65536):
         raise ValueError(f"{what} must be a TCP port number in 1..65535, got {port!r}")
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
@@ -132,8 +134,8 @@ def start_viewer(rrd_path, web_port: int = 9090, grpc_port: int = 9876,
         raise FileNotFoundError(f"recording not found: {path}")
     if path.suffix != ".rrd":
         raise ValueError(f"expected a .rrd recording, got {path}")
-    _check_port(web_port, "web port")
-    _check_port(grpc_port, "gRPC port")
+    check_port(web_port, "web port")
+    check_port(grpc_port, "gRPC port")
     if web_port == grpc_port:
         raise ValueError(f"web port and gRPC port must differ (both {web_port})")
     _check_recording(path)

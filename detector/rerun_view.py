@@ -4,25 +4,27 @@ Array level: a caller (the `radarlabel view` command, tests, the demo) turns eac
 `FrameView` and `write_recording` logs them into one .rrd with a default layout. What is logged:
 
 - timelines: `frame` (one step per frame) and `sensor_time` (the frame's sensor time in
-  seconds, logged as a timestamp);
+  seconds, logged as a duration: sensor clocks count from an arbitrary zero, not wall time);
 - `bev/...`: the radar image in pixel coordinates (uint8, `floor_db` .. 0 dB -> 0 .. 255), the
   ground-truth and predicted boxes as closed line strips coloured TP / FP / FN at the IoU
-  threshold, the 1- and 2-sigma position ellipses, the +-1-sigma yaw wedge and the +-1-sigma size
-  outlines (detector/uncertainty_shapes.py);
+  threshold, the ignore boxes in grey, the 1- and 2-sigma position ellipses, the +-1-sigma yaw
+  wedge and the +-1-sigma size outlines (detector/uncertainty_shapes.py);
 - `world/...`: the LiDAR points coloured by height and the boxes as rotated Boxes3D;
 - `series/...`: per-frame TP / FP / FN counts and the mean predicted sigmas;
-- `info`: a short text of the frame (index, time, scene, where the truth comes from).
+- `info`: a short text of the frame (index, time, scene, where the truth comes from, the counts)
+  and a table of its predictions with their score, class and sigmas.
 
 Matching is detector.metrics.match_frame; box corners come from detector.boxes. Class colours
 live in one annotation context at the root, so every entity uses the same class ids.
 """
 from __future__ import annotations
 
+import itertools
 import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable
+from typing import Callable, Iterable
 
 import numpy as np
 
@@ -64,6 +66,7 @@ CLASSES: dict[int, tuple[str, tuple[int, int, int, int]]] = {
 ENTITY = {
     "radar": "bev/radar",
     "gt": "bev/gt",
+    "ignore": "bev/ignore",
     "pred": "bev/pred/boxes",
     "ellipse_1sigma": "bev/pred/ellipse_1sigma",
     "ellipse_2sigma": "bev/pred/ellipse_2sigma",
@@ -98,8 +101,10 @@ class FrameView:
     at all (predictions are then drawn unscored); an empty array means "truth: no vehicles".
     gt_is_truth: the reference is simulator truth (True) or labels (False); shown in `info`.
     preds: (M, 6) boxes plus score. pred_unc: (M, 6) var_x, cov_xy, var_y, sigma_length,
-    sigma_width, sigma_yaw, or None. ignore_boxes: (K, 5) boxes that a prediction may match
-    without counting either way (as in `eval --truth`), or None.
+    sigma_width, sigma_yaw, or None; a row of six NaN marks one prediction without uncertainty
+    (nothing is drawn around it). ignore_boxes: (K, 5) boxes that a prediction may match without
+    counting either way (as in `eval --truth`), or None. description: one more line for `info`
+    (where the frame comes from, say), or None.
     """
 
     index: int
@@ -113,6 +118,7 @@ class FrameView:
     pred_unc: np.ndarray | None = None
     scene: str | None = None
     ignore_boxes: np.ndarray | None = None
+    description: str | None = None
 
 
 @dataclass(frozen=True)
@@ -261,7 +267,10 @@ def log_static(rec, grid: BEVGrid) -> None:
         rec.log(ENTITY[key], rr.SeriesLines(colors=[rgb], names=[name]), static=True)
 
 
-def _check_frame(frame: FrameView) -> tuple[np.ndarray | None, np.ndarray, np.ndarray | None, np.ndarray | None]:
+def _check_frame(frame: FrameView):
+    """Validated arrays of a frame: (truth or None, preds (M, 6), unc (M, 6) or None, has_unc (M,)
+    bool, ignore boxes or None). Rows of unc that are all NaN (no uncertainty) are kept as NaN and
+    marked False in has_unc; every other row is validated."""
     if not math.isfinite(float(frame.sensor_time)):
         raise ValueError(f"frame {frame.index}: sensor_time is not finite ({frame.sensor_time!r})")
     gt = None if frame.gt_boxes is None else validate_boxes(frame.gt_boxes, f"frame {frame.index} truth boxes")
@@ -276,13 +285,23 @@ def _check_frame(frame: FrameView) -> tuple[np.ndarray | None, np.ndarray, np.nd
         validate_boxes(preds[:, :5], f"frame {frame.index} predictions")
         if not np.isfinite(preds[:, 5]).all():
             raise ValueError(f"frame {frame.index}: prediction scores are not finite")
-    unc = None if frame.pred_unc is None else validate_uncertainty(
-        frame.pred_unc, len(preds), f"frame {frame.index} prediction uncertainty")
+    unc, has_unc = None, np.zeros(len(preds), dtype=bool)
+    if frame.pred_unc is not None:
+        raw = np.asarray(frame.pred_unc, dtype=np.float64)
+        if raw.size == 0 and len(preds) == 0:
+            raw = np.zeros((0, 6))
+        what = f"frame {frame.index} prediction uncertainty"
+        if raw.ndim == 2 and raw.shape[1] == 6 and len(raw) == len(preds):
+            has_unc = ~np.isnan(raw).all(axis=1)
+            unc = raw.copy()
+            unc[has_unc] = validate_uncertainty(raw[has_unc], int(has_unc.sum()), what)
+        else:
+            validate_uncertainty(raw, len(preds), what)   # raises, naming the shape problem
     ign = None if frame.ignore_boxes is None else validate_boxes(frame.ignore_boxes, f"frame {frame.index} ignore boxes")
     if frame.radar_image_db is not None and np.shape(frame.radar_image_db) != frame.grid.shape:
         raise ValueError(f"frame {frame.index}: radar image shape {np.shape(frame.radar_image_db)} "
                          f"does not match the BEV grid {frame.grid.shape}")
-    return gt, preds, unc, ign
+    return gt, preds, unc, has_unc, ign
 
 
 def _strips(rr, outlines, grid: BEVGrid, class_ids, labels=None, show_labels=False, radius=1.5):
@@ -304,6 +323,32 @@ def _boxes_3d(rr, boxes: np.ndarray, ground_z: float, height: float, class_ids, 
                       show_labels=show_labels)
 
 
+MAX_TABLE_ROWS = 40
+"""Predictions listed in a frame's `info` table (highest scores first); the rest are counted."""
+
+
+def _prediction_table(preds: np.ndarray, pred_cls: np.ndarray, unc: np.ndarray | None,
+                      has_unc: np.ndarray) -> list[str]:
+    """Markdown rows: one per prediction, by descending score, with its class and sigmas."""
+    if len(preds) == 0:
+        return []
+    rows = ["", "| # | class | score | x, y (m) | sigma pos (m) | sigma len (m) | sigma wid (m) | sigma yaw (deg) |",
+            "|---|---|---|---|---|---|---|---|"]
+    order = np.argsort(-preds[:, 5], kind="stable")
+    for i in order[:MAX_TABLE_ROWS]:
+        p = preds[i]
+        if unc is not None and has_unc[i]:
+            u = unc[i]
+            sig = (f"{math.sqrt(0.5 * (u[0] + u[2])):.2f} | {u[3]:.2f} | {u[4]:.2f} | "
+                   f"{math.degrees(u[5]):.1f}")
+        else:
+            sig = "- | - | - | -"
+        rows.append(f"| {i} | {CLASSES[int(pred_cls[i])][0]} | {p[5]:.2f} | {p[0]:.1f}, {p[1]:.1f} | {sig} |")
+    if len(order) > MAX_TABLE_ROWS:
+        rows.append(f"\n{len(order) - MAX_TABLE_ROWS} more predictions not listed")
+    return rows
+
+
 def log_frame(rec, frame: FrameView, iou_threshold: float = 0.5,
               options: ViewOptions | None = None) -> FrameSummary:
     """Log one frame into recording stream `rec` (a rerun.RecordingStream); returns its counts.
@@ -314,10 +359,10 @@ def log_frame(rec, frame: FrameView, iou_threshold: float = 0.5,
     import rerun as rr
 
     opt = options or ViewOptions()
-    gt, preds, unc, ign = _check_frame(frame)
+    gt, preds, unc, has_unc, ign = _check_frame(frame)
     grid = frame.grid
     rec.set_time("frame", sequence=int(frame.index))
-    rec.set_time("sensor_time", timestamp=float(frame.sensor_time))
+    rec.set_time("sensor_time", duration=float(frame.sensor_time))
 
     # Radar image.
     if frame.radar_image_db is None:
@@ -340,10 +385,18 @@ def log_frame(rec, frame: FrameView, iou_threshold: float = 0.5,
     kind = "truth" if frame.gt_is_truth else "label"
     gt_labels = [f"FN ({kind})" if c == CLASS_FN else kind for c in gt_cls]
     rec.log(ENTITY["gt"], _strips(rr, closed_box_outlines(gt_boxes), grid, gt_cls, gt_labels, False, 1.5))
+    # Ignore boxes that reach into the image (all of them take part in the matching above; the
+    # others, behind the radar or far outside, would only zoom the view out).
+    ign_boxes = ign if (ign is not None and gt is not None) else np.zeros((0, 5))
+    if len(ign_boxes):
+        corners = closed_box_outlines(ign_boxes)
+        ign_boxes = ign_boxes[grid.contains(corners[..., 0], corners[..., 1]).any(axis=1)]
+    rec.log(ENTITY["ignore"], _strips(rr, closed_box_outlines(ign_boxes), grid,
+                                      np.full(len(ign_boxes), CLASS_IGNORED), radius=0.8))
 
-    # Uncertainty shapes (empty when there is no uncertainty).
-    shapes = prediction_shapes(preds, unc if unc is not None else np.zeros((0, 6)),
-                               opt.ellipse_points, opt.wedge_points) if unc is not None else None
+    # Uncertainty shapes (empty when there is no uncertainty), for the predictions that have one.
+    sel = np.nonzero(has_unc)[0]
+    shapes = prediction_shapes(preds[sel], unc[sel], opt.ellipse_points, opt.wedge_points) if len(sel) else None
     for key, cls, width in (("ellipse_1sigma", CLASS_ELLIPSE_1SIGMA, 1.2), ("ellipse_2sigma", CLASS_ELLIPSE_2SIGMA, 0.8),
                             ("yaw_wedge", CLASS_YAW_WEDGE, 0.8), ("size_inner", CLASS_SIZE_INNER, 0.6),
                             ("size_outer", CLASS_SIZE_OUTER, 0.6)):
@@ -373,24 +426,30 @@ def log_frame(rec, frame: FrameView, iou_threshold: float = 0.5,
         rec.log(ENTITY["tp"], rr.Scalars(int(m.tp.sum())))
         rec.log(ENTITY["fp"], rr.Scalars(int(m.fp.sum())))
         rec.log(ENTITY["fn"], rr.Scalars(int(m.fn_mask.sum())))
-    if unc is not None and len(unc):
-        pos = np.sqrt(0.5 * (unc[:, 0] + unc[:, 2]))   # RMS of the per-axis position sigmas
+    if len(sel):
+        u = unc[sel]
+        pos = np.sqrt(0.5 * (u[:, 0] + u[:, 2]))   # RMS of the per-axis position sigmas
         summary_sigma = float(pos.mean())
         rec.log(ENTITY["sigma_position"], rr.Scalars(summary_sigma))
-        rec.log(ENTITY["sigma_length"], rr.Scalars(float(unc[:, 3].mean())))
-        rec.log(ENTITY["sigma_width"], rr.Scalars(float(unc[:, 4].mean())))
-        rec.log(ENTITY["sigma_yaw"], rr.Scalars(float(unc[:, 5].mean())))
+        rec.log(ENTITY["sigma_length"], rr.Scalars(float(u[:, 3].mean())))
+        rec.log(ENTITY["sigma_width"], rr.Scalars(float(u[:, 4].mean())))
+        rec.log(ENTITY["sigma_yaw"], rr.Scalars(float(u[:, 5].mean())))
 
     # Frame text.
     parts = [f"frame {frame.index}", f"sensor time {float(frame.sensor_time):.3f} s"]
+    if frame.description:
+        parts.append(frame.description)
     if frame.scene:
         parts.append(f"scene: {frame.scene}")
     if m is None:
         parts.append(f"{len(preds)} predictions, no truth")
     else:
+        ignored = f", ignored {int(m.ignored.sum())}" if ign is not None and len(ign) else ""
         parts.append(f"reference: {'simulator truth' if frame.gt_is_truth else 'labels'}; "
-                     f"TP {int(m.tp.sum())}, FP {int(m.fp.sum())}, FN {int(m.fn_mask.sum())} at IoU {iou_threshold:g}")
-    rec.log(ENTITY["info"], rr.TextDocument("  \n".join(parts), media_type="text/markdown"))
+                     f"TP {int(m.tp.sum())}, FP {int(m.fp.sum())}, FN {int(m.fn_mask.sum())}{ignored} "
+                     f"at IoU {iou_threshold:g}")
+    text = "  \n".join(parts) + "\n" + "\n".join(_prediction_table(preds, pred_cls, unc, has_unc))
+    rec.log(ENTITY["info"], rr.TextDocument(text, media_type="text/markdown"))
 
     return FrameSummary(
         index=int(frame.index), n_preds=len(preds),
@@ -401,10 +460,12 @@ def log_frame(rec, frame: FrameView, iou_threshold: float = 0.5,
 
 def write_recording(frames: Iterable[FrameView], out_path, iou_threshold: float = 0.5,
                     application_id: str = "radarlabel", options: ViewOptions | None = None,
-                    recording_id: str | None = None) -> Path:
+                    recording_id: str | None = None,
+                    on_frame: Callable[[FrameSummary], object] | None = None) -> Path:
     """Write the frames into one .rrd at out_path (atomically) with the default blueprint.
 
-    Frames may come from a generator (one at a time). Returns the resolved path. Raises
+    Frames may come from a generator (one at a time); `on_frame` gets each frame's FrameSummary
+    (counts, for a caller's totals or a progress bar). Returns the resolved path. Raises
     ValueError for no frames or bad arrays (the message names the frame and the problem).
     """
     import rerun as rr
@@ -424,9 +485,10 @@ def write_recording(frames: Iterable[FrameView], out_path, iou_threshold: float 
     try:
         rec.save(str(tmp), default_blueprint=default_blueprint())
         log_static(rec, first.grid)
-        log_frame(rec, first, iou_threshold, options)
-        for frame in it:
-            log_frame(rec, frame, iou_threshold, options)
+        for frame in itertools.chain([first], it):
+            summary = log_frame(rec, frame, iou_threshold, options)
+            if on_frame is not None:
+                on_frame(summary)
         rec.flush()
         rec.disconnect()
         os.replace(tmp, out)
@@ -442,7 +504,8 @@ def write_recording(frames: Iterable[FrameView], out_path, iou_threshold: float 
 
 def read_entity_rows(rrd_path, entity: str, timeline: str = "frame") -> list[dict]:
     """Rows logged to `entity` in an .rrd, sorted by `timeline`: one dict per row, mapping each
-    column name ("frame", "sensor_time" in ns, "LineStrips2D:strips", ...) to its Python value.
+    column name ("frame", "sensor_time" in integer ns, "LineStrips2D:strips", ...) to its Python
+    value (timestamp and duration timelines come back as int64 nanoseconds).
 
     Static rows come first with no timeline keys. Read with rerun's own reader
     (rerun.chunk.RrdReader), for tests and for checking a recording without a viewer.
@@ -461,7 +524,7 @@ def read_entity_rows(rrd_path, entity: str, timeline: str = "frame") -> list[dic
             if name.startswith("rerun.controls"):
                 continue
             col = rb.column(name)
-            if pa.types.is_timestamp(col.type):
+            if pa.types.is_timestamp(col.type) or pa.types.is_duration(col.type):
                 col = col.cast(pa.int64())
             cols[name] = col.to_pylist()
         rows = [{k: v[i] for k, v in cols.items()} for i in range(rb.num_rows)]

@@ -91,7 +91,7 @@ def load_eval_frames(db_url: str, drives: Sequence[str] | None = None, need_stag
 
     from autolabel.run import stage_path
     from db.engine import open_db, session_scope
-    from db.eval_truth import iter_truth
+    from db.eval_truth import is_scored, iter_truth
     from db.models import Box, Drive, Frame
 
     engine = open_db(db_url)
@@ -125,7 +125,7 @@ def load_eval_frames(db_url: str, drives: Sequence[str] | None = None, need_stag
                 scene = (look(float(f.radar_t)) if look else None) or f.scene or "unknown"
                 tb = truth.get(int(f.id), [])
                 arr = np.array([[t.cx, t.cy, t.length, t.width, t.yaw] for t in tb]).reshape(-1, 5)
-                vis = np.array([bool(t.radar_visible and t.in_grid) for t in tb], dtype=bool)
+                vis = np.array([is_scored(t) for t in tb], dtype=bool)
                 inv = np.array([bool(t.in_grid and not t.radar_visible and (t.lidar_points or 0)
                                      >= INVISIBLE_MIN_LIDAR_POINTS) for t in tb], dtype=bool)
                 st = {}

@@ -1,5 +1,6 @@
-"""Rerun recordings: uncertainty shapes, what the .rrd holds (read back with rerun's own reader),
-`rerun rrd verify`, and the bundled web viewer rendering the recording in headless Chromium."""
+"""Rerun recordings from synthetic FrameViews: uncertainty shapes, what the .rrd holds (read back
+with rerun's own reader) and `rerun rrd verify`. The bundled web viewer drawing a recording in
+headless Chromium is tested end to end in tests/test_view_cli.py (`radarlabel view --serve`)."""
 from __future__ import annotations
 
 import math
@@ -13,7 +14,7 @@ import pytest
 from detector.metrics import match_frame
 from detector.rerun_synthetic import synthetic_frames
 from detector.rerun_view import (
-    CLASS_FN, CLASS_FP, CLASS_PRED, CLASS_TP, CLASS_TRUTH, CLASSES, ENTITY, ViewOptions,
+    CLASS_FN, CLASS_FP, CLASS_IGNORED, CLASS_PRED, CLASS_TP, CLASS_TRUTH, CLASSES, ENTITY, ViewOptions,
     db_to_uint8, metres_to_pixels, pixels_to_metres, read_entity_rows, write_recording,
 )
 from detector.uncertainty_shapes import (
@@ -350,30 +351,49 @@ def test_bad_input_names_the_problem(tmp_path):
     assert not list(tmp_path.iterdir())                                    # no partial files left
 
 
-# ----------------------------------------------------------------------------- web viewer
+def test_sensor_time_is_a_duration_timeline(recording):
+    """Sensor clocks count from an arbitrary zero: the timeline is a duration, not a date."""
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
 
-
-def test_web_viewer_shows_the_recording(recording, tmp_path):
-    from detector.rerun_serve import CHROMIUM, capture_screenshot, free_port, start_viewer
-
-    assert Path(CHROMIUM).exists()
     path, _ = recording
-    colours = [CLASSES[CLASS_TP][1][:3], CLASSES[CLASS_FN][1][:3]]
-    with start_viewer(path, web_port=free_port(), grpc_port=free_port()) as server:
-        assert server.url.startswith("http://127.0.0.1:")
-        # Typically drawn 30-40 s after the page opens (software rendering, WebAssembly compile);
-        # the ceiling leaves room for a machine busy with other jobs.
-        img, info = capture_screenshot(server.url, tmp_path / "viewer.png", timeout_s=90,
-                                       viewport=(960, 600), expect_colours=colours, settle_s=0,
-                                       poll_s=2.0)
-        assert server.process.poll() is None                              # still serving
-    assert server.process.poll() is not None                               # and stopped
-    assert info["drawn"], f"the recording's boxes never appeared ({info['seconds']:.0f} s)"
-    assert (tmp_path / "viewer.png").stat().st_size > 10_000
-    # Not blank: many distinct colours and real contrast, and both class colours on screen.
-    flat = img.reshape(-1, 3)
-    assert len(np.unique(flat[::7], axis=0)) > 500
-    assert img.std() > 20
-    for c in colours:
-        near = (np.abs(flat.astype(int) - np.array(c)).max(axis=1) <= 40).sum()
-        assert near >= 20, f"colour {c} not on screen"
+    types = set()
+    for chunk in RrdReader(path).stream():
+        rb = chunk.to_record_batch()
+        if "sensor_time" in rb.schema.names:
+            types.add(rb.schema.field("sensor_time").type)
+    assert types == {pa.duration("ns")}, types
+
+
+def test_ignore_boxes_and_predictions_without_uncertainty(tmp_path):
+    f = synthetic_frames(1, seed=2)[0]
+    preds = f.preds.copy()
+    unc = f.pred_unc.copy()
+    unc[0] = np.nan                                   # the first prediction has no stored sigmas
+    # The false alarm sits on an ignore box; a second ignore box lies behind the radar.
+    ign = np.vstack([f.preds[-1:, :5], [[-12.0, 3.0, 4.5, 1.9, 0.2]]])
+    path = write_recording([replace(f, pred_unc=unc, ignore_boxes=ign, description="drive x, id 7")],
+                           tmp_path / "ign.rrd")
+    cls = _rows(path, ENTITY["pred"])[0]["LineStrips2D:class_ids"]
+    m = match_frame(f.gt_boxes, preds, 0.5, ign)
+    assert cls[-1] == CLASS_IGNORED and m.ignored[-1] and not m.fp[-1]
+    ig = _rows(path, ENTITY["ignore"])[0]
+    assert len(ig["LineStrips2D:strips"]) == 1 and ig["LineStrips2D:class_ids"] == [CLASS_IGNORED]  # not drawn
+    np.testing.assert_allclose(pixels_to_metres(f.grid, np.array(ig["LineStrips2D:strips"][0]))[:4].mean(axis=0),
+                               ign[0, :2], atol=1e-3)
+    assert len(_rows(path, ENTITY["ellipse_1sigma"])[0]["LineStrips2D:strips"]) == len(preds) - 1
+    assert len(_rows(path, ENTITY["yaw_wedge"])[0]["LineStrips2D:strips"]) == len(preds) - 1
+    want = np.sqrt(0.5 * (unc[1:, 0] + unc[1:, 2])).mean()
+    assert _rows(path, ENTITY["sigma_position"])[0]["Scalars:scalars"][0] == pytest.approx(want)
+    text = _rows(path, ENTITY["info"])[0]["TextDocument:text"][0]
+    assert "drive x, id 7" in text and "ignored 1 at IoU 0.5" in text
+    # The table lists every prediction by descending score with its class name and sigmas.
+    table = [line for line in text.splitlines() if line.startswith("| ") and not line.startswith("| #")]
+    assert len(table) == len(preds)
+    assert [float(line.split("|")[3]) for line in table] == sorted(np.round(preds[:, 5], 2), reverse=True)
+    assert {line.split("|")[2].strip() for line in table} <= {CLASSES[c][0] for c in (CLASS_TP, CLASS_FP, CLASS_IGNORED)}
+    assert any("- | - | - | -" in line for line in table)
+    bad = unc.copy()
+    bad[1, 3] = np.nan                                # partly missing: an error, not a silent skip
+    with pytest.raises(ValueError, match="frame 0 prediction uncertainty .*non-finite"):
+        write_recording([replace(f, pred_unc=bad)], tmp_path / "bad.rrd")
