@@ -13,6 +13,10 @@ Rules every primitive follows (docs/database.md, "label safety"):
 Edits of an auto box create a human box (review 'edited', corrects_box_id -> the auto box) and mark
 the auto box superseded (review 'edited', deleted_at set), so the auto box keeps its numbers and the
 auto-label error stays measurable. Edits of a human box update it in place.
+
+Adopting a model prediction as a label (adopt_prediction) creates a human box (review 'added',
+derived_from_box_id -> the prediction, model_run_id -> its run); the prediction itself is never
+changed.
 """
 from __future__ import annotations
 
@@ -35,7 +39,9 @@ DEFAULT_LEASE_S = 600.0
 MAX_LEASE_S = 24 * 3600.0
 MARK_STATES = ("verified", "skipped", "flagged", "unverified")
 _BOX_SNAPSHOT = ("id", "frame_id", "source", "review", "cx", "cy", "length", "width", "yaw", "z", "height",
-                 "score", "auc", "corrects_box_id", "deleted_reason", "version")
+                 "score", "auc", "corrects_box_id", "derived_from_box_id", "model_run_id", "deleted_reason",
+                 "version")
+_PREDICTION_SNAPSHOT = ("var_x", "cov_xy", "var_y", "sigma_length", "sigma_width", "sigma_yaw")
 _FRAME_SNAPSHOT = ("id", "drive_id", "index", "scene", "verification", "verification_note", "geometry_changed",
                    "version")
 
@@ -262,6 +268,60 @@ def add_box(session: Session, frame_id: int, *, annotator: str, cx: float, cy: f
     return box
 
 
+def _live_adoption(session: Session, prediction_id: int, *, exclude: int | None = None) -> int | None:
+    """The id of a live human box adopted from this prediction, if there is one."""
+    stmt = select(Box.id).where(Box.derived_from_box_id == prediction_id, Box.source == "human",
+                                Box.deleted_at.is_(None))
+    if exclude is not None:
+        stmt = stmt.where(Box.id != exclude)
+    return session.scalar(stmt.order_by(Box.id).limit(1))
+
+
+def adopt_prediction(session: Session, prediction_id: int, *, annotator: str, frame_id: int | None = None,
+                     now: datetime | None = None) -> Box:
+    """Turn a model prediction into a label: a new human box (review 'added') with the prediction's
+    position, size and yaw, derived_from_box_id -> the prediction and model_run_id -> its run; the
+    provenance keeps a copy of the prediction (score, run, uncertainty) in case a later predict
+    replaces the prediction row. The prediction is not changed. Refused when the box is not a
+    prediction, is not on `frame_id` (when given), or is adopted already by a live box."""
+    from db.models import ModelRun
+
+    ann, now, aid = _begin(session, annotator, now)
+    pred = session.get(Box, prediction_id, populate_existing=True)
+    if pred is None:
+        raise RecordNotFoundError(f"no prediction with id {prediction_id} (a new predict of its run may have "
+                                  "replaced it); reload the frame")
+    if pred.source != "prediction":
+        what = {"auto": "an auto label", "human": "a human label"}.get(pred.source, f"a {pred.source} box")
+        raise InvalidEditError(f"box {prediction_id} is {what}, not a model prediction; only predictions are adopted")
+    if frame_id is not None and pred.frame_id != frame_id:
+        raise InvalidEditError(f"prediction {prediction_id} belongs to frame {pred.frame_id}, not frame {frame_id}")
+    frame = _frame(session, pred.frame_id)
+    _check_lease(session, frame, ann, now)
+    done = _live_adoption(session, prediction_id)
+    if done is not None:
+        raise InvalidEditError(f"prediction {prediction_id} was already adopted as box {done}")
+    vals = validate_human_box(pred.cx, pred.cy, pred.length, pred.width, pred.yaw, pred.z, pred.height)
+    run_name = session.scalar(select(ModelRun.name).where(ModelRun.id == pred.model_run_id)) \
+        if pred.model_run_id is not None else None
+    pred_snap = _snap_box(pred)
+    pred_snap.update({k: getattr(pred, k) for k in _PREDICTION_SNAPSHOT})
+    box = Box(frame_id=pred.frame_id, source="human", review="added", derived_from_box_id=pred.id,
+              model_run_id=pred.model_run_id, created_by_id=ann.id, updated_by_id=ann.id, created_at=now,
+              updated_at=now,
+              provenance={"adopted_from": {"box_id": pred.id, "model_run_id": pred.model_run_id,
+                                           "model_run": run_name, "score": pred.score,
+                                           **{k: getattr(pred, k) for k in _PREDICTION_SNAPSHOT}}},
+              **vals)
+    session.add(box)
+    _flush(session, f"frame {pred.frame_id}")
+    _audit(session, aid, ann, "adopt_prediction", pred.frame_id, box.id, {"boxes": [], "prediction": pred_snap},
+           {"boxes": [_snap_box(box)], "prediction": pred_snap}, now)
+    _mark_in_progress(session, frame)
+    session.flush()
+    return box
+
+
 def accept_all(session: Session, frame_id: int, *, annotator: str,
                expected_versions: Mapping[int, int] | None = None, now: datetime | None = None) -> list[Box]:
     """Accept every pending auto box of the frame in one action; returns the boxes accepted.
@@ -342,6 +402,11 @@ def restore_box(session: Session, box_id: int, *, annotator: str, expected_versi
         raise InvalidEditError(f"box {box_id} is not a deleted human box; nothing to restore")
     frame = _frame(session, box.frame_id)
     _check_lease(session, frame, ann, now)
+    if box.derived_from_box_id is not None:
+        other = _live_adoption(session, box.derived_from_box_id, exclude=box.id)
+        if other is not None:
+            raise InvalidEditError(f"prediction {box.derived_from_box_id} was adopted again as box {other}; "
+                                   f"box {box_id} stays deleted")
     before, after = [_snap_box(box)], []
     original = None
     if box.corrects_box_id is not None:

@@ -216,7 +216,9 @@ class Box(Base):
 
     Live = deleted_at IS NULL. Boxes a human touched are never physically deleted: a delete sets
     deleted_at with reason 'deleted'; an auto box a human corrected is kept (reason 'superseded',
-    review 'edited') and the correction is a human box whose corrects_box_id points at it.
+    review 'edited') and the correction is a human box whose corrects_box_id points at it. A
+    prediction adopted as a label becomes a human box (review 'added') whose derived_from_box_id
+    points at the prediction and whose model_run_id names the prediction's run.
     """
 
     __tablename__ = "boxes"
@@ -232,6 +234,7 @@ class Box(Base):
         Index("ix_boxes_source_review", "source", "review"),
         Index("ix_boxes_run_frame", "model_run_id", "frame_id"),
         Index("ix_boxes_corrects", "corrects_box_id"),
+        Index("ix_boxes_derived_from", "derived_from_box_id"),
     )
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     frame_id: Mapped[int] = mapped_column(ForeignKey("frames.id", ondelete="CASCADE"))
@@ -263,6 +266,9 @@ class Box(Base):
     sigma_sin: Mapped[float | None] = mapped_column(Double)
     review: Mapped[str | None] = mapped_column(String(16))
     corrects_box_id: Mapped[int | None] = mapped_column(ForeignKey("boxes.id", ondelete="SET NULL"))
+    # A human box adopted from a model prediction points at it (revision 0003); model_run_id then
+    # names the run. Not a correction: the prediction is not superseded and stays as it was.
+    derived_from_box_id: Mapped[int | None] = mapped_column(ForeignKey("boxes.id", ondelete="SET NULL"))
     created_by_id: Mapped[int | None] = mapped_column(ForeignKey("annotators.id"))
     updated_by_id: Mapped[int | None] = mapped_column(ForeignKey("annotators.id"))
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)

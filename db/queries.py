@@ -19,8 +19,8 @@ from sqlalchemy import exists, func, select, true
 from sqlalchemy.orm import Session
 
 from db.actions import (DEFAULT_LEASE_S, Lease, accept_all, accept_box, acquire_lease, add_box,  # noqa: F401
-                        assign_gold_review, delete_box, edit_box, lease_holder, mark_frame, record_gold_result,
-                        reject_box, release_lease, restore_box, revert_box, set_scene)
+                        adopt_prediction, assign_gold_review, delete_box, edit_box, lease_holder, mark_frame,
+                        record_gold_result, reject_box, release_lease, restore_box, revert_box, set_scene)
 from db.errors import RecordNotFoundError
 from db.ingest import (ReplaceResult, add_to_subset, count_human_labels, delete_drive,  # noqa: F401
                        find_annotator_id, flag_geometry_changed, get_drive, get_or_create_annotator,

@@ -26,14 +26,23 @@ PREDICTION_FIELDS = ("var_x", "cov_xy", "var_y", "sigma_length", "sigma_width", 
                      "sigma_x_o", "sigma_y_o", "sigma_w_o", "sigma_h_o", "sigma_cos", "sigma_sin")
 
 
+def _short(value: Any) -> str:
+    """repr(value) cut to 60 characters, for messages (a 400-digit int stays readable)."""
+    try:
+        r = repr(value)
+    except ValueError:   # an int past Python's 4300-digit str limit
+        return f"an {type(value).__name__} too large to print"
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
 def finite(name: str, value: Any) -> float:
     """value as a float, or InvalidEditError when it is not a finite real number."""
     if isinstance(value, bool) or value is None:
         raise InvalidEditError(f"{name} must be a finite number, got {value!r}")
     try:
         v = float(value)
-    except (TypeError, ValueError):
-        raise InvalidEditError(f"{name} must be a finite number, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):   # OverflowError: an int beyond float range
+        raise InvalidEditError(f"{name} must be a finite number, got {_short(value)}") from None
     if not math.isfinite(v):
         raise InvalidEditError(f"{name} must be a finite number, got {v}")
     return v

@@ -26,6 +26,7 @@ from db.models import SCENES
 from labeltool import panels
 from labeltool.controller import Controller, ControllerConfig, Result, ReviewSession
 from labeltool.frame_data import IMAGE_FORMATS, FrameDataError, load_image, load_sweep
+from labeltool.prediction_panel import PredictionPanel
 from labeltool.view import SceneView, lut, top_down_camera
 
 log = logging.getLogger(__name__)
@@ -119,6 +120,8 @@ class ClientUI:
             self.t_region.on_update(lambda e: self._layers(region=self.t_region.value))
             g.add_button("Reset top-down camera").on_click(lambda e: top_down_camera(self.client.camera))
 
+        self.predictions = PredictionPanel(self)   # the "Predictions" and "Review queue" folders
+
         with g.add_folder("Annotator", expand_by_default=False):
             self.name = g.add_text("Name", self.session.annotator)
             g.add_button("Use this name").on_click(lambda e: self._do(lambda: self.session.set_annotator(self.name.value)))
@@ -153,6 +156,7 @@ class ClientUI:
             "format": lambda: self._set_format("img-fft" if self.fmt == "img-music" else "img-music"),
             "lidar": lambda: self._toggle_checkbox(self.t_lidar, "lidar"),
             "camera": lambda: top_down_camera(self.client.camera),
+            **self.predictions.actions(),
         }
         for s in SCENES:
             actions[f"scene_{s}"] = lambda s=s: self._do(lambda: self._scene(s))
@@ -298,6 +302,7 @@ class ClientUI:
                 if r.ok and advance:
                     self._auto_select()
                 self.view.set_boxes(self.session.boxes, self.session.selected_box)
+            self.predictions.redraw()
             self._panels()
             self._notify(r)
 
@@ -361,6 +366,8 @@ class ClientUI:
             with s.lock:
                 if s.frame is not None and s.frame.id == frame_id and not self.closed:
                     self._box_panel()
+        if not self.closed:
+            self.predictions.refresh_runs()
         self._refresh_progress()
         if not self.closed:
             self.app.prefetch(s, self.fmt)

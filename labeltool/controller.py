@@ -12,6 +12,12 @@ programming errors.
 Undo and redo are DB actions too: each history entry knows the row versions its last run left,
 so undoing a change someone else has since overwritten is refused like any stale edit.
 
+The predictions layer: a session shows one model run's predictions of the open frame
+(PredictionView, never labels: they cannot be selected as boxes or reviewed), matched to the
+frame's current labels with detector.metrics.match_frame (prediction_layer: TP / FP / FN). A
+selected prediction can be adopted as a label (db.actions.adopt_prediction), undone like an
+added box. Controller.review_queue ranks frames by disagreement (labeltool.queries.review_queue).
+
 Gold frames (quality control): a share of verified frames is served again, blind, to a different
 annotator. The gold annotator sees the frame's auto boxes as auto-labelling left them and works
 on a private copy (the verified labels are final and are not touched); "Mark verified" stores
@@ -36,7 +42,7 @@ from db import queries as q
 from db.engine import run_write, session_scope, sqlite_path
 from db.errors import ConflictError, DatabaseBusyError, InvalidEditError, LeaseHeldError, RecordNotFoundError
 from db.models import SCENES, Box, Drive, Frame, GoldReview, utcnow
-from db.validation import validate_human_box, wrap_half_pi
+from db.validation import finite, validate_human_box, wrap_half_pi
 from labeltool import queries as lq
 from labeltool.frame_data import FrameDataError, FrameFiles, load_sweep
 
@@ -68,11 +74,14 @@ class BoxView:
     provenance: Any = None
     corrects_box_id: int | None = None
     version: int = 1
+    derived_from_box_id: int | None = None   # adopted from this prediction
+    model_run_id: int | None = None
 
     @classmethod
     def of(cls, b: Box) -> "BoxView":
         return cls(b.id, b.source, b.review, b.cx, b.cy, b.length, b.width, b.yaw, b.z, b.height, b.score,
-                   b.auc, b.lidar_points, b.provenance, b.corrects_box_id, b.version)
+                   b.auc, b.lidar_points, b.provenance, b.corrects_box_id, b.version, b.derived_from_box_id,
+                   b.model_run_id)
 
     @property
     def params(self) -> tuple[float, float, float, float, float]:
@@ -90,6 +99,77 @@ class BoxView:
     def is_label(self) -> bool:
         """Counts as a label now (not rejected)."""
         return self.review != "rejected"
+
+
+@dataclass(frozen=True)
+class PredictionView:
+    """A model prediction of the open frame (detached), with its stored uncertainty (DESIGN.md:
+    position covariance var_x, cov_xy, var_y in m^2; sigma_length, sigma_width in m; sigma_yaw in
+    rad; None where the run has no variance head)."""
+
+    id: int
+    model_run_id: int
+    cx: float
+    cy: float
+    length: float
+    width: float
+    yaw: float
+    score: float | None
+    var_x: float | None = None
+    cov_xy: float | None = None
+    var_y: float | None = None
+    sigma_length: float | None = None
+    sigma_width: float | None = None
+    sigma_yaw: float | None = None
+
+    @classmethod
+    def of(cls, b: Box) -> "PredictionView":
+        return cls(b.id, b.model_run_id, b.cx, b.cy, b.length, b.width, b.yaw, b.score, b.var_x, b.cov_xy,
+                   b.var_y, b.sigma_length, b.sigma_width, b.sigma_yaw)
+
+    @property
+    def params(self) -> tuple[float, float, float, float, float]:
+        return (self.cx, self.cy, self.length, self.width, self.yaw)
+
+    @property
+    def covariance(self) -> np.ndarray | None:
+        """The (2, 2) position covariance, or None when the run stored none."""
+        if self.var_x is None or self.var_y is None:
+            return None
+        from detector.uncertainty_shapes import covariance_matrix
+
+        return covariance_matrix(self.var_x, self.cov_xy or 0.0, self.var_y)
+
+
+@dataclass(frozen=True)
+class PredictionItem:
+    """One prediction of the layer and how it fares against the frame's current labels."""
+
+    pred: PredictionView
+    status: str                     # "TP" | "FP"
+    label_id: int | None = None     # the matched label (TP)
+    iou: float = 0.0
+    adopted_as: int | None = None   # a live human box adopted from this prediction
+
+
+@dataclass(frozen=True)
+class PredictionLayer:
+    """The predictions layer of the open frame: TP/FP per prediction, FN labels, at iou_threshold
+    (detector.metrics.match_frame, greedy in descending score)."""
+
+    run_id: int | None
+    items: tuple[PredictionItem, ...] = ()
+    fn_labels: tuple[BoxView, ...] = ()
+    iou_threshold: float = 0.5
+    note: str = ""                  # why the layer is empty, if it is
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return {"TP": sum(i.status == "TP" for i in self.items), "FP": sum(i.status == "FP" for i in self.items),
+                "FN": len(self.fn_labels)}
+
+    def item(self, pid: int | None) -> PredictionItem | None:
+        return next((i for i in self.items if i.pred.id == pid), None) if pid is not None else None
 
 
 @dataclass(frozen=True)
@@ -138,6 +218,9 @@ class ControllerConfig:
                                        # front-left corner radar (mount yaw +45 deg)
     advance_after_finish: bool = True  # verified / skipped / flagged -> open the next unverified frame
     subset_navigation: bool = True     # next / previous frame walk the subset (else the drive)
+    prediction_iou: float = 0.5        # IoU at which a prediction matches a label (TP / FP / FN)
+    queue_limit: int = 50              # entries of the review queue
+    queue_max_age_s: float = 30.0      # the review queue is recomputed after this long (or on refresh)
 
 
 class Controller:
@@ -153,6 +236,7 @@ class Controller:
             data_base_dir = p.parent if p is not None else None
         self.data_base_dir = Path(data_base_dir) if data_base_dir is not None else None
         self._progress_cache: dict[str, tuple[float, dict]] = {}
+        self._queue_cache: dict[tuple[int, str], tuple[float, list]] = {}
         self._lock = threading.Lock()
 
     def session(self, annotator: str) -> "ReviewSession":
@@ -181,6 +265,30 @@ class Controller:
     def invalidate_progress(self) -> None:
         with self._lock:
             self._progress_cache.clear()
+
+    # ------------------------------------------------------------------ predictions
+    def prediction_runs(self) -> list[tuple[int, str]]:
+        """(id, name) of the radar-detector runs that hold predictions, newest first."""
+        with session_scope(self.engine) as s:
+            return [(r.id, r.name) for r in lq.prediction_runs(s)]
+
+    def review_queue(self, run_id: int, order: str = "disagreement", *, max_age_s: float | None = None
+                     ) -> list[dict[str, Any]]:
+        """The review queue of a run (labeltool.queries.review_queue), cached for max_age_s
+        (default config.queue_max_age_s): the disagreement scan reads every covered frame."""
+        age = self.config.queue_max_age_s if max_age_s is None else max_age_s
+        key = (int(run_id), order)
+        now = time.monotonic()
+        with self._lock:
+            hit = self._queue_cache.get(key)
+            if hit is not None and now - hit[0] < age:
+                return hit[1]
+        with session_scope(self.engine) as s:
+            out = lq.review_queue(s, run_id, order, limit=self.config.queue_limit,
+                                  iou_threshold=self.config.prediction_iou)
+        with self._lock:
+            self._queue_cache[key] = (now, out)
+        return out
 
 
 # ----------------------------------------------------------------------------- DB / scratch ops
@@ -213,6 +321,10 @@ class _DBOps:
 
     def add(self, **vals: float) -> BoxView:
         return BoxView.of(q.add_box(self.s, self.frame_id, annotator=self.who, now=self.now, **vals))
+
+    def adopt(self, prediction_id: int) -> BoxView:
+        return BoxView.of(q.adopt_prediction(self.s, prediction_id, annotator=self.who, frame_id=self.frame_id,
+                                             now=self.now))
 
     def accept_all(self, versions: dict[int, int]) -> list[BoxView]:
         return [BoxView.of(b) for b in q.accept_all(self.s, self.frame_id, annotator=self.who,
@@ -448,6 +560,11 @@ class ReviewSession:
         self.lock = threading.RLock()
         self._ground_cache: tuple[int, Any] | None = None
         self._skipped_gold: set[int] = set()    # gold reviews skipped in this session (served later)
+        # the predictions layer: a model run's predictions on the open frame (never labels)
+        self.run_id: int | None = None          # None: the newest radar-detector run, on first use
+        self.show_predictions = False
+        self.predictions: list[PredictionView] = []
+        self.selected_prediction: int | None = None
 
     # ------------------------------------------------------------------ helpers
     @staticmethod
@@ -561,6 +678,7 @@ class ReviewSession:
             fb = q.frame_with_boxes(s, self.frame.id)
             self.frame = self._frame_view(s, fb.frame)
             self.boxes = [BoxView.of(b) for b in fb.boxes]
+            self._read_predictions(s)
         if self.box(self.selected) is None:
             self.selected = None
 
@@ -599,9 +717,11 @@ class ReviewSession:
                     gold = None
                     if gold_review_id is not None:
                         gold = self._gold_state(s, gold_review_id, frame_id)
+                    preds = self._query_predictions(s, frame_id) if gold is None else []
             except (RecordNotFoundError, DatabaseBusyError) as exc:
                 return self._done(Result(False, f"cannot open frame {frame_id}: {exc}", "error"))
             self.frame, self.boxes, self.gold = view, boxes, gold
+            self.predictions, self.selected_prediction = preds, None
             self.lease_note = lease_note
             self.selected = None
             self.undo_stack.clear()
@@ -704,6 +824,8 @@ class ReviewSession:
             if bid is not None and self.box(bid) is None:
                 return self._done(Result(False, f"box {bid} is not in this frame", "warning"))
             self.selected = bid
+            if bid is not None:
+                self.selected_prediction = None
             return self._done(Result(True, "" if bid is None else f"box {bid} selected"))
 
     def select_step(self, step: int) -> Result:
@@ -750,8 +872,13 @@ class ReviewSession:
             b = self.box_at(x, y)
             if b is not None:
                 return self.select(b.id)
+            if not add and self.show_predictions:
+                p = self.prediction_at(x, y)
+                if p is not None:
+                    return self.select_prediction(p.id)
             if add:
                 return self.add_box(x, y)
+            self.selected_prediction = None
             return self.select(None)
 
     # ------------------------------------------------------------------ verdicts
@@ -833,7 +960,7 @@ class ReviewSession:
             return self._done(Result(False, f"cannot edit {', '.join(sorted(bad))}", "warning"))
         try:
             merged = _vals(b)
-            merged.update({k: float(v) for k, v in vals.items()})
+            merged.update({k: finite(k, v) for k, v in vals.items()})   # any type: refused with the field named
             validate_human_box(**merged)
         except (InvalidEditError, TypeError, ValueError) as exc:
             return self._done(Result(False, f"Invalid: {exc}", "warning"))
@@ -1018,7 +1145,7 @@ class ReviewSession:
                 return self._done(Result(False, "scene tags are not part of a gold review", "info"))
             try:
                 n_next = int(n_next)
-            except (TypeError, ValueError):
+            except (TypeError, ValueError, OverflowError):   # OverflowError: int(inf)
                 return self._done(Result(False, f"N must be a whole number, got {n_next!r}", "warning"))
             if not 0 <= n_next <= 10_000:
                 return self._done(Result(False, f"N = {n_next} is outside 0..10000", "warning"))
@@ -1107,6 +1234,154 @@ class ReviewSession:
     def next_unverified_after_gold(self) -> Result:
         self.gold = None
         return self.next_unverified()
+
+    # ------------------------------------------------------------------ predictions layer
+    def _query_predictions(self, s, frame_id: int) -> list[PredictionView]:  # noqa: ANN001
+        if self.run_id is None:   # the default: the newest radar-detector run that has predictions
+            runs = lq.prediction_runs(s)
+            self.run_id = runs[0].id if runs else None
+        if self.run_id is None:
+            return []
+        return [PredictionView.of(b) for b in lq.frame_predictions(s, frame_id, self.run_id)]
+
+    def _read_predictions(self, s) -> None:  # noqa: ANN001
+        self.predictions = self._query_predictions(s, self.frame.id) if self.gold is None else []
+        if self.prediction(self.selected_prediction) is None:
+            self.selected_prediction = None
+
+    def prediction(self, pid: int | None) -> PredictionView | None:
+        return next((p for p in self.predictions if p.id == pid), None) if pid is not None else None
+
+    @property
+    def selected_prediction_view(self) -> PredictionView | None:
+        return self.prediction(self.selected_prediction)
+
+    def set_run(self, run_id: int) -> Result:
+        """Show the predictions of another model run (radar_detector runs with predictions)."""
+        with self.lock:
+            try:
+                run_id = int(run_id)
+            except (TypeError, ValueError):
+                return self._done(Result(False, f"model run must be a number, got {run_id!r}", "warning"))
+            with session_scope(self.c.engine) as s:
+                from db.models import ModelRun
+
+                run = s.get(ModelRun, run_id)
+                if run is None:
+                    return self._done(Result(False, f"no model run with id {run_id}", "warning"))
+                name = run.name
+                self.run_id = run_id
+                if self.frame is not None:
+                    self._read_predictions(s)
+            self.selected_prediction = None
+            return self._done(Result(True, f"predictions of run {name}: {len(self.predictions)} on this frame"))
+
+    def set_show_predictions(self, show: bool) -> Result:
+        with self.lock:
+            self.show_predictions = bool(show)
+            if not self.show_predictions:
+                self.selected_prediction = None
+            if self.show_predictions and self.run_id is None:
+                return self._done(Result(True, "no model run with predictions in this database"))
+            return self._done(Result(True, ""))
+
+    def prediction_layer(self) -> PredictionLayer:
+        """TP / FP of each prediction and the FN labels, against the frame's current labels (its
+        non-rejected auto and human boxes, as shown), with detector.metrics.match_frame."""
+        from detector.metrics import match_frame
+
+        thr = self.c.config.prediction_iou
+        if self.gold is not None:
+            return PredictionLayer(self.run_id, iou_threshold=thr,
+                                   note="predictions are hidden during a blind gold review")
+        if self.run_id is None:
+            return PredictionLayer(None, iou_threshold=thr, note="no model run with predictions in this database")
+        labels = [b for b in self.boxes if b.is_label]
+        adopted = {b.derived_from_box_id: b.id for b in labels if b.derived_from_box_id is not None}
+        gt = np.array([b.params for b in labels], dtype=np.float64).reshape(-1, 5)
+        pr = np.array([(*p.params, p.score if p.score is not None else 0.0) for p in self.predictions],
+                      dtype=np.float64).reshape(-1, 6)
+        m = match_frame(gt, pr, thr)
+        items = []
+        for i, p in enumerate(self.predictions):
+            tp = bool(m.tp[i])
+            items.append(PredictionItem(p, "TP" if tp else "FP", labels[int(m.matched_gt[i])].id if tp else None,
+                                        float(m.iou[i]), adopted.get(p.id)))
+        fn = tuple(b for b, miss in zip(labels, m.fn_mask) if miss)
+        return PredictionLayer(self.run_id, tuple(items), fn, thr)
+
+    def prediction_at(self, x: float, y: float, margin_m: float = 0.5) -> PredictionView | None:
+        """The prediction under a ground point (grown by margin_m), nearest centre first."""
+        from detector.boxes import points_in_boxes
+
+        if not self.predictions:
+            return None
+        arr = np.array([p.params for p in self.predictions], dtype=np.float64)
+        arr[:, 2] += 2 * margin_m
+        arr[:, 3] += 2 * margin_m
+        hit = np.flatnonzero(points_in_boxes(np.array([[x, y]]), arr)[0])
+        if not len(hit):
+            return None
+        d = np.hypot(arr[hit, 0] - x, arr[hit, 1] - y)
+        return self.predictions[int(hit[int(np.argmin(d))])]
+
+    def select_prediction(self, pid: int | None) -> Result:
+        """Select a prediction (for its numbers and for Adopt); clears the label selection, so the
+        label hotkeys never act on it by accident."""
+        with self.lock:
+            if pid is None:
+                self.selected_prediction = None
+                return self._done(Result(True, ""))
+            p = self.prediction(pid)
+            if p is None:
+                return self._done(Result(False, f"prediction {pid} is not one of this frame's predictions of the "
+                                         "chosen run", "warning"))
+            self.selected_prediction = p.id
+            self.selected = None
+            score = f", score {p.score:.2f}" if p.score is not None else ""
+            return self._done(Result(True, f"prediction {p.id} selected{score}"))
+
+    def select_prediction_step(self, step: int) -> Result:
+        """Select the next / previous prediction, highest score first (the layer is shown)."""
+        with self.lock:
+            self.show_predictions = True
+            if not self.predictions:
+                why = "no model run with predictions" if self.run_id is None else "no predictions on this frame"
+                return self._done(Result(False, why, "info"))
+            order = sorted(self.predictions, key=lambda p: (-(p.score or 0.0), p.id))
+            ids = [p.id for p in order]
+            if self.selected_prediction not in ids:
+                i = 0 if step > 0 else len(ids) - 1
+            else:
+                i = (ids.index(self.selected_prediction) + step) % len(ids)
+            return self.select_prediction(ids[i])
+
+    def adopt_prediction(self) -> Result:
+        """Turn the selected prediction into a human box on this frame (db.actions.adopt_prediction:
+        audited, provenance kept); undo deletes it, redo restores it. The new box is selected."""
+        with self.lock:
+            if self.frame is None:
+                return self._done(Result(False, "no frame is open", "warning"))
+            if self.gold is not None:
+                return self._done(Result(False, "predictions are not part of a blind gold review", "info"))
+            p = self.selected_prediction_view
+            if p is None:
+                return self._done(Result(False, "select a prediction first (show the predictions layer, then click "
+                                         "one or press B)", "info"))
+            item = self.prediction_layer().item(p.id)
+            if item is not None and item.adopted_as is not None:
+                return self._done(Result(False, f"prediction {p.id} was already adopted as box {item.adopted_as}",
+                                         "warning"))
+
+            def fn(ops):  # noqa: ANN001, ANN202
+                nb = ops.adopt(p.id)
+                return _Added("adopt prediction", nb), nb.id, \
+                    f"adopted prediction {p.id} as box {nb.id} ({nb.length:.2f} x {nb.width:.2f} m)"
+
+            r = self._act("adopt prediction", fn)
+            if r.ok:
+                self.selected_prediction = None
+            return r
 
     # ------------------------------------------------------------------ for the view
     def counts(self) -> dict[str, int]:

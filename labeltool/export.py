@@ -9,6 +9,7 @@ half-written label file under its final name.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -24,6 +25,7 @@ from db import queries as q
 from db.engine import describe, session_scope
 from db.models import Annotator, Box, Drive, Frame, utcnow
 from db.validation import wrap_half_pi
+from sim.driveformat import atomic_replace
 
 FORMATS = ("json", "kitti-bev")
 EXPORT_VERSION = 1
@@ -44,18 +46,24 @@ class _AtomicText:
         self.f = os.fdopen(fd, "w", encoding="utf-8", newline="\n")
 
     def write(self, s: str) -> None:
-        self.f.write(s)
+        try:
+            self.f.write(s)
+        except OSError as exc:   # a full disk: name the file (write(2) errors name none)
+            raise OSError(exc.errno, exc.strerror, str(self.path)) from None
 
     def close(self) -> None:
-        self.f.flush()
-        if self.fsync:
-            os.fsync(self.f.fileno())
-        self.f.close()
-        os.replace(self.tmp, self.path)
+        with atomic_replace(self.tmp, self.path):   # on failure: no temporary file left, path named
+            try:
+                self.f.flush()
+                if self.fsync:
+                    os.fsync(self.f.fileno())
+            finally:
+                self.f.close()
 
     def abort(self) -> None:
-        self.f.close()
-        if os.path.exists(self.tmp):
+        with contextlib.suppress(OSError):   # closing flushes, which fails again on a full disk
+            self.f.close()
+        with contextlib.suppress(OSError):
             os.unlink(self.tmp)
 
 

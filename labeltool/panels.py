@@ -1,5 +1,6 @@
 """Text of the label tool's side panel: the hotkey table, the selected box's numbers, the frame
-line and the progress panel (markdown strings; no viser import, so they are easy to test)."""
+line, the progress panel, the predictions layer and the review queue (markdown strings; no
+viser import, so they are easy to test)."""
 from __future__ import annotations
 
 import math
@@ -46,6 +47,9 @@ HOTKEYS: tuple[Hotkey, ...] = (
     Hotkey("reload", "Reload frame", "R", "shift"),
     Hotkey("format", "Switch img-music / img-fft", "M"),
     Hotkey("lidar", "Show / hide LiDAR", "H"),
+    Hotkey("next_prediction", "Select next prediction", "B"),
+    Hotkey("predictions", "Show / hide predictions", "B", "shift"),
+    Hotkey("adopt", "Adopt prediction as label", "T"),
     Hotkey("camera", "Reset top-down camera", "home"),
     *(Hotkey(f"scene_{s}", f"Scene: {s}", str(i + 1)) for i, s in enumerate(SCENES)),
 )
@@ -144,3 +148,68 @@ def progress_text(p: dict[str, Any]) -> str:
 
 def _pct(v: float | None) -> float | None:
     return None if v is None else 100.0 * v
+
+
+QUEUE_ORDER_LABELS = {"disagreement": "FP + FN", "sigma": "mean predicted sigma"}
+
+
+def prediction_text(layer: Any, item: Any | None, run_name: str | None) -> str:
+    """The predictions panel: the run, the layer's TP / FP / FN counts, and the selected
+    prediction's score, match and uncertainty (1-sigma ellipse semi-axes from its covariance)."""
+    if layer.run_id is None or layer.note:
+        return f"*{layer.note or 'no model run chosen'}*"
+    c = layer.counts
+    lines = [f"run **{run_name or layer.run_id}** · {len(layer.items)} predictions: "
+             f"{c['TP']} TP, {c['FP']} FP, {c['FN']} FN (IoU {layer.iou_threshold:g})", ""]
+    if item is None:
+        lines.append("*No prediction selected.* Click one (away from a label), or press B.")
+        return "\n".join(lines)
+    p = item.pred
+    match = (f"TP, label {item.label_id} at IoU {item.iou:.2f}" if item.status == "TP" else "FP, no label at "
+             f"IoU >= {layer.iou_threshold:g}")
+    lines += [f"**Prediction {p.id}** · score **{_f(p.score)}** · {match}",
+              "", "| | |", "|---|---|",
+              f"| position | {p.cx:.2f}, {p.cy:.2f} m |",
+              f"| size | {p.length:.2f} x {p.width:.2f} m |",
+              f"| yaw | {math.degrees(p.yaw):.1f} deg |"]
+    cov = p.covariance
+    if cov is not None:
+        from detector.uncertainty_shapes import ellipse_axes
+
+        try:
+            major, minor, angle = ellipse_axes(cov)
+            lines.append(f"| 1-sigma ellipse | {major:.2f} x {minor:.2f} m at {math.degrees(angle):.0f} deg |")
+        except ValueError as exc:
+            lines.append(f"| covariance | invalid: {exc} |")
+        lines.append(f"| sigma x / y | {_f(math.sqrt(max(p.var_x, 0.0)))} / {_f(math.sqrt(max(p.var_y, 0.0)))} m |")
+    else:
+        lines.append("| uncertainty | none stored (a run without the variance head) |")
+    if p.sigma_length is not None:
+        lines.append(f"| sigma length / width | {_f(p.sigma_length)} / {_f(p.sigma_width)} m |")
+    if p.sigma_yaw is not None:
+        lines.append(f"| sigma yaw | {math.degrees(p.sigma_yaw):.1f} deg |")
+    if item.adopted_as is not None:
+        lines += ["", f"Adopted as label: box {item.adopted_as}."]
+    return "\n".join(lines)
+
+
+def queue_entry_label(rank: int, e: dict[str, Any]) -> str:
+    """One review-queue entry as a dropdown option (unique by rank)."""
+    where = f"{rank}. {e['drive']} #{e['index']}"
+    if e.get("sigma") is not None:
+        return f"{where}: sigma {e['sigma']:.2f} m ({e['n_pred']} pred.)"
+    return f"{where}: {e['fp'] + e['fn']} ({e['fp']} FP, {e['fn']} FN)"
+
+
+def queue_text(entries: list[dict[str, Any]] | None, order: str, run_name: str | None,
+               error: str | None = None) -> str:
+    if error:
+        return f"review queue unavailable: {error}"
+    if run_name is None:
+        return "*No model run with predictions in this database.*"
+    if entries is None:
+        return f"computing the review queue of **{run_name}** ..."
+    what = QUEUE_ORDER_LABELS.get(order, order)
+    if not entries:
+        return f"run **{run_name}**: no frame with {what} to review"
+    return f"run **{run_name}**: {len(entries)} frames, worst first by {what}. Choose one to open it."

@@ -1,5 +1,6 @@
 """Reads the label tool needs beyond db.queries: progress figures, correction statistics of the
-auto labels, annotator throughput, gold-frame selection and agreement.
+auto labels, annotator throughput, gold-frame selection and agreement, and the predictions
+layer's reads (model runs with predictions, a frame's predictions, the review queue).
 
 Built on db's models; nothing here writes. Each function is bounded: counts come from the
 trigger-kept counters or from indexed aggregates, and the per-row loops (correction pairs, gold
@@ -15,7 +16,7 @@ from sqlalchemy import and_, exists, func, select
 from sqlalchemy.orm import Session, aliased
 
 from db import queries as q
-from db.models import SCENES, AuditLog, Box, Frame, GoldReview, utcnow
+from db.models import SCENES, AuditLog, Box, Frame, GoldReview, ModelRun, utcnow
 from db.validation import wrap_half_pi
 
 ACTIVE_GAP_S = 300.0  # a pause longer than this between two actions is a break, not work
@@ -207,3 +208,152 @@ def agreement_report(session: Session) -> dict[str, Any]:
         return out
 
     return {"original": finish(per_orig), "gold": finish(per_gold)}
+
+
+# ----------------------------------------------------------------------------- predictions
+QUEUE_ORDERS = ("disagreement", "sigma")
+QUEUE_CHUNK = 500   # covered frames per pair of box queries in the disagreement scan
+MATCH_GROUP = 64    # frames matched in one detector.metrics.match_frame call
+
+
+def prediction_runs(session: Session, kind: str = "radar_detector") -> list[ModelRun]:
+    """Model runs of `kind` that hold at least one prediction, newest first (the predictions
+    layer's run choice; its default is the first). One indexed probe per run."""
+    has = exists().where(Box.model_run_id == ModelRun.id, Box.source == "prediction")
+    return list(session.scalars(select(ModelRun).where(ModelRun.kind == kind, has)
+                                .order_by(ModelRun.created_at.desc(), ModelRun.id.desc())))
+
+
+def frame_predictions(session: Session, frame_id: int, run_id: int) -> list[Box]:
+    """One run's live predictions on one frame, by id (ix_boxes_run_frame)."""
+    return list(session.scalars(select(Box).where(
+        Box.model_run_id == run_id, Box.frame_id == frame_id, Box.source == "prediction",
+        Box.deleted_at.is_(None)).order_by(Box.id)))
+
+
+def _current_label_filter():  # noqa: ANN202
+    """Live boxes that are not rejected: the labels the label tool shows and counts (CURRENT_REVIEW;
+    a verified frame has no pending box left, so this is its final labels). No source term: only
+    auto and human boxes have a review (ck_boxes_review_iff_label), and a source term would lead
+    SQLite to ix_boxes_source_review, a scan of every label, instead of ix_boxes_frame_review."""
+    return (Box.deleted_at.is_(None), Box.review.in_(q.CURRENT_REVIEW))
+
+
+def frame_disagreements(frames: list[tuple[Any, Any, Any]], iou_threshold: float = 0.5
+                        ) -> list[tuple[int, int, int]]:
+    """(tp, fp, fn) of each (key, labels (N, 5), predictions (M, 6) with scores) at iou_threshold,
+    by detector.metrics.match_frame.
+
+    Up to MATCH_GROUP frames go through one match_frame call (one call per frame costs about a
+    millisecond of numpy overhead, most of a 100k-frame scan): each frame's boxes are moved along
+    x to a place of their own, far enough that no box of one frame touches a box of another.
+    Their IoU is then 0, below any threshold, so the greedy matching (predictions in descending
+    score, ties in input order, each taking its best unmatched label) matches every frame exactly
+    as a call of its own would; tests/test_labeltool_predictions.py checks that.
+    """
+    import numpy as np
+
+    from detector.metrics import match_frame
+
+    out: list[tuple[int, int, int]] = []
+    for start in range(0, len(frames), MATCH_GROUP):
+        group = [(np.asarray(g, np.float64).reshape(-1, 5), np.asarray(p, np.float64).reshape(-1, 6))
+                 for _k, g, p in frames[start:start + MATCH_GROUP]]
+        both = [(g, p) for g, p in group if len(g) and len(p)]
+        counted = iter(())
+        if both:
+            allb = np.concatenate([np.r_[g[:, :5], p[:, :5]] for g, p in both])
+            reach = np.abs(allb[:, :2]).max() + np.hypot(allb[:, 2], allb[:, 3]).max()
+            step = 2.0 * reach + 10.0
+            gt, pr, owner_g, owner_p = [], [], [], []
+            for k, (g, p) in enumerate(both):
+                g, p = g.copy(), p.copy()
+                g[:, 0] += k * step
+                p[:, 0] += k * step
+                gt.append(g)
+                pr.append(p)
+                owner_g.append(np.full(len(g), k))
+                owner_p.append(np.full(len(p), k))
+            m = match_frame(np.concatenate(gt), np.concatenate(pr), iou_threshold)
+            og, op = np.concatenate(owner_g), np.concatenate(owner_p)
+            tp = np.bincount(op[m.tp], minlength=len(both))
+            fp = np.bincount(op[m.fp], minlength=len(both))
+            fn = np.bincount(og[m.fn_mask], minlength=len(both))
+            counted = iter(zip(tp.tolist(), fp.tolist(), fn.tolist()))
+        for g, p in group:
+            out.append(next(counted) if len(g) and len(p) else (0, len(p), len(g)))
+    return out
+
+
+def review_queue(session: Session, run_id: int, order: str = "disagreement", *, limit: int = 50,
+                 iou_threshold: float = 0.5) -> list[dict[str, Any]]:
+    """Frames where a model run and the labels disagree most, worst first, at most `limit`.
+
+    order "disagreement": FP + FN per frame, the run's predictions matched to the frame's current
+    labels at iou_threshold with detector.metrics.match_frame (the predictions layer's matching;
+    frame_disagreements),
+    over the frames the run covers (detector.evaluate's coverage: a frame with no detection still
+    counts its labels as misses). Streamed in chunks of QUEUE_CHUNK frames, two indexed queries
+    per chunk, keeping only the top `limit`; frames without disagreement are left out.
+    order "sigma": the frames whose predictions have the largest mean position variance
+    ((var_x + var_y) / 2), one GROUP BY in SQL; sigma is its square root (an RMS sigma, metres).
+    Ties: the lower frame id first. Each entry: frame_id, drive, index, verification, n_pred,
+    n_labels, tp, fp, fn, sigma (None where not computed).
+    """
+    import heapq
+
+    from db.models import Drive
+    from detector.evaluate import _covered_frames
+
+    if order not in QUEUE_ORDERS:
+        raise ValueError(f"review queue order {order!r} is not one of {', '.join(QUEUE_ORDERS)}")
+    limit = int(limit)
+    if not 1 <= limit <= 10_000:
+        raise ValueError(f"review queue limit must be in 1..10000, got {limit}")
+    run = session.get(ModelRun, run_id)
+    if run is None:
+        raise ValueError(f"no model run with id {run_id}")
+    entries: list[dict[str, Any]] = []
+    if order == "sigma":
+        mean_var = func.avg((Box.var_x + Box.var_y) / 2.0)
+        rows = session.execute(
+            select(Box.frame_id, mean_var, func.count()).where(
+                Box.model_run_id == run_id, Box.source == "prediction", Box.deleted_at.is_(None),
+                Box.var_x.is_not(None), Box.var_y.is_not(None))
+            .group_by(Box.frame_id).order_by(mean_var.desc(), Box.frame_id).limit(limit)).all()
+        entries = [{"frame_id": fid, "n_pred": int(n), "sigma": math.sqrt(max(float(v), 0.0)),
+                    "tp": None, "fp": None, "fn": None, "n_labels": None} for fid, v, n in rows]
+    else:
+        heap: list[tuple[int, int, dict[str, Any]]] = []   # (bad, -frame_id): the smallest is dropped first
+        ids = [r[0] for r in _covered_frames(session, run, None)]
+        box_cols = (Box.frame_id, Box.cx, Box.cy, Box.length, Box.width, Box.yaw)
+        for start in range(0, len(ids), QUEUE_CHUNK):
+            chunk = ids[start:start + QUEUE_CHUNK]
+            preds: dict[int, list] = {}
+            for fid, *vals in session.execute(select(*box_cols, Box.score).where(
+                    Box.model_run_id == run_id, Box.source == "prediction", Box.deleted_at.is_(None),
+                    Box.frame_id.in_(chunk)).order_by(Box.frame_id, Box.id)):
+                preds.setdefault(fid, []).append([float(v) if v is not None else 0.0 for v in vals])
+            labels: dict[int, list] = {}
+            for fid, *vals in session.execute(select(*box_cols).where(
+                    *_current_label_filter(), Box.frame_id.in_(chunk)).order_by(Box.frame_id, Box.id)):
+                labels.setdefault(fid, []).append([float(v) for v in vals])
+            todo = [(fid, labels.get(fid, ()), preds.get(fid, ())) for fid in chunk if fid in preds or fid in labels]
+            for (fid, g, p), (tp, fp, fn) in zip(todo, frame_disagreements(todo, iou_threshold)):
+                bad = fp + fn
+                if bad == 0:
+                    continue
+                key = (bad, -fid)
+                if len(heap) < limit or key > heap[0][:2]:
+                    e = {"frame_id": fid, "n_pred": len(p), "n_labels": len(g), "tp": tp, "fp": fp, "fn": fn,
+                         "sigma": None}
+                    (heapq.heappush if len(heap) < limit else heapq.heapreplace)(heap, (*key, e))
+        entries = [e for *_k, e in sorted(heap, key=lambda t: (-t[0], -t[1]))]
+    if entries:
+        info = {fid: (name, idx, ver) for fid, name, idx, ver in session.execute(
+            select(Frame.id, Drive.name, Frame.index, Frame.verification).join(Drive, Drive.id == Frame.drive_id)
+            .where(Frame.id.in_([e["frame_id"] for e in entries])))}
+        for e in entries:
+            name, idx, ver = info[e["frame_id"]]
+            e.update(drive=name, index=int(idx), verification=ver)
+    return entries

@@ -31,7 +31,16 @@ STATE_COLORS = {
 SELECTED_COLOR = (255, 255, 255)
 RING_COLOR = (90, 90, 110)
 REGION_COLOR = (255, 90, 60)
-Z_IMAGE, Z_POINTS, Z_RINGS, Z_BOXES, Z_SELECTED = 0.0, 0.05, 0.08, 0.12, 0.16
+# The predictions layer: dashed outlines (labels are solid) coloured by how each prediction fares
+# against the frame's labels; a missed label (FN) gets a dashed ring grown around it.
+PREDICTION_COLORS = {
+    "TP": (40, 130, 255),    # blue: matches a label at IoU >= 0.5
+    "FP": (255, 45, 45),     # red: no label there
+    "FN": (255, 130, 0),     # orange: a label no prediction matched
+}
+PREDICTION_DASH_M = (0.6, 0.4)    # dash and gap along outlines and ellipses
+FN_MARGIN_M = 0.6                 # the FN ring lies this far outside the missed label
+Z_IMAGE, Z_POINTS, Z_RINGS, Z_PREDICTIONS, Z_BOXES, Z_SELECTED = 0.0, 0.05, 0.08, 0.10, 0.12, 0.16
 RING_RANGES_M = (10.0, 20.0, 30.0, 40.0, 50.0)
 AZIMUTH_LINES_DEG = (-90, -60, -30, 0, 30, 60, 90)
 EFFECTIVE_RANGE_M = 30.0
@@ -132,6 +141,91 @@ def box_segments(params: np.ndarray, colors: Sequence[tuple[int, int, int]], z: 
     return seg.reshape(-1, 2, 3), col.reshape(-1, 2, 3)
 
 
+def dashed_segments(polyline: np.ndarray, dash: float = PREDICTION_DASH_M[0], gap: float = PREDICTION_DASH_M[1],
+                    z: float = Z_PREDICTIONS) -> np.ndarray:
+    """(K, 2, 3) segments of a dashed (P, 2) polyline: dashes of `dash` metres every dash + gap
+    metres of arc length, starting with a dash. Each dash follows the polyline round its corners
+    (it is cut at the vertices). gap 0 gives the solid polyline."""
+    pts = np.asarray(polyline, dtype=np.float64).reshape(-1, 2)
+    if len(pts) < 2:
+        return np.zeros((0, 2, 3), np.float32)
+    seg_len = np.hypot(*np.diff(pts, axis=0).T)
+    s_vert = np.r_[0.0, np.cumsum(seg_len)]
+    total = float(s_vert[-1])
+    if total <= 0:
+        return np.zeros((0, 2, 3), np.float32)
+    if gap <= 0:
+        cuts = s_vert
+    else:
+        period = dash + gap
+        k = np.arange(0.0, total / period + 1.0)
+        cuts = np.unique(np.r_[s_vert, np.minimum(k * period, total), np.minimum(k * period + dash, total)])
+    mid = 0.5 * (cuts[:-1] + cuts[1:])
+    on = np.ones(len(mid), bool) if gap <= 0 else np.mod(mid, dash + gap) < dash
+    xy = np.c_[np.interp(cuts, s_vert, pts[:, 0]), np.interp(cuts, s_vert, pts[:, 1])]
+    a, b = xy[:-1][on], xy[1:][on]
+    seg = np.zeros((len(a), 2, 3), np.float32)
+    seg[:, 0, :2], seg[:, 1, :2], seg[..., 2] = a, b, z
+    return seg
+
+
+def closed_outline(params: Sequence[float], grow: float = 0.0) -> np.ndarray:
+    """(5, 2) closed outline of one box (cx, cy, length, width, yaw), grown by `grow` on every side."""
+    p = np.asarray(params, dtype=np.float64).reshape(1, 5).copy()
+    p[0, 2:4] += 2.0 * grow
+    c = box_corners(p)[0]
+    return np.vstack([c, c[:1]])
+
+
+@dataclass(frozen=True)
+class PredictionDrawing:
+    """The predictions layer as line segments (metres, radar frame) with per-segment colours."""
+
+    outlines: tuple[np.ndarray, np.ndarray]    # dashed box outlines (and the selected one solid)
+    ellipses: tuple[np.ndarray, np.ndarray]    # 1-sigma solid, 2-sigma dashed position ellipses
+    selected: tuple[np.ndarray, np.ndarray]    # the selected prediction: solid outline + its ellipses
+
+
+def _stack(parts: list[tuple[np.ndarray, tuple[int, int, int]]]) -> tuple[np.ndarray, np.ndarray]:
+    parts = [(seg, c) for seg, c in parts if len(seg)]
+    if not parts:
+        return np.zeros((0, 2, 3), np.float32), np.zeros((0, 2, 3), np.uint8)
+    seg = np.concatenate([p for p, _ in parts]).astype(np.float32)
+    col = np.concatenate([np.broadcast_to(np.asarray(c, np.uint8), p.shape).copy() for p, c in parts])
+    return seg, col
+
+
+def prediction_drawing(layer: Any, selected_id: int | None = None, n_ellipse: int = 64) -> PredictionDrawing:
+    """Segments of a labeltool.controller.PredictionLayer: each prediction's dashed outline and its
+    1-sigma (solid) and 2-sigma (dashed) position ellipses from the stored covariance
+    (detector.uncertainty_shapes.covariance_ellipse), coloured TP / FP; a dashed ring around each
+    FN label. A prediction whose covariance is missing or invalid is drawn without ellipses."""
+    from detector.uncertainty_shapes import covariance_ellipse
+
+    outlines, ellipses, selected = [], [], []
+    for it in layer.items:
+        p = it.pred
+        col = PREDICTION_COLORS[it.status]
+        box = closed_outline(p.params)
+        rings = []
+        cov = p.covariance
+        if cov is not None:
+            try:
+                rings = [(covariance_ellipse((p.cx, p.cy), cov, 1.0, n_ellipse), 0.0),
+                         (covariance_ellipse((p.cx, p.cy), cov, 2.0, n_ellipse), PREDICTION_DASH_M[1] * 0.5)]
+            except ValueError:
+                rings = []
+        if p.id == selected_id:
+            selected.append((dashed_segments(box, gap=0.0, z=Z_SELECTED), col))
+            selected += [(dashed_segments(r, dash=0.3, gap=g, z=Z_SELECTED), col) for r, g in rings]
+        else:
+            outlines.append((dashed_segments(box), col))
+            ellipses += [(dashed_segments(r, dash=0.3, gap=g), col) for r, g in rings]
+    for b in layer.fn_labels:
+        outlines.append((dashed_segments(closed_outline(b.params, FN_MARGIN_M)), PREDICTION_COLORS["FN"]))
+    return PredictionDrawing(_stack(outlines), _stack(ellipses), _stack(selected))
+
+
 def _arc(r: float, a0: float, a1: float, n: int) -> np.ndarray:
     a = np.linspace(a0, a1, n + 1)
     pts = np.c_[r * np.cos(a), r * np.sin(a), np.full(len(a), Z_RINGS)]
@@ -190,6 +284,7 @@ class Layers:
     rings: bool = True
     region: bool = True
     points_3d: bool = False
+    predictions: bool = False  # the predictions layer (off until asked for)
 
 
 class SceneView:
@@ -208,6 +303,8 @@ class SceneView:
         self._outline = None
         self._rings = None
         self._region = None
+        self._pred_nodes: dict[str, Any] = {}
+        self._pred_state: tuple[Any, int | None] | None = None
         self._placement: ImagePlacement | None = None
         self._sel_key: tuple | None = None
         self._xyz: np.ndarray | None = None
@@ -227,13 +324,27 @@ class SceneView:
         self._rings = s.add_line_segments("/rings", rings, RING_COLOR, thickness=1.0, thickness_units="screen")
         self._region = s.add_line_segments("/region", region_segments(), REGION_COLOR, thickness=2.0,
                                            thickness_units="screen")
-        self._boxes = s.add_line_segments("/boxes", np.zeros((1, 2, 3), np.float32), (0, 0, 0), thickness=2.5,
+        # Per-segment colours from the start: the browser compiles a line material for either one
+        # colour or colours per vertex when the node first shows, and a later switch from one to
+        # the other draws every segment white.
+        per_vertex = np.zeros((1, 2, 3), np.uint8)
+        self._boxes = s.add_line_segments("/boxes", np.zeros((1, 2, 3), np.float32), per_vertex, thickness=2.5,
                                           thickness_units="screen", visible=False)
         self._controls = s.add_transform_controls("/selected", scale=3.0, active_axes=(True, True, False),
                                                   disable_sliders=False, depth_test=False, visible=False,
                                                   translation_limits=((-200, 200), (-200, 200), (0, 0)))
         self._outline = s.add_line_segments("/selected/outline", _outline_local(4.5, 1.8), SELECTED_COLOR,
                                             thickness=4.0, thickness_units="screen", position=(0, 0, Z_SELECTED))
+        blank_seg = np.zeros((1, 2, 3), np.float32)
+        self._pred_nodes = {
+            "outlines": s.add_line_segments("/predictions/outlines", blank_seg, per_vertex, thickness=2.0,
+                                            thickness_units="screen", visible=False),
+            "ellipses": s.add_line_segments("/predictions/ellipses", blank_seg, per_vertex, thickness=1.5,
+                                            thickness_units="screen", visible=False),
+            "selected": s.add_line_segments("/predictions/selected", blank_seg, per_vertex, thickness=3.0,
+                                            thickness_units="screen", visible=False),
+        }
+        self._pred_state = None
 
         @self._controls.on_update
         def _(event) -> None:  # noqa: ANN001
@@ -303,6 +414,19 @@ class SceneView:
             self._sel_key = key
         self._controls.visible = True
 
+    def set_predictions(self, layer: Any | None, selected_id: int | None = None) -> None:
+        """Draw a PredictionLayer (None: nothing) when the predictions layer is on."""
+        self._pred_state = (layer, selected_id)
+        drawing = prediction_drawing(layer, selected_id) if layer is not None and self.layers.predictions else None
+        for key, node in self._pred_nodes.items():
+            seg, col = getattr(drawing, key) if drawing is not None else (np.zeros((0, 2, 3)), None)
+            if len(seg) == 0:
+                node.visible = False
+                continue
+            node.points = seg
+            node.colors = col
+            node.visible = True
+
     def set_layers(self, **kw: bool) -> None:
         for k, v in kw.items():
             setattr(self.layers, k, bool(v))
@@ -310,16 +434,21 @@ class SceneView:
         self._region.visible = self.layers.region
         if "lidar" in kw or "points_3d" in kw or "ground" in kw:
             self.set_points(self._xyz)
+        if "predictions" in kw and self._pred_state is not None:
+            self.set_predictions(*self._pred_state)
 
     # ------------------------------------------------------------------ baseline
     def redraw_naive(self, image_db, x_m, y_m, xyz, boxes, selected, dynamic_range_db: float = 30.0) -> None:  # noqa: ANN001
         """Rebuild every node from scratch (the benchmark's baseline)."""
+        pred_state = self._pred_state
         self.scene.reset()
         self.build()
         self.set_image(image_db, x_m, y_m, dynamic_range_db)
         self.set_points(xyz)
         self.set_boxes(boxes, selected)
         self.set_layers()
+        if pred_state is not None:
+            self.set_predictions(*pred_state)
 
 
 def top_down_camera(camera: Any, fov: float = CAMERA_FOV_RAD, look_at: tuple[float, float] = (20.0, -8.0),

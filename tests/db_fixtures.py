@@ -1,44 +1,90 @@
-"""Fixtures for the db test files: a fresh real database per test, on SQLite and, when
-RADARLABEL_TEST_PG_URL names a PostgreSQL server, on PostgreSQL too (a new database per test).
+"""Fixtures for the db test files: a fresh real database per test, on SQLite and on PostgreSQL
+(a new database per test on the throwaway cluster that tests/pg_server.py starts, or on the server
+RADARLABEL_TEST_PG_URL names; RADARLABEL_TEST_PG=0 leaves PostgreSQL out).
 
 Import with `from db_fixtures import *` (pytest puts tests/ on sys.path).
 """
 from __future__ import annotations
 
-import os
+import time
 import uuid
 from typing import Any
 
 import pytest
 from sqlalchemy import create_engine
 from sqlalchemy.engine import make_url
+from sqlalchemy.exc import OperationalError
 
+import pg_server
 from db import queries as q
 from db.engine import normalize_url, open_db, run_write
 
-PG_ENV = "RADARLABEL_TEST_PG_URL"
-BACKENDS = ["sqlite"] + (["postgresql"] if os.environ.get(PG_ENV) else [])
+PG_ENV = pg_server.PG_ENV
+BACKENDS = ["sqlite"] + (["postgresql"] if pg_server.enabled() else [])
 
-__all__ = ["BACKENDS", "db_url", "engine", "add_drive", "auto_box", "PG_ENV"]
+__all__ = ["BACKENDS", "db_url", "engine", "add_drive", "auto_box", "PG_ENV", "pg_create_database",
+           "pg_drop_database", "pg_schema_template"]
+
+
+# --------------------------------------------------------------------------- PostgreSQL databases
+def _admin():  # noqa: ANN202
+    return create_engine(normalize_url(pg_server.url()), isolation_level="AUTOCOMMIT")
+
+
+def pg_create_database(template: str | None = None, prefix: str = "rl_test") -> str:
+    """A new database on the test server (a copy of `template` when given); returns its URL."""
+    name = f"{prefix}_{uuid.uuid4().hex[:12]}"
+    sql = f'CREATE DATABASE "{name}"' + (f' TEMPLATE "{template}"' if template else "")
+    admin = _admin()
+    try:
+        for attempt in range(20):
+            try:
+                with admin.connect() as conn:
+                    conn.exec_driver_sql(sql)
+                break
+            except OperationalError as exc:  # the template is briefly in use (autovacuum on a foreign server)
+                if getattr(exc.orig, "sqlstate", None) != "55006" or attempt == 19:
+                    raise
+                time.sleep(0.05)
+    finally:
+        admin.dispose()
+    return make_url(normalize_url(pg_server.url())).set(database=name).render_as_string(hide_password=False)
+
+
+def pg_drop_database(url: str) -> None:
+    name = make_url(url).database
+    admin = _admin()
+    try:
+        with admin.connect() as conn:
+            conn.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+    finally:
+        admin.dispose()
+
+
+@pytest.fixture(scope="session")
+def pg_schema_template() -> Any:
+    """The name of a PostgreSQL database migrated to head once per run; per-test databases are cloned
+    from it (CREATE DATABASE ... TEMPLATE copies files: tens of ms instead of the migrations)."""
+    url = pg_create_database(prefix="rl_schema_template")
+    open_db(url, create=True).dispose()
+    yield make_url(url).database
+    pg_drop_database(url)
 
 
 @pytest.fixture(params=BACKENDS)
 def db_url(request, tmp_path) -> Any:
-    """The URL of a new, empty database (a bare SQLite path, or a fresh PostgreSQL database)."""
+    """The URL of a new database: a bare SQLite path, or a fresh PostgreSQL database. It is empty,
+    except on PostgreSQL when the test also uses `engine`: then it is a clone of a database already
+    migrated to head (what open_db(create=True) would make of it anyway)."""
     if request.param == "sqlite":
         yield str(tmp_path / "radarlabel.db")
         return
-    base = normalize_url(os.environ[PG_ENV])
-    name = f"rl_test_{uuid.uuid4().hex[:12]}"
-    admin = create_engine(base, isolation_level="AUTOCOMMIT")
-    with admin.connect() as conn:
-        conn.exec_driver_sql(f'CREATE DATABASE "{name}"')
+    template = request.getfixturevalue("pg_schema_template") if "engine" in request.fixturenames else None
+    url = pg_create_database(template)
     try:
-        yield make_url(base).set(database=name).render_as_string(hide_password=False)
+        yield url
     finally:
-        with admin.connect() as conn:
-            conn.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
-        admin.dispose()
+        pg_drop_database(url)
 
 
 @pytest.fixture

@@ -1,5 +1,7 @@
 """Fixtures for the label-tool tests: a small review project (labeltool.synthetic) built once per
-session and copied per test, so every test gets its own real SQLite file.
+session and backend and copied per test, so every test gets its own real database: a SQLite file,
+and a PostgreSQL database cloned from a template (CREATE DATABASE ... TEMPLATE) on the test
+cluster (tests/pg_server.py; RADARLABEL_TEST_PG=0 leaves it out).
 
 Import with `from labeltool_fixtures import *` (pytest puts tests/ on sys.path).
 """
@@ -9,28 +11,41 @@ import shutil
 from datetime import datetime, timedelta, timezone
 
 import pytest
+from sqlalchemy.engine import make_url
 
 from db.engine import open_db
+from db_fixtures import BACKENDS, pg_create_database, pg_drop_database
 from labeltool.controller import Controller, ControllerConfig
 from labeltool.synthetic import write_fixture
 
 __all__ = ["project_template", "project", "engine_of", "Clock", "make_controller"]
 
 
-@pytest.fixture(scope="session")
-def project_template(tmp_path_factory):
-    """2 drives x 8 frames, 3 pending auto boxes each, every frame in the subset."""
-    root = tmp_path_factory.mktemp("labeltool-project")
-    return write_fixture(root / "review.db", root / "data", n_drives=2, n_frames=8, boxes_per_frame=3,
-                         n_points=3000, seed=3)
+@pytest.fixture(scope="session", params=BACKENDS)
+def project_template(request, tmp_path_factory):
+    """2 drives x 8 frames, 3 pending auto boxes each, every frame in the subset; on each backend."""
+    root = tmp_path_factory.mktemp(f"labeltool-project-{request.param}")
+    db = root / "review.db" if request.param == "sqlite" else pg_create_database(prefix="rl_labeltool_template")
+    fx = write_fixture(db, root / "data", n_drives=2, n_frames=8, boxes_per_frame=3, n_points=3000, seed=3)
+    yield fx
+    if request.param != "sqlite":
+        pg_drop_database(fx.db_url)
 
 
 @pytest.fixture
 def project(project_template, tmp_path):
-    """A private copy of the template DB (the arrays are shared and read-only)."""
-    db = tmp_path / "review.db"
-    shutil.copy(project_template.db_url, db)
-    return db
+    """A private copy of the template DB (the arrays are shared and read-only): a SQLite path, or
+    the URL of a PostgreSQL clone."""
+    if "://" not in project_template.db_url:
+        db = tmp_path / "review.db"
+        shutil.copy(project_template.db_url, db)
+        yield db
+        return
+    url = pg_create_database(make_url(project_template.db_url).database)
+    try:
+        yield url
+    finally:
+        pg_drop_database(url)
 
 
 class Clock:

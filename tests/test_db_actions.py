@@ -9,7 +9,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from db import queries as q
-from db.engine import run_write, session_scope
+from db.engine import open_db, run_write, session_scope
 from db.errors import HumanLabelsExistError, InvalidEditError, LeaseHeldError, StaleEditError
 from db.models import Annotator, AuditLog, Box
 from db_fixtures import *  # noqa: F401,F403
@@ -199,42 +199,78 @@ def test_predictions_are_not_reviewable_and_drive_removal_guard(engine):
     assert [r.action for r in _audit_rows(engine)] == ["accept_box"]  # the log outlives the rows
 
 
-def test_concurrent_annotators_lose_no_update(engine):
-    """Threads acting at once (as the label tool's websocket callbacks do): every action on its own
-    box lands; of several writers racing for one box version exactly one wins."""
+def test_concurrent_annotators_lose_no_update(engine, db_url):
+    """Four annotators at once, each with its own engine (its own connections, as separate label-tool
+    processes would have), on SQLite and PostgreSQL: every action on a box of one's own lands; of the
+    writers racing for the same box version exactly one wins and the others are refused by the row
+    version, not overwritten. The audit log holds exactly the acknowledged actions."""
     import threading
 
+    n_workers = 4
     ids = add_drive(engine, "d", 4, 3)
     with session_scope(engine) as s:
         boxes = [b for fid in ids for b in q.frame_with_boxes(s, fid).boxes]
-    contested, free = boxes[0], boxes[1:]
+    contested, free = boxes[:3], boxes[3:]
     errors: list[BaseException] = []
-    outcomes: list[str] = []
+    acked: list[tuple[str, str, int, int, float | None]] = []  # (annotator, action, box, audited box, cx)
+    refused: list[tuple[str, int, str]] = []
     lock = threading.Lock()
+    barrier = threading.Barrier(n_workers, timeout=30)
+    engines = [open_db(db_url) for _ in range(n_workers)]
 
-    def worker(k: int):
+    def act(eng, who: str, action: str, box, cx: float) -> None:  # noqa: ANN001
+        if action == "edit_box":  # the edit lands on a new human box, which the audit row names
+            audited = run_write(eng, q.edit_box, box.id, annotator=who, expected_version=box.version, cx=cx).id
+        else:
+            audited = run_write(eng, q.accept_box, box.id, annotator=who, expected_version=box.version).id
+        with lock:
+            acked.append((who, action, box.id, audited, cx if action == "edit_box" else None))
+
+    def worker(k: int) -> None:
+        eng, who = engines[k], f"ann{k}"
         try:
-            for b in free[k::4]:
-                run_write(engine, q.accept_box, b.id, annotator=f"ann{k}", expected_version=b.version)
-            try:
-                run_write(engine, q.edit_box, contested.id, annotator=f"ann{k}", expected_version=1, cx=12.0 + k)
-                with lock:
-                    outcomes.append("won")
-            except (StaleEditError, InvalidEditError):
-                with lock:
-                    outcomes.append("refused")
+            for j, b in enumerate(free[k::n_workers]):   # boxes of one's own: accepts and edits
+                act(eng, who, "edit_box" if j % 2 else "accept_box", b, 20.0 + k + 0.1 * j)
+            for c in contested:                          # everyone at once on the same version
+                barrier.wait()
+                try:
+                    act(eng, who, "edit_box" if k % 2 == 0 else "accept_box", c, 12.0 + k)
+                except StaleEditError as exc:
+                    with lock:
+                        refused.append((who, c.id, str(exc)))
         except BaseException as exc:  # noqa: BLE001 - reported below
             errors.append(exc)
 
-    threads = [threading.Thread(target=worker, args=(k,)) for k in range(4)]
+    threads = [threading.Thread(target=worker, args=(k,)) for k in range(n_workers)]
     for t in threads:
         t.start()
     for t in threads:
-        t.join()
+        t.join(60)
+    for eng in engines:
+        eng.dispose()
     assert not errors, errors
-    assert sorted(outcomes) == ["refused", "refused", "refused", "won"]
+    # one winner per contested box; every loser was refused by the row version
+    for c in contested:
+        won = [a for a in acked if a[2] == c.id]
+        lost = [r for r in refused if r[1] == c.id]
+        assert len(won) == 1 and len(lost) == n_workers - 1, (won, lost)
+        assert all("changed since you read it" in r[2] or "changed by someone else" in r[2] for r in lost)
+    assert len(acked) == len(free) + len(contested)
+    # every acknowledged action is in the audit log, under its annotator, and nothing else is
     with session_scope(engine) as s:
-        assert all(q.get_box(s, b.id).review == "accepted" for b in free)
-        assert s.scalar(select(func.count()).select_from(Box).where(Box.source == "human")) == 1
+        logged = sorted(s.execute(select(Annotator.name, AuditLog.action, AuditLog.box_id)
+                                  .join(Annotator, Annotator.id == AuditLog.annotator_id)).all())
+        assert logged == sorted((who, action, audited) for who, action, _bid, audited, _cx in acked)
+        # and the database holds what the winners wrote, nothing a refused writer sent
+        for who, action, bid, audited, cx in acked:
+            box = q.get_box(s, bid)
+            assert box.version == 2 and box.updated_by_id == q.find_annotator_id(s, who)
+            if action == "accept_box":
+                assert box.review == "accepted" and box.deleted_at is None
+            else:
+                assert (box.review, box.deleted_reason) == ("edited", "superseded")
+                corr = s.scalars(select(Box).where(Box.corrects_box_id == bid)).one()
+                assert corr.id == audited and corr.cx == pytest.approx(cx) and corr.created_by_id == q.find_annotator_id(s, who)
+        n_edits = sum(a[1] == "edit_box" for a in acked)
+        assert s.scalar(select(func.count()).select_from(Box).where(Box.source == "human")) == n_edits
         assert q.progress_summary(s) == q.progress_summary(s, exact=True)
-    assert len(_audit_rows(engine)) == len(free) + 1

@@ -4,7 +4,8 @@
 - the review flow: accept hotkey, `Accept all`, a length typed into its number field,
   `Mark verified`, then Ctrl-C stops the server cleanly and gives the lease back;
 - two browsers editing the same box: the second write is refused with a notification;
-- kill -9 of the server mid-review: every action the page acknowledged is in the DB.
+- kill -9 of the server mid-review: every action the page acknowledged is in the DB;
+- the predictions layer: Shift+B shows it, B selects a prediction, T adopts it as a label.
 """
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ import pytest
 from sqlalchemy import func, select
 
 from db import queries as q
-from db.engine import open_db, session_scope
+from db.engine import open_db, run_write, session_scope
 from db.models import Annotator, AuditLog, Box, Frame
 
 from labeltool_fixtures import *  # noqa: F401,F403
@@ -160,11 +161,43 @@ def test_kill_9_keeps_every_acknowledged_action(browser, project):
         proc.wait(10)
         page.close()
     with session_scope(eng) as s:
-        assert s.connection().exec_driver_sql("PRAGMA integrity_check").scalar() == "ok"
+        if eng.dialect.name == "sqlite":  # the file survived the kill intact (PostgreSQL ran on untouched)
+            assert s.connection().exec_driver_sql("PRAGMA integrity_check").scalar() == "ok"
         acts = [a.action for a in s.scalars(select(AuditLog).where(AuditLog.frame_id == fid).order_by(AuditLog.id))]
         assert acts == ["accept_box", "reject_box", "accept_all", "mark_frame"]
         f = s.get(Frame, fid)
         assert f.verification == "verified"
         reviews = sorted(b.review for b in s.scalars(select(Box).where(Box.frame_id == fid)))
         assert reviews == ["accepted", "accepted", "rejected"]
+    eng.dispose()
+
+
+def test_adopt_a_prediction_with_the_hotkeys(browser, project):
+    eng = open_db(project)
+    fid = first_frame(eng)
+
+    def predict(s):  # noqa: ANN001, ANN202
+        run = q.upsert_model_run(s, "net-browser", kind="radar_detector")
+        q.replace_predictions(s, run.id, fid, [
+            dict(cx=33.0, cy=20.0, length=4.4, width=1.9, yaw=0.2, score=0.8, var_x=0.2, cov_xy=0.05, var_y=0.3),
+            dict(cx=30.0, cy=-20.0, length=4.6, width=1.8, yaw=-0.4, score=0.6, var_x=0.1, cov_xy=0.0, var_y=0.1)])
+        return [b.id for b in q.frame_with_boxes(s, fid, ("prediction",)).boxes]
+
+    pids = run_write(eng, predict)
+    with served(project) as (_proc, url):
+        page = open_page(browser, url)
+        page.get_by_text("Predictions", exact=True).click()     # open the folder (collapsed by default)
+        page.keyboard.press("Shift+B")                          # show the layer
+        page.get_by_text("2 predictions: 0 TP, 2 FP, 3 FN").wait_for(timeout=15_000)
+        page.keyboard.press("b")                                # the highest score first
+        page.get_by_text("score 0.80").first.wait_for(timeout=15_000)
+        page.keyboard.press("t")                                # adopt it
+        page.get_by_text("saved actions: 1").wait_for(timeout=15_000)
+        [new] = until(lambda: [b for b in frame_boxes(eng, fid) if b.source == "human"])
+        assert (new.derived_from_box_id, new.review, new.cx) == (pids[0], "added", pytest.approx(33.0))
+        page.get_by_text("1 TP, 1 FP, 3 FN").wait_for(timeout=15_000)
+        page.close()
+    with session_scope(eng) as s:
+        acts = [a.action for a in s.scalars(select(AuditLog).where(AuditLog.frame_id == fid))]
+    assert acts == ["adopt_prediction"]
     eng.dispose()
