@@ -130,6 +130,32 @@ def test_review_flow_in_the_browser(browser, project):
     eng.dispose()
 
 
+def test_a_frame_is_verified_with_the_keyboard_alone(browser, project):
+    """What a new user does in `make demo`: no mouse at all. J/K walk the boxes, Y accepts, X
+    rejects, G accepts the rest, V marks verified, U moves on to the next unverified frame."""
+    eng = open_db(project)
+    fid = first_frame(eng)
+    with served(project) as (proc, url):
+        page = open_page(browser, url)
+        page.keyboard.press("j")                 # next box
+        page.keyboard.press("x")                 # reject it
+        until(lambda: sum(b.review == "rejected" for b in frame_boxes(eng, fid)) == 1)
+        page.keyboard.press("g")                 # accept all remaining
+        until(lambda: all(b.review in ("accepted", "rejected") for b in frame_boxes(eng, fid)))
+        page.keyboard.press("v")                 # mark verified
+        until(lambda: frame_state(eng, fid) == "verified")
+        page.keyboard.press("u")                 # the next unverified frame of the subset
+        nxt = until(lambda: first_frame(eng) != fid and page.get_by_text("saved actions: 3").count() > 0)
+        assert nxt
+        page.close()
+    with session_scope(eng) as s:
+        acts = [a.action for a in s.scalars(select(AuditLog).order_by(AuditLog.id))]
+    assert acts[:3] == ["reject_box", "accept_all", "mark_frame"]
+    reviews = sorted(b.review for b in frame_boxes(eng, fid))
+    assert reviews.count("rejected") == 1 and reviews.count("accepted") == len(reviews) - 1
+    eng.dispose()
+
+
 def test_two_browsers_editing_one_box(browser, project):
     eng = open_db(project)
     fid = first_frame(eng)
