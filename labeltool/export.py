@@ -222,6 +222,46 @@ def _manifest(engine: Engine, fmt: str, n_frames: int, n_boxes: int) -> dict[str
             "frame": "radar (x boresight, y left, z up), metres, radians; box yaw in [-pi/2, pi/2), length >= width"}
 
 
+def export_human_work(engine: Engine, out: str | os.PathLike, drive: str) -> dict[str, Any]:
+    """OUT/<drive>-human-work.jsonl: every box of the drive that carries human work (human boxes,
+    reviewed auto boxes, deleted ones included), verified frame or not, one frame per line.
+
+    What `radarlabel drive remove --force --export DIR` writes before a drive with human labels
+    goes; the verified-only exports above would miss work on frames still under review."""
+    from sqlalchemy import and_, or_
+
+    out = Path(out)
+    writer = _AtomicText(out / f"{_safe(drive)}-human-work.jsonl")
+    n_frames = n_boxes = 0
+    try:
+        with session_scope(engine) as s:
+            d = q.get_drive(s, drive)
+            people = dict(s.execute(select(Annotator.id, Annotator.name)).all())
+            rows = s.scalars(select(Box).join(Frame, Frame.id == Box.frame_id)
+                             .where(Frame.drive_id == d.id,
+                                    or_(Box.source == "human", and_(Box.source == "auto", Box.review != "pending"),
+                                        Box.updated_by_id.is_not(None)))
+                             .order_by(Box.frame_id, Box.id))
+            by_frame: dict[int, list[Box]] = {}
+            for b in rows:
+                by_frame.setdefault(b.frame_id, []).append(b)
+            for fid, boxes in by_frame.items():
+                f = s.get(Frame, fid)
+                originals = _originals(s, [(f, boxes)])
+                row = {"drive": drive, "frame_index": f.index, "frame_id": f.id, "radar_t": f.radar_t,
+                       "verification": f.verification, "scene": f.scene,
+                       "boxes": [{**_box_json(b, originals), "deleted": b.deleted_at is not None,
+                                  "updated_by": people.get(b.updated_by_id)} for b in boxes]}
+                writer.write(json.dumps(row, allow_nan=False) + "\n")
+                n_frames += 1
+                n_boxes += len(boxes)
+    except BaseException:
+        writer.abort()
+        raise
+    writer.close()
+    return {"path": str(writer.path), "frames": n_frames, "boxes": n_boxes}
+
+
 def _write_json(path: Path, obj: dict) -> None:
     w = _AtomicText(path)
     w.write(json.dumps(obj, indent=2) + "\n")

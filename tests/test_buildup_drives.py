@@ -115,9 +115,15 @@ def test_remove_refuses_while_human_labels_exist(tmp_path, static_drive, capsys)
     err = capsys.readouterr().err
     assert "human" in err and "--force" in err and err.count("\n") == 1
     assert data_dir.is_dir() and len(frame_rows(db)) == 2 * STATIC_SECONDS
-    assert run_cli(["drive", "remove", "static", "--db", db, "--force", "--json"]) == 0
+    assert run_cli(["drive", "remove", "static", "--db", db, "--force"]) == 1   # --force alone loses nothing
+    assert "--export" in capsys.readouterr().err and len(frame_rows(db)) == 2 * STATIC_SECONDS
+    assert run_cli(["drive", "remove", "static", "--db", db, "--force", "--export", tmp_path / "kept", "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["frames_removed"] == 2 * STATIC_SECONDS and rep["human_labels_removed"] == 1 and rep["data_removed"]
+    kept = [json.loads(x) for x in (tmp_path / "kept" / "static-human-work.jsonl").read_text().splitlines()]
+    assert rep["exported"]["boxes"] == 1 and len(kept) == 1 and kept[0]["frame_id"] == fid
+    box = kept[0]["boxes"][0]
+    assert box["source"] == "human" and (box["cx"], box["cy"], box["length"]) == (10.0, 6.0, 4.5)
     assert not data_dir.exists() and frame_rows(db) == []
     con = sqlite3.connect(str(db))
     try:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Optional
 
 import typer
@@ -122,17 +123,33 @@ def set_calibration_cmd(drive: str = typer.Argument(..., help="Drive name (radar
 @drive_app.command("remove")
 def remove_cmd(drive: str = typer.Argument(..., help="Drive name (radarlabel drive list)."),
                db_url: str = typer.Option(..., "--db", help=DB_HELP),
-               force: bool = typer.Option(False, "--force", help="Remove even though human labels exist "
-                                          "(they are lost)."),
+               force: bool = typer.Option(False, "--force", help="Remove even though human labels exist; "
+                                          "needs --export."),
+               export: Optional[Path] = typer.Option(None, "--export", help="With --force: first write the "
+                                                     "drive's human work to DIR/<drive>-human-work.jsonl."),
                as_json: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
     """Remove a drive: its frames, boxes, truth and its data folder. Refused while it holds human
-    labels, unless --force."""
+    labels, unless --force --export DIR, which writes that work to a file first."""
     from autolabel.drives import remove_drive
     from radarlabel.output import emit_json
 
+    from db.engine import session_scope
+    from db.ingest import count_human_labels
+    from db.queries import get_drive
+    from labeltool.export import export_human_work
+
     engine = _engine(db_url)
     try:
+        exported = None
+        with session_scope(engine) as s:
+            n_human = count_human_labels(s, get_drive(s, drive).id)
+        if n_human and force:
+            if export is None:
+                raise ValueError(f"drive {drive} holds {n_human} human labels; --force needs --export DIR, "
+                                 "which writes them to a file first (nothing is removed)")
+            exported = export_human_work(engine, export, drive)
         rep = remove_drive(engine, drive, force=force)
+        rep["exported"] = exported
     finally:
         engine.dispose()
     if as_json:
@@ -140,4 +157,5 @@ def remove_cmd(drive: str = typer.Argument(..., help="Drive name (radarlabel dri
     else:
         typer.echo(f"{drive}: removed {rep['frames_removed']} frames"
                    + (f" and {rep['human_labels_removed']} human labels" if rep["human_labels_removed"] else "")
-                   + (f"; deleted {rep['data_dir']}" if rep["data_removed"] else ""))
+                   + (f"; deleted {rep['data_dir']}" if rep["data_removed"] else "")
+                   + (f"; human work kept in {rep['exported']['path']}" if rep["exported"] else ""))
