@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.driveformat import atomic_replace
+
 MARKER = ".radarlabel-drive.json"
 RADAR_KINDS = ("data_fft", "data_music", "img_fft", "img_music")
 KINDS = RADAR_KINDS + ("sweep",)
@@ -62,12 +64,14 @@ def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
 
 
 def write_atomic(path: Path, data: bytes) -> str:
-    """Write bytes via a temporary file and os.replace; returns their sha256."""
+    """Write bytes via a temporary file and os.replace; returns their sha256. When the write
+    fails (a full disk, a read-only folder) the temporary file is removed and the OSError names
+    `path`, not the temporary name (write(2) errors carry no file name at all)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + _TMP)
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
+    with atomic_replace(tmp, path):
+        with open(tmp, "wb") as fh:
+            fh.write(data)
     return hashlib.sha256(data).hexdigest()
 
 

@@ -15,7 +15,8 @@ Per frame (`label_sweep`; docs/autolabel.md "Full pipeline"):
    radar_filter.auc_threshold; the weights and both thresholds are chosen on held-out drives
    and committed in autolabel/config.yaml;
 6. the kept boxes replace the frame's pending auto boxes (db.ingest.replace_pending_auto_boxes:
-   boxes a human reviewed are never touched; a verified frame is left alone), with provenance:
+   boxes a human reviewed are never touched; a verified frame is left alone; a new box on a box a
+   human already decided, at IoU >= REVIEWED_IOU, is not added), with provenance:
    detectors and variants that found each, fused and per-detector scores, label score, AUC.
 A stage file per frame (`<data_dir>/autolabel/<index>.npz`) keeps the intermediate sets for
 the quality report (radarlabel/autolabel_quality.py): the geometric set, the BEV detector's 8
@@ -29,6 +30,7 @@ This module never reads truth (neither sim.truth nor db.eval_truth).
 """
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import logging
@@ -46,7 +48,7 @@ import numpy as np
 from autolabel.config import AutolabelConfig, load_autolabel_config
 from autolabel.fusion import fuse_detections
 from autolabel.tta import run_tta
-from detector.boxes import points_in_boxes, transform_boxes
+from detector.boxes import points_in_boxes, rotated_iou, transform_boxes
 from radar.frames import Pose2D, apply, invert
 from radar.grid import DEFAULT_RESOLUTION, BEVGrid
 
@@ -264,6 +266,10 @@ def label_frame(frame: dict, detectors: Detectors, cfg: AutolabelConfig, run_id:
 # ----------------------------------------------------------------------------- many frames
 
 _WORKER: dict = {}
+# A stage file that cannot be written fails the run (these errors hit every frame alike), while a
+# frame whose arrays cannot be read is skipped and reported.
+_WRITE_FAILURES = {errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT}
+REVIEWED_IOU = 0.3   # a new auto box this close to a reviewed box is that box again (vehicles do not overlap)
 
 
 def _init_worker(parent_pid: int, cfg_path: str | None, quiet: bool) -> None:
@@ -302,6 +308,8 @@ def _label_batch(frames: list[dict], url: str, cfg_path: str | None, run_id: int
         try:
             res = label_frame(fr, detectors, cfg, run_id)
         except (OSError, ValueError) as exc:
+            if isinstance(exc, OSError) and exc.errno in _WRITE_FAILURES:
+                raise   # the data folder cannot be written (full, read-only): stop, do not skip every frame
             errors.append(str(exc).splitlines()[0])
             continue
         seconds += time.perf_counter() - t0
@@ -309,10 +317,15 @@ def _label_batch(frames: list[dict], url: str, cfg_path: str | None, run_id: int
             warnings.append(res.warning)
         results.append((fr["id"], res))
 
+    on_reviewed = [0]
+
     def write(session):
         out = []
+        on_reviewed[0] = 0
         for fid, res in results:
-            out.append(replace_pending_auto_boxes(session, fid, res.rows, model_run_id=run_id))
+            rows = _off_reviewed_labels(session, fid, res.rows)
+            on_reviewed[0] += len(res.rows) - len(rows)
+            out.append(replace_pending_auto_boxes(session, fid, rows, model_run_id=run_id))
         return out
 
     reps = run_write(engine, write) if results else []
@@ -322,8 +335,31 @@ def _label_batch(frames: list[dict], url: str, cfg_path: str | None, run_id: int
            "skipped_verified": sum(1 for r in reps if r.skipped_verified),
            "fused": sum(res.n_fused for _, res in results),
            "dropped_by_filter": sum(res.n_fused - len(res.rows) for _, res in results),
-           "label_seconds": seconds}
+           "dropped_on_reviewed": on_reviewed[0], "label_seconds": seconds}
     return out
+
+
+def _off_reviewed_labels(session, frame_id: int, rows: list[dict]) -> list[dict]:
+    """The rows that do not lie on a box a human already decided on this frame (a live human box,
+    an accepted or a rejected auto box) at rotated IoU >= REVIEWED_IOU: a re-run (after a killed
+    run, or with a new config) must not put a new pending copy of a vehicle on top of its reviewed
+    label, nor ask again about a box the reviewer rejected. Read in the write transaction."""
+    from sqlalchemy import and_, or_, select
+
+    from db.models import Box
+
+    if not rows:
+        return rows
+    reviewed = session.execute(
+        select(Box.cx, Box.cy, Box.length, Box.width, Box.yaw)
+        .where(Box.frame_id == frame_id, Box.deleted_at.is_(None),
+               or_(Box.source == "human", and_(Box.source == "auto", Box.review.in_(("accepted", "rejected")))))
+    ).all()
+    if not reviewed:
+        return rows
+    new = np.array([[r[k] for k in ("cx", "cy", "length", "width", "yaw")] for r in rows], dtype=np.float64)
+    iou = rotated_iou(new, np.array(reviewed, dtype=np.float64))
+    return [r for r, m in zip(rows, iou.max(axis=1)) if m < REVIEWED_IOU]
 
 
 def _select_frames(engine, drives: Sequence[str] | None, run_name: str) -> list[dict]:
@@ -384,7 +420,8 @@ def run_autolabel(db_url: str, workers: int = 1, config_path: str | os.PathLike 
     finally:
         engine.dispose()
     totals = {"frames": len(frames), "labelled": 0, "added": 0, "removed": 0, "retired": 0, "kept_reviewed": 0,
-              "skipped_verified": 0, "fused": 0, "dropped_by_filter": 0, "label_seconds": 0.0}
+              "skipped_verified": 0, "fused": 0, "dropped_by_filter": 0, "dropped_on_reviewed": 0,
+              "label_seconds": 0.0}
     warnings: list[str] = []
     errors: list[str] = []
     bar = None

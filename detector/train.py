@@ -36,6 +36,7 @@ from detector.anchors import AnchorSet, compute_anchors, default_anchors
 from detector.checkpoint import (check_compatible, load_checkpoint, save_checkpoint, slim_checkpoint)
 from detector.config import DetectorConfig, preset
 from detector.dataset import AugmentConfig, RadarFrameDataset, collate, collect_records, records_boxes
+from sim.driveformat import atomic_replace
 
 __all__ = ["TrainOptions", "train", "MIN_ANCHOR_BOXES", "anchors_for", "parse_overrides", "make_config",
            "mean_loss", "soften_negatives"]
@@ -304,6 +305,14 @@ def train(opts: TrainOptions) -> dict[str, Any]:
         elapsed_before = float(ckpt.get("train", {}).get("seconds", 0.0))
         if "rng" in ckpt:
             torch.set_rng_state(ckpt["rng"])
+        if rank == 0 and log_path.exists():
+            # Rows logged after the checkpoint are trained again now: the log becomes the
+            # checkpoint's history (every row up to its iteration), so each iteration is logged once
+            # and a line a kill cut short is gone.
+            tmp = out / f".tmp-{LOG_NAME}"
+            with atomic_replace(tmp, log_path):
+                with open(tmp, "w") as f:
+                    f.writelines(json.dumps(row) + "\n" for row in history)
     train_drives = sorted({r.drive for r in records})
     options = {k: v for k, v in asdict(opts).items() if k not in ("db", "progress")}
 

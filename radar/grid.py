@@ -23,6 +23,7 @@ Y_HALF = 40.0
 DEFAULT_RESOLUTION = 0.25
 PAPER_RESOLUTION = 0.125
 DEFAULT_N_AZIMUTH = 512
+MAX_BEV_CELLS = 1600 * 3200   # the 0.025 m grid of the default 40 x 80 m area
 
 
 @dataclass(frozen=True)
@@ -36,8 +37,11 @@ class BEVGrid:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.resolution) and self.resolution > 0):
             raise ValueError(f"BEV resolution must be a positive number of metres, got {self.resolution!r}")
-        for n, extent in (("rows", self.x_max), ("columns", 2 * self.y_half)):
-            cells = extent / self.resolution
+        rows, cols = self.x_max / self.resolution, 2 * self.y_half / self.resolution
+        if rows * cols > MAX_BEV_CELLS:   # 1e-4 m would ask for terabytes per image
+            raise ValueError(f"BEV resolution {self.resolution} m gives a {rows:.4g} x {cols:.4g} grid, more than "
+                             f"{MAX_BEV_CELLS:,} pixels (the finest at the default extent is 0.025 m)")
+        for n, extent, cells in (("rows", self.x_max, rows), ("columns", 2 * self.y_half, cols)):
             if abs(cells - round(cells)) > 1e-6:
                 raise ValueError(f"BEV resolution {self.resolution} m does not divide the grid's {n} extent {extent} m")
 

@@ -30,9 +30,14 @@ def _clean(o: Any) -> Any:
 
 
 def emit_json(obj: dict) -> None:
-    """Write one JSON object and a newline to stdout."""
-    sys.stdout.write(json.dumps(_clean(obj), default=_default, sort_keys=False) + "\n")
-    sys.stdout.flush()
+    """Write one JSON object and a newline to stdout. A failed write (stdout on a full disk, or
+    /dev/full) raises an OSError that names stdout."""
+    text = json.dumps(_clean(obj), default=_default, sort_keys=False) + "\n"
+    try:
+        sys.stdout.write(text)
+        sys.stdout.flush()
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, "<stdout>") from None
 
 
 def log(msg: str) -> None:

@@ -179,6 +179,18 @@ class DriveWriter:
 
 # ---------------------------------------------------------------------- reading
 
+@contextlib.contextmanager
+def _reading(path: Path) -> Iterator[None]:
+    """Any failure while reading a drive file becomes one ValueError that names the file: a
+    truncated or damaged .npz raises zipfile / numpy / EOF errors that name nothing."""
+    try:
+        yield
+    except Exception as exc:  # noqa: BLE001 - whatever a damaged file raises, the file is the problem
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        raise ValueError(f"{path} cannot be read ({type(exc).__name__}: {first[:200]}); "
+                         "`radarlabel validate` lists the drive's problems") from None
+
+
 @dataclass
 class LidarSweep:
     """One recorded sweep (LiDAR frame, LiDAR clock)."""
@@ -209,7 +221,7 @@ class LidarSweeps(Sequence):
             return [self[j] for j in range(*i.indices(len(self)))]
         if i < 0:
             i += len(self)
-        with np.load(self._files[i], allow_pickle=False) as z:
+        with _reading(self._files[i]), np.load(self._files[i], allow_pickle=False) as z:
             return LidarSweep(int(i), float(z["t_start"]), z["points"], z["t"], z["ring"], z["column"])
 
     @property
@@ -218,7 +230,7 @@ class LidarSweeps(Sequence):
         if self._t_start is None:
             out = np.empty(len(self._files))
             for i, f in enumerate(self._files):
-                with np.load(f, allow_pickle=False) as z:
+                with _reading(f), np.load(f, allow_pickle=False) as z:
                     out[i] = float(z["t_start"])
             self._t_start = out
         return self._t_start
@@ -250,7 +262,7 @@ class Recording:
             return
         ts, idx, first = [], [], 0
         for f in self._chunks:
-            with np.load(f, allow_pickle=False) as z:
+            with _reading(f), np.load(f, allow_pickle=False) as z:
                 t = np.asarray(z["t"], dtype=np.float64)
             idx.append((first, t.size))
             ts.append(t)
@@ -283,7 +295,7 @@ class Recording:
         """Raw ADC codes of frame i: (1024, 32, 2) int16, I then Q."""
         c, j = self._locate(i)
         if self._cache is None or self._cache[0] != c:
-            with np.load(self._chunks[c], allow_pickle=False) as z:
+            with _reading(self._chunks[c]), np.load(self._chunks[c], allow_pickle=False) as z:
                 self._cache = (c, z["adc"])
         return self._cache[1][j]
 
@@ -375,7 +387,7 @@ def _load_checked(f: Path, rel: str, seq: str, expected_bytes: int | None, probl
     try:
         with np.load(f, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, EOFError, ValueError, OSError, KeyError) as exc:
+    except Exception as exc:  # noqa: BLE001 - a mangled .npy header raises SyntaxError / TokenError too
         short = (expected_bytes is not None and size < expected_bytes) or isinstance(exc, EOFError) \
             or "truncat" in str(exc).lower()
         extra = f"; {size} of {expected_bytes} bytes" if expected_bytes is not None and size != expected_bytes else ""
