@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.driveformat import atomic_replace
+from radar.atomic import atomic_replace
 
 MARKER = ".radarlabel-drive.json"
 RADAR_KINDS = ("data_fft", "data_music", "img_fft", "img_music")

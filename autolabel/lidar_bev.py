@@ -43,6 +43,7 @@ import numpy as np
 
 from autolabel.tta import TTA_VARIANTS, unaugment_boxes
 from detector.boxes import mirror_boxes_y, normalize_boxes, rotate_boxes_90
+from radar.atomic import atomic_replace
 from radar.grid import BEVGrid
 
 __all__ = ["BEVRaster", "LidarBEVConfig", "LidarBEVDetector", "augment_bev", "augment_boxes",
@@ -214,17 +215,12 @@ def save_checkpoint(path: str | os.PathLike, net, cfg, raster: BEVRaster, anchor
     blob = {"format": CHECKPOINT_FORMAT, "version": 1, "config": cfg.to_dict(), "raster": asdict(raster),
             "anchors": anchors.to_dict(), "state_dict": state, "meta": dict(meta or {})}
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".pt", dir=path.parent)
-    try:
+    with atomic_replace(tmp, path):
         with os.fdopen(fd, "wb") as f:
             torch.save(blob, f)
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, 0o644)          # mkstemp makes it private; a weight file is shared
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 

@@ -27,7 +27,7 @@ from typing import Any
 
 from detector.anchors import AnchorSet
 from detector.config import DetectorConfig
-from sim.driveformat import atomic_replace
+from radar.atomic import atomic_replace
 
 __all__ = ["CHECKPOINT_FORMAT", "CHECKPOINT_VERSION", "save_checkpoint", "load_checkpoint", "slim_checkpoint",
            "check_compatible", "model_from_checkpoint", "file_sha256"]

@@ -31,6 +31,7 @@ import numpy as np
 from detector.boxes import validate_boxes
 from detector.metrics import match_frame
 from detector.uncertainty_shapes import closed_box_outlines, prediction_shapes, validate_uncertainty
+from radar.atomic import atomic_replace
 from radar.grid import BEVGrid
 
 __all__ = [
@@ -491,7 +492,8 @@ def write_recording(frames: Iterable[FrameView], out_path, iou_threshold: float 
                 on_frame(summary)
         rec.flush()
         rec.disconnect()
-        os.replace(tmp, out)
+        with atomic_replace(tmp, out):
+            pass
     except BaseException:
         rec.disconnect()
         tmp.unlink(missing_ok=True)

@@ -36,7 +36,7 @@ from detector.anchors import AnchorSet, compute_anchors, default_anchors
 from detector.checkpoint import (check_compatible, load_checkpoint, save_checkpoint, slim_checkpoint)
 from detector.config import DetectorConfig, preset
 from detector.dataset import AugmentConfig, RadarFrameDataset, collate, collect_records, records_boxes
-from sim.driveformat import atomic_replace
+from radar.atomic import atomic_replace
 
 __all__ = ["TrainOptions", "train", "MIN_ANCHOR_BOXES", "anchors_for", "parse_overrides", "make_config",
            "mean_loss", "soften_negatives"]

@@ -25,7 +25,7 @@ from db import queries as q
 from db.engine import describe, session_scope
 from db.models import Annotator, Box, Drive, Frame, utcnow
 from db.validation import wrap_half_pi
-from sim.driveformat import atomic_replace
+from radar.atomic import atomic_replace
 
 FORMATS = ("json", "kitti-bev")
 EXPORT_VERSION = 1

@@ -12,6 +12,7 @@ import tempfile
 
 import numpy as np
 
+from radar.atomic import atomic_replace
 from radar.formats import FORMATS, RadarImage
 
 
@@ -25,16 +26,11 @@ def save_radar_image(path: str | os.PathLike, img: RadarImage) -> str:
               "format": np.array(img.format), "floor_db": np.float64(img.floor_db)}
     arrays.update({k: np.asarray(v, dtype=np.float64) for k, v in img.axes().items()})
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=folder)
-    try:
+    with atomic_replace(tmp, path):
         with os.fdopen(fd, "wb") as f:
             np.savez(f, **arrays)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 

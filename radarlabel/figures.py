@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from radar.atomic import atomic_replace
+
 FORMAT_TITLES = {"data-fft": "data-fft (polar)", "img-fft": "img-fft (BEV)",
                  "data-music": "data-music (polar)", "img-music": "img-music (BEV)"}
 
@@ -92,9 +94,11 @@ def _save(fig, out) -> Path:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp.png")
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
-    os.replace(tmp, out)
+    try:
+        with atomic_replace(tmp, out):
+            fig.savefig(tmp, dpi=90)
+    finally:
+        plt.close(fig)
     return out
 
 

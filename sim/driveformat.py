@@ -25,6 +25,8 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
+from radar.atomic import atomic_replace  # noqa: F401 - re-exported for older imports
+
 FORMAT_NAME = "radarlabel-drive"
 FORMAT_VERSION = 1
 DRIVE_JSON = "drive.json"
@@ -38,22 +40,6 @@ _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 
 # ---------------------------------------------------------------------- writing
-
-@contextlib.contextmanager
-def atomic_replace(tmp: str | Path, path: str | Path) -> Iterator[None]:
-    """Wrap the writing of the temporary file `tmp`, then move it onto `path` (os.replace). On
-    failure `tmp` is removed and an OSError (a full disk, a read-only folder) names `path`:
-    write(2) errors name no file. The one place this is done; other atomic writers use it."""
-    try:
-        yield
-        os.replace(tmp, path)
-    except BaseException as exc:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        if isinstance(exc, OSError) and exc.errno is not None:
-            raise OSError(exc.errno, exc.strerror, str(path)) from None
-        raise
-
 
 def write_npz(path: str | Path, arrays: dict[str, np.ndarray], compress: bool = False) -> int:
     """Atomically write an .npz (readable by np.load) with fixed zip timestamps, so the same
