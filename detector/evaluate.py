@@ -44,7 +44,8 @@ from sqlalchemy.orm import Session
 from detector.metrics import (average_precisions, effective_region_subset, match_frame, range_band_subsets,
                               threshold_key)
 
-__all__ = ["evaluate", "newest_run", "calibration_report", "IOU_THRESHOLDS", "frame_scene_lookup",
+__all__ = ["evaluate", "newest_run", "get_run", "covered_frames", "run_predictions", "calibration_report",
+           "IOU_THRESHOLDS", "frame_scene_lookup",
            "reference_boxes"]
 
 IOU_THRESHOLDS = (0.3, 0.5, 0.7)
@@ -62,7 +63,7 @@ def newest_run(session: Session, kind: str | None = "radar_detector"):
     return session.scalars(q).first()
 
 
-def _get_run(session: Session, run: str | int | None):
+def get_run(session: Session, run: str | int | None):
     from db.models import ModelRun
 
     if run is None:
@@ -80,7 +81,7 @@ def _get_run(session: Session, run: str | int | None):
     return found
 
 
-def _covered_frames(session: Session, run, split: str | None) -> list:
+def covered_frames(session: Session, run, split: str | None) -> list:
     from db.models import Frame
 
     cov = (run.metrics or {}).get("coverage") or {}
@@ -102,7 +103,7 @@ def _covered_frames(session: Session, run, split: str | None) -> list:
     return list(session.execute(q.order_by(Frame.id)))
 
 
-def _predictions(session: Session, run_id: int, frame_ids: Sequence[int]) -> dict[int, np.ndarray]:
+def run_predictions(session: Session, run_id: int, frame_ids: Sequence[int]) -> dict[int, np.ndarray]:
     from db.models import Box
 
     out: dict[int, list] = defaultdict(list)
@@ -241,8 +242,8 @@ def evaluate(db: str, run: str | int | None = None, split: str | None = None, tr
     engine = open_db(db)
     try:
         with session_scope(engine) as s:
-            mrun = _get_run(s, run)
-            frames = _covered_frames(s, mrun, split)
+            mrun = get_run(s, run)
+            frames = covered_frames(s, mrun, split)
             if not frames:
                 raise ValueError(f"model run {mrun.name} covers no frame" + (f" of the {split} split" if split else ""))
             try:
@@ -250,7 +251,7 @@ def evaluate(db: str, run: str | int | None = None, split: str | None = None, tr
             except (TypeError, ValueError):  # a run without a detector config (e.g. written by a script)
                 beta = DetectorConfig().sl1_beta
             used, gts, ign = reference_boxes(s, frames, truth, what=f"model run {mrun.name} covers")
-            preds = _predictions(s, mrun.id, [f.id for f in used])
+            preds = run_predictions(s, mrun.id, [f.id for f in used])
             scene_of = frame_scene_lookup(s) if truth else None
             scenes = []
             for f in used:

@@ -265,7 +265,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("rrd", help="recording to serve (.rrd)")
     ap.add_argument("--web-port", type=int, default=9090)
     ap.add_argument("--grpc-port", type=int, default=9876)
+    ap.add_argument("--screenshot", help="instead of serving until Ctrl-C: save a headless-Chromium "
+                    "screenshot of the recording here (.png) and stop (the docs images)")
     args = ap.parse_args(argv)
+    if args.screenshot:
+        from detector.rerun_view import CLASS_TP, CLASSES
+
+        try:
+            with start_viewer(args.rrd, free_port(), free_port()) as server:
+                _, info = capture_screenshot(server.url, args.screenshot, timeout_s=120, settle_s=8.0,
+                                             expect_colours=[CLASSES[CLASS_TP][1][:3]])
+        except (ValueError, FileNotFoundError, RuntimeError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        print(args.screenshot if info["drawn"] else f"{args.screenshot} (warning: the recording was not drawn yet)")
+        return 0
 
     def _stop(signum, frame):  # SIGTERM ends the server like Ctrl-C, so the child is reaped
         raise KeyboardInterrupt

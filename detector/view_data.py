@@ -139,12 +139,12 @@ def plan_view(session: Session, run: str | int | None = None, frames: str | None
               truth: str = "auto") -> ViewPlan:
     """Choose the run (None: the newest radar_detector run; else a name or id), the frames and
     the reference (module docstring). Raises ValueError naming the problem."""
-    from detector.evaluate import _covered_frames, _get_run
+    from detector.evaluate import covered_frames, get_run
 
     if truth not in TRUTH_MODES:
         raise ValueError(f"--truth must be one of {', '.join(TRUTH_MODES)}, got {truth!r}")
-    mrun = _get_run(session, run)
-    covered = _covered_frames(session, mrun, None)
+    mrun = get_run(session, run)
+    covered = covered_frames(session, mrun, None)
     if not covered:
         raise ValueError(f"model run {mrun.name} covers no frame (no prediction and no coverage in the DB)")
     positions = parse_frame_spec(frames, len(covered))
@@ -221,7 +221,7 @@ def iter_frame_views(engine: Engine, plan: ViewPlan, db_url: str | None = None,
     from db.engine import normalize_url, session_scope
     from db.models import Drive, Frame
     from detector.dataset import resolve_data_dir
-    from detector.evaluate import _predictions, frame_scene_lookup
+    from detector.evaluate import frame_scene_lookup, run_predictions
     from labeltool.frame_data import FrameFiles, load_image, load_sweep
 
     url = normalize_url(db_url) if db_url else None
@@ -234,7 +234,7 @@ def iter_frame_views(engine: Engine, plan: ViewPlan, db_url: str | None = None,
         ids = [f.frame_id for f in chunk]
         with session_scope(engine) as s:
             rows = {f.id: f for f in s.scalars(select(Frame).where(Frame.id.in_(ids)))}
-            preds = _predictions(s, plan.run_id, ids)
+            preds = run_predictions(s, plan.run_id, ids)
             truth = _truth(s, ids) if plan.reference == "sim" else {}
             s.expunge_all()
         for vf in chunk:

@@ -303,7 +303,7 @@ def review_queue(session: Session, run_id: int, order: str = "disagreement", *, 
     import heapq
 
     from db.models import Drive
-    from detector.evaluate import _covered_frames
+    from detector.evaluate import covered_frames
 
     if order not in QUEUE_ORDERS:
         raise ValueError(f"review queue order {order!r} is not one of {', '.join(QUEUE_ORDERS)}")
@@ -325,7 +325,7 @@ def review_queue(session: Session, run_id: int, order: str = "disagreement", *, 
                     "tp": None, "fp": None, "fn": None, "n_labels": None} for fid, v, n in rows]
     else:
         heap: list[tuple[int, int, dict[str, Any]]] = []   # (bad, -frame_id): the smallest is dropped first
-        ids = [r[0] for r in _covered_frames(session, run, None)]
+        ids = [r[0] for r in covered_frames(session, run, None)]
         box_cols = (Box.frame_id, Box.cx, Box.cy, Box.length, Box.width, Box.yaw)
         for start in range(0, len(ids), QUEUE_CHUNK):
             chunk = ids[start:start + QUEUE_CHUNK]
