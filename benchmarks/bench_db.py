@@ -1,10 +1,21 @@
-"""DB at the paper's scale: 102,544 frames, ~5 boxes each, 25 % in the verification subset.
+"""DB at the paper's scale: 102,544 frames, ~5 boxes each, 25 % in the verification subset, on
+SQLite and on PostgreSQL.
 
-Times (median over repeats, each call in a fresh session with varied inputs) the label tool's hot
-queries against a naive baseline measured in the same run (load the rows into Python and filter
-there), and streams the training set end to end in a child process to record its peak RSS next
-to the naive load's. The filled SQLite file is cached (RADARLABEL_BENCH_CACHE, default
-/tmp/radarlabel-bench) and rebuilt when the schema revision or the fill changes.
+- The rows are made once by db/synthetic.py into a SQLite file, cached (RADARLABEL_BENCH_CACHE,
+  default /tmp/radarlabel-bench) and rebuilt when the schema revision or the fill changes. The
+  PostgreSQL database is a new one on the throwaway loopback cluster of tests/pg_server.py (or the
+  server RADARLABEL_TEST_PG_URL names), loaded with the same rows by COPY (counter triggers off
+  during the copy, db.queries.rebuild_counters after it, then VACUUM ANALYZE), so both backends
+  answer the same questions about the same data.
+- The label tool's hot queries (next unverified frame, progress summary, one frame with its
+  boxes, next frame) are timed against a naive baseline measured in the same run (load the rows
+  into Python and filter there); each call opens a fresh session and the inputs vary per call.
+  The calls of every query, fast and naive, on both backends, are interleaved over the run.
+- The bulk operations (streaming the training set, drawing the 25 % subset with
+  labeltool.sampling on a copy of the DB whose subset was cleared, `radarlabel export` as JSON
+  lines and as KITTI BEV files) each run in a fresh child process that records its time and its
+  peak RSS (VmHWM), so each memory figure is one operation's alone. The same child loading the
+  frames and boxes tables whole is the reference: no operation may come near it.
 
 Run alone: .venv/bin/python -m benchmarks.run --only bench_db --out /tmp/bench_db.md
 """
@@ -14,18 +25,25 @@ import argparse
 import json
 import os
 import random
-import resource
+import shutil
+import sqlite3
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
-from benchmarks.common import median_time, row
+from benchmarks.common import interleaved_medians, peak_rss_kb, pg_is_throwaway, row
 
 N_FRAMES = 102_544
 BOXES_PER_FRAME = 5.0
 FILL_VERSION = 2  # bump when db/synthetic.py changes what it writes
 LIMIT_MS = 20.0
+SAMPLE_FRACTION = 0.25
+RSS_SHARE_LIMIT = 0.25   # an operation's RSS growth must stay below this share of the whole-table load
+# tables copied into PostgreSQL, parents first (foreign keys); the counters are rebuilt, not copied
+COPY_TABLES = ("annotators", "model_runs", "drives", "frames", "boxes", "truth_boxes", "gold_reviews", "audit_log")
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def cache_dir() -> Path:
@@ -59,44 +77,143 @@ def cached_db() -> tuple[Path, dict]:
     return path, dict(stats, filled_in_this_run=True)
 
 
-# ----------------------------------------------------------------------------- child: memory
-def peak_rss_kb() -> int:
-    """Peak resident set of this process in KiB.
+# ----------------------------------------------------------------------------- PostgreSQL copy
+def _pg_raw_exec(url: str, *sql: str) -> None:
+    """Statements outside a transaction (VACUUM, settings) on url's database."""
+    import psycopg
+    from sqlalchemy.engine import make_url
 
-    VmHWM from /proc (Linux) is reset by exec; ru_maxrss is not (a child started by a big parent
-    inherits the parent's peak), so getrusage is only the fallback.
+    u = make_url(url)
+    with psycopg.connect(host=u.host, port=u.port, user=u.username, dbname=u.database, autocommit=True) as conn:
+        for s in sql:
+            conn.execute(s)
+
+
+def load_postgres(sqlite_file: Path) -> tuple[str, float]:
+    """A new PostgreSQL database holding the rows of the SQLite fill; (URL, seconds it took).
+
+    db/synthetic.py inserts through the per-row counter triggers, which on PostgreSQL update the
+    same few counter rows once per inserted row inside one transaction (10,000 frames take over a
+    minute, and the time grows faster than the row count), so the rows are COPYed with triggers off
+    (session_replication_role = replica) and the counters rebuilt from the data afterwards.
     """
+    import psycopg
+    from sqlalchemy.engine import make_url
+
+    from benchmarks.common import pg_create_database
+    from db import queries as q
+    from db.engine import open_db, session_scope
+
+    t0 = time.perf_counter()
+    url = pg_create_database("rl_bench_db")
+    open_db(url, create=True).dispose()           # the schema, by the migrations
+    u = make_url(url)
+    src = sqlite3.connect(f"file:{sqlite_file}?mode=ro", uri=True)
     try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1])
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        with psycopg.connect(host=u.host, port=u.port, user=u.username, dbname=u.database) as conn:
+            conn.execute("SET session_replication_role = replica")
+            for table in COPY_TABLES:
+                pg_cols = {r[0] for r in conn.execute(
+                    "SELECT column_name FROM information_schema.columns WHERE table_name = %s", (table,))}
+                cols = [r[1] for r in src.execute(f'PRAGMA table_info("{table}")') if r[1] in pg_cols]
+                if not cols:
+                    continue
+                names = ", ".join(f'"{c}"' for c in cols)
+                with conn.cursor().copy(f'COPY "{table}" ({names}) FROM STDIN') as cp:
+                    for r in src.execute(f'SELECT {names} FROM "{table}"'):
+                        cp.write_row(r)
+                if "id" in cols:
+                    conn.execute(f"SELECT setval(pg_get_serial_sequence('{table}', 'id'), "
+                                 f"coalesce((SELECT max(id) FROM \"{table}\"), 0) + 1, false)")
+            conn.commit()
+    finally:
+        src.close()
+    engine = open_db(url)
+    try:
+        with session_scope(engine, write=True) as s:
+            q.rebuild_counters(s)
+    finally:
+        engine.dispose()
+    _pg_raw_exec(url, "VACUUM ANALYZE")   # the cluster runs without autovacuum: stats and visibility map now
+    return url, time.perf_counter() - t0
 
 
-def _child(mode: str, db_path: str) -> dict:
-    """Runs in a fresh process so ru_maxrss is this measurement's peak alone."""
+# ----------------------------------------------------------------------------- copies for sampling
+def _subset_free_copy(backend: str, url: str, tmp: Path) -> str:
+    """A copy of the DB with the verification subset cleared (what `radarlabel sample` starts from)."""
+    clear = "UPDATE frames SET in_subset = {f}, subset_order = NULL, subset_priority = NULL WHERE in_subset"
+    if backend == "sqlite":
+        dst = tmp / f"sample-{time.monotonic_ns()}.sqlite"
+        shutil.copyfile(url, dst)
+        con = sqlite3.connect(dst)
+        con.execute("PRAGMA synchronous=OFF")
+        con.execute(clear.format(f=0))       # the counter triggers keep stats_frame_counts right
+        con.commit()
+        con.close()
+        return str(dst)
+    from sqlalchemy.engine import make_url
+
+    from benchmarks.common import pg_create_database
+    from db import queries as q
+    from db.engine import open_db, session_scope
+
+    dst = pg_create_database("rl_bench_sample", template=make_url(url).database)
+    engine = open_db(dst)
+    try:
+        with session_scope(engine, write=True) as s:
+            s.connection().exec_driver_sql("SET LOCAL session_replication_role = replica")
+            s.connection().exec_driver_sql(clear.format(f="false"))
+            q.rebuild_counters(s)
+    finally:
+        engine.dispose()
+    _pg_raw_exec(dst, "VACUUM ANALYZE frames")
+    return dst
+
+
+def _drop_copy(backend: str, url: str) -> None:
+    if backend == "sqlite":
+        for p in (url, url + "-wal", url + "-shm"):
+            Path(p).unlink(missing_ok=True)
+    else:
+        from benchmarks.common import pg_drop_database
+
+        pg_drop_database(url)
+
+
+# ----------------------------------------------------------------------------- child: one operation
+HOT_CALLS = 300
+
+
+def _child(op: str, db_url: str, out_dir: str | None) -> dict:
+    """Runs in a fresh process, so the peak RSS is this operation's alone."""
     from sqlalchemy import select
     from sqlalchemy.orm import Session
 
+    from db import queries as q
     from db.engine import open_db
     from db.models import Box, Frame
     from db.queries import CURRENT_REVIEW, FINAL_REVIEW, training_set
 
-    engine = open_db(db_path)
+    engine = open_db(db_url)
     with Session(engine) as s:  # warm imports and the connection before the baseline RSS
         s.scalar(select(Frame.id).limit(1))
+        subset_ids = list(s.scalars(select(Frame.id).where(Frame.in_subset.is_(True)).order_by(Frame.subset_order)
+                                    .limit(2000))) if op in ("next_unverified", "next_frame", "frame_boxes") else []
+        max_id = s.scalar(select(Frame.id).order_by(Frame.id.desc()).limit(1)) or 1
+    if op in ("export-json", "export-kitti"):
+        import labeltool.export  # noqa: F401 - its imports are not the operation's memory
+    if op == "sample":
+        import labeltool.sampling  # noqa: F401
+    rng = random.Random(1)
     rss0 = peak_rss_kb()
     t0 = time.perf_counter()
     n_frames = n_boxes = 0
     with Session(engine) as s:
-        if mode == "stream":
+        if op == "stream":
             for _frame, boxes in training_set(s, "both", "train"):
                 n_frames += 1
                 n_boxes += len(boxes)
-        else:  # naive: every frame and box row fetched into Python, grouped there
+        elif op == "naive":  # every frame and box row fetched into Python, grouped there
             frames = [f for f in s.execute(select(Frame.__table__)).all()
                       if f.split == "train" and f.verification != "flagged"]
             by: dict[int, list] = {}
@@ -107,50 +224,79 @@ def _child(mode: str, db_path: str) -> dict:
                 keep = FINAL_REVIEW if f.verification == "verified" else CURRENT_REVIEW
                 n_frames += 1
                 n_boxes += sum(1 for b in by.get(f.id, ()) if b.review in keep)
+        elif op == "next_unverified":
+            for _ in range(HOT_CALLS):
+                n_frames += q.next_unverified_frame(s, after_frame_id=rng.choice(subset_ids)) is not None
+                s.expunge_all()
+        elif op == "next_frame":
+            for _ in range(HOT_CALLS):
+                n_frames += q.next_frame(s, rng.randint(1, max_id)) is not None
+                s.expunge_all()
+        elif op == "frame_boxes":
+            for _ in range(HOT_CALLS):
+                n_boxes += len(q.frame_with_boxes(s, rng.randint(1, max_id)).boxes)
+                n_frames += 1
+                s.expunge_all()
+        elif op == "summary":
+            for _ in range(HOT_CALLS):
+                n_frames = q.progress_summary(s)["frames"]
+        elif op == "summary_exact":
+            n_frames = q.progress_summary(s, exact=True)["frames"]
+        elif op in ("export-json", "export-kitti"):
+            from labeltool.export import export_labels
+
+            m = export_labels(engine, "json" if op == "export-json" else "kitti-bev", out_dir)
+            n_frames, n_boxes = m["frames"], m["boxes"]
+        elif op == "sample":
+            from labeltool.sampling import sample_subset
+
+            r = sample_subset(engine, SAMPLE_FRACTION, seed=0)
+            n_frames, n_boxes = r.added, r.adjacent_pairs
+        else:
+            raise ValueError(f"unknown operation {op!r}")
     dt = time.perf_counter() - t0
     engine.dispose()
-    return {"frames": n_frames, "boxes": n_boxes, "seconds": dt, "rss0_kb": rss0,
-            "peak_kb": peak_rss_kb()}
+    return {"op": op, "frames": n_frames, "boxes": n_boxes, "seconds": dt, "rss0_kb": rss0, "peak_kb": peak_rss_kb()}
 
 
-def _run_child(mode: str, db_path: Path) -> dict:
+def _run_child(op: str, db_url: str, out_dir: str | None = None) -> dict:
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    out = subprocess.run([sys.executable, "-m", "benchmarks.bench_db", "--child", mode, "--db", str(db_path)],
-                         capture_output=True, text=True, check=True, env=env,
-                         cwd=str(Path(__file__).resolve().parent.parent))
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    cmd = [sys.executable, "-m", "benchmarks.bench_db", "--child", op, "--db", db_url]
+    if out_dir:
+        cmd += ["--out-dir", out_dir]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=str(ROOT))
+    if out.returncode != 0:
+        raise RuntimeError(f"bench_db child {op} on {db_url} failed: {out.stderr.strip()[-2000:]}")
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    res["growth_mib"] = (res["peak_kb"] - res["rss0_kb"]) / 1024.0
+    return res
 
 
-# ----------------------------------------------------------------------------- timings
-def run(quick: bool = False) -> dict:
+# ----------------------------------------------------------------------------- hot queries
+def _hot_fns(engine, rng: random.Random) -> dict:  # noqa: ANN001
+    """name -> (fast fn, naive fn or None) for the label tool's per-action queries."""
     from sqlalchemy import select
     from sqlalchemy.orm import Session
 
     from db import queries as q
-    from db.engine import open_db
     from db.models import Box, Frame
 
-    t_start = time.perf_counter()
-    path, fill = cached_db()
-    # Memory first, in fresh child processes, before this process holds anything big.
-    stream = _run_child("stream", path)
-    naive_stream = _run_child("naive", path)
-    assert (stream["frames"], stream["boxes"]) == (naive_stream["frames"], naive_stream["boxes"])
-    engine = open_db(path)
-    repeats, naive_repeats = (9, 1) if quick else (41, 3)
-    rng = random.Random(0)
     with Session(engine) as s:
         subset_ids = list(s.scalars(select(Frame.id).where(Frame.in_subset.is_(True)).order_by(Frame.subset_order)))
-        all_ids = [rng.randint(1, N_FRAMES) for _ in range(256)]
-        summary = q.progress_summary(s)
+        n = s.scalar(select(Frame.id).order_by(Frame.id.desc()).limit(1))
     afters = [None] + [rng.choice(subset_ids) for _ in range(255)]
+    all_ids = [rng.randint(1, n) for _ in range(256)]
 
-    def cycler(values):
-        it = iter(values * 1000)
-        return lambda: next(it)
+    def cycler(values):  # noqa: ANN001, ANN202
+        state = {"i": 0}
 
-    next_after = cycler(afters)
-    next_id = cycler(all_ids)
+        def nxt():  # noqa: ANN202
+            state["i"] += 1
+            return values[state["i"] % len(values)]
+        return nxt
+
+    next_after, next_id = cycler(afters), cycler(all_ids)
+    F, B = Frame.__table__, Box.__table__
 
     def t_next_unverified():
         with Session(engine) as s:
@@ -174,8 +320,6 @@ def run(quick: bool = False) -> dict:
 
     # Naive versions: the same answers from every row fetched into Python (Core rows, which is
     # several times faster than ORM objects, so the baseline is not a straw man).
-    F, B = Frame.__table__, Box.__table__
-
     def n_next_unverified():
         with Session(engine) as s:
             frames = s.execute(select(F)).all()
@@ -188,8 +332,7 @@ def run(quick: bool = False) -> dict:
         with Session(engine) as s:
             frames = s.execute(select(F)).all()
             boxes = s.execute(select(B)).all()
-            out = {"frames": len(frames), "subset": sum(f.in_subset for f in frames),
-                   "boxes": {}, "review": {}}
+            out = {"frames": len(frames), "subset": sum(bool(f.in_subset) for f in frames), "boxes": {}, "review": {}}
             for b in boxes:
                 if b.deleted_at is None:
                     out["boxes"][b.source] = out["boxes"].get(b.source, 0) + 1
@@ -211,64 +354,200 @@ def run(quick: bool = False) -> dict:
             return frames[pos + 1] if pos + 1 < len(frames) else None
 
     # Sanity: the fast and naive answers agree before anything is timed.
-    assert t_next_unverified() is not None
     with Session(engine) as s:
         fast = q.next_unverified_frame(s)
-        assert n_next_unverified().id == fast.id
+        assert fast is not None and n_next_unverified().id == fast.id
         assert q.progress_summary(s) == q.progress_summary(s, exact=True)
+    return {"next unverified frame of the subset": (t_next_unverified, n_next_unverified),
+            "progress summary (status --json), counters": (t_summary, n_summary),
+            "progress summary, SQL GROUP BY recount (--exact)": (t_summary_exact, None),
+            "one frame with its boxes": (t_frame_boxes, n_frame_boxes),
+            "next frame (drive, index order)": (t_next_frame, n_next_frame)}
 
-    ms = 1000.0
-    fast_nu = median_time(t_next_unverified, repeats=repeats) * ms
-    fast_sum = median_time(t_summary, repeats=repeats) * ms
-    fast_fb = median_time(t_frame_boxes, repeats=repeats) * ms
-    fast_nf = median_time(t_next_frame, repeats=repeats) * ms
-    exact_sum = median_time(t_summary_exact, repeats=max(3, repeats // 8)) * ms
-    naive_nu = median_time(n_next_unverified, repeats=naive_repeats, warmup=0) * ms
-    naive_sum = median_time(n_summary, repeats=naive_repeats, warmup=0) * ms
-    naive_fb = median_time(n_frame_boxes, repeats=naive_repeats, warmup=0) * ms
-    naive_nf = median_time(n_next_frame, repeats=naive_repeats, warmup=0) * ms
-    engine.dispose()
-    mb = 1.0 / 1024.0
+
+# ----------------------------------------------------------------------------- the benchmark
+def run(quick: bool = False) -> dict:
+    t_start = time.perf_counter()
+    path, fill = cached_db()
+    backends = {"sqlite": str(path)}
+    pg_error = pg_load_s = None
+    try:
+        pg_url, pg_load_s = load_postgres(path)
+        backends["postgresql"] = pg_url
+    except Exception as exc:  # noqa: BLE001 - the SQLite figures stand alone; the notes say why
+        pg_error = f"{type(exc).__name__}: {exc}"
+        print(f"bench_db: PostgreSQL part not run: {pg_error}", file=sys.stderr)
+    tmp = Path(tempfile.mkdtemp(prefix="bench-db-"))
+    try:
+        return _measure(quick, path, fill, backends, pg_error, pg_load_s, tmp, t_start)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if "postgresql" in backends:
+            from benchmarks.common import pg_drop_database
+
+            pg_drop_database(backends["postgresql"])
+
+
+def _measure(quick: bool, path: Path, fill: dict, backends: dict, pg_error: str | None, pg_load_s: float | None,
+             tmp: Path, t_start: float) -> dict:
+    from sqlalchemy.orm import Session
+
+    from db import queries as q
+    from db.engine import open_db
+
+    names = list(backends)
+    # 1. Memory and bulk operations, each in a fresh child process, backends alternating.
+    # runs per bulk operation: the PostgreSQL subset draw takes about a minute (see the notes), so
+    # it runs twice in a full run; the exports three times
+    bulk_reps = {"sample": 1, "export-json": 1, "export-kitti": 1} if quick else \
+        {"sample": 2, "export-json": 3, "export-kitti": 3}
+    children: dict[tuple[str, str], list[dict]] = {}
+
+    def child(backend: str, op: str) -> None:
+        url = backends[backend]
+        out_dir = copy = None
+        if op.startswith("export"):
+            out_dir = str(tmp / f"export-{backend}-{time.monotonic_ns()}")
+        if op == "sample":
+            copy = url = _subset_free_copy(backend, url, tmp)
+        try:
+            children.setdefault((backend, op), []).append(_run_child(op, url, out_dir))
+        finally:
+            if out_dir:
+                shutil.rmtree(out_dir, ignore_errors=True)
+            if copy:
+                _drop_copy(backend, copy)
+
+    for op in ("naive", "stream", "next_unverified", "next_frame", "frame_boxes", "summary", "summary_exact"):
+        for b in names:
+            child(b, op)
+    for r in range(max(bulk_reps.values())):
+        for op in ("sample", "export-json", "export-kitti"):
+            if r < bulk_reps[op]:
+                for b in (names if r % 2 == 0 else names[::-1]):
+                    child(b, op)
+    for b in names:
+        s, n = children[(b, "stream")][0], children[(b, "naive")][0]
+        assert (s["frames"], s["boxes"]) == (n["frames"], n["boxes"]), (b, s, n)
+    if len(names) == 2:  # both backends return the same training set, export and subset size
+        for op in ("stream", "export-json", "sample"):
+            a, c = children[(names[0], op)][0], children[(names[1], op)][0]
+            assert (a["frames"], a["boxes"]) == (c["frames"], c["boxes"]), (op, a, c)
+
+    # 2. Hot queries, fast and naive, both backends, interleaved.
+    repeats_fast, repeats_naive = (9, 1) if quick else (41, 2)
+    engines = {b: open_db(u) for b, u in backends.items()}
+    fns, reps = {}, {}
+    summaries = {}
+    try:
+        for b, eng in engines.items():
+            with Session(eng) as s:
+                summaries[b] = q.progress_summary(s)
+            for what, (fast, naive) in _hot_fns(eng, random.Random(0)).items():
+                exact = "exact" in what
+                fns[(b, what, "fast")] = fast
+                reps[(b, what, "fast")] = max(3, repeats_fast // 8) if exact else repeats_fast
+                if naive is not None:
+                    fns[(b, what, "naive")] = naive
+                    reps[(b, what, "naive")] = repeats_naive
+        if len(names) == 2:
+            assert summaries[names[0]] == summaries[names[1]], summaries
+        med = interleaved_medians(fns, reps, warmup=1)
+    finally:
+        for eng in engines.values():
+            eng.dispose()
+
+    # 3. Rows.
+    import statistics
+
+    ms, mb = 1000.0, 1.0 / 1024.0
     naive_what = "naive: every row fetched into Python, filtered there"
-    rows = [
-        row("next unverified frame of the subset", fast_nu, "ms", naive_nu, naive_what),
-        row("progress summary (status --json), counters", fast_sum, "ms", naive_sum, naive_what),
-        row("progress summary, SQL GROUP BY recount (--exact)", exact_sum, "ms", naive_sum, naive_what),
-        row("one frame with its boxes", fast_fb, "ms", naive_fb, naive_what),
-        row("next frame (drive, index order)", fast_nf, "ms", naive_nf, naive_what),
-        row(f"training set streamed (both, train: {stream['frames']:,} frames, {stream['boxes']:,} boxes)",
-            stream["frames"] / stream["seconds"], "frames/s",
-            naive_stream["frames"] / naive_stream["seconds"], "naive: load all, group in Python", True),
-        row("peak RSS while streaming the training set", stream["peak_kb"] * mb, "MiB",
-            naive_stream["peak_kb"] * mb, "naive load of the same set"),
-        row("RSS growth during the training-set stream", (stream["peak_kb"] - stream["rss0_kb"]) * mb, "MiB",
-            (naive_stream["peak_kb"] - naive_stream["rss0_kb"]) * mb, "naive load of the same set"),
-    ]
-    over = [r["what"] for r in rows[:5] if r["what"] != "progress summary, SQL GROUP BY recount (--exact)"
-            and r["value"] >= LIMIT_MS]
-    notes = (f"SQLite file in WAL mode, {path.stat().st_size / 2**20:.0f} MiB: {fill['frames']:,} frames in "
-             f"{fill['drives']} drives, {fill['boxes']:,} box rows (auto, human corrections/additions, "
-             f"predictions on the test split), {fill['subset']:,} frames in the subset, {fill['verified']:,} "
-             f"verified. Live counts: {summary['boxes']}. The fill (db/synthetic.py) took {fill['seconds']:.0f} s"
-             f"{' in this run' if fill.get('filled_in_this_run') else ' when the cache was built'}. "
-             f"Each timed call opens a fresh session; inputs vary per call (random subset positions / frame ids). "
-             f"Issue-3 limit: each label-tool query under {LIMIT_MS:.0f} ms: "
-             f"{'met' if not over else 'MISSED for ' + ', '.join(over)}. "
-             f"The training set is streamed in a child process (keyset pages of 512 frames); peak RSS is "
-             f"VmHWM of that process, with {stream['rss0_kb'] * mb:.0f} MiB already used by Python, "
-             f"SQLAlchemy and the open DB before the query. Whole bench took {time.perf_counter() - t_start:.0f} s.")
-    return {"title": "Database at the paper's scale (102,544 frames)",
+    hot_names = list(_HOT_ORDER)
+    rows = []
+    over: list[str] = []
+    rss_lines = []
+    rss_ok = True
+
+    def bulk(b: str, op: str, key: str = "seconds") -> float:
+        return statistics.median(c[key] for c in children[(b, op)])
+
+    for b in names:
+        for what in hot_names:
+            fast = med[(b, what, "fast")] * ms
+            naive_key = (b, what, "naive")
+            base_key = naive_key if naive_key in med else (b, "progress summary (status --json), counters", "naive")
+            rows.append(row(f"{b}: {what}", fast, "ms", med[base_key] * ms, naive_what))
+            if "exact" not in what and fast >= LIMIT_MS:
+                over.append(f"{b}: {what}")
+        s, n = children[(b, "stream")][0], children[(b, "naive")][0]
+        rows.append(row(f"{b}: training set streamed (both, train: {s['frames']:,} frames, {s['boxes']:,} boxes)",
+                        s["frames"] / s["seconds"], "frames/s", n["frames"] / n["seconds"],
+                        "naive: load all, group in Python", True))
+        ref = None if b == names[0] else names[0]
+        for op, label in (("sample", f"draw the {SAMPLE_FRACTION:.0%} subset (labeltool.sampling, "
+                                     f"{children[(b, 'sample')][0]['frames']:,} frames)"),
+                          ("export-json", f"export JSON lines ({children[(b, 'export-json')][0]['frames']:,} "
+                                          "verified frames)"),
+                          ("export-kitti", "export KITTI BEV files (one file per frame)")):
+            rows.append(row(f"{b}: {label}", bulk(b, op), "s", bulk(ref, op) if ref else None,
+                            f"{ref}, same run" if ref else ""))
+        whole = n["growth_mib"]
+        growth = {op: statistics.median(c["growth_mib"] for c in children[(b, op)])
+                  for op in ("stream", "next_unverified", "next_frame", "frame_boxes", "summary", "summary_exact",
+                             "sample", "export-json", "export-kitti")}
+        worst = max(growth, key=growth.get)
+        rows.append(row(f"{b}: peak RSS growth of the hungriest operation ({worst})", growth[worst], "MiB", whole,
+                        "naive load of the frames and boxes tables"))
+        rss_ok = rss_ok and growth[worst] < RSS_SHARE_LIMIT * whole
+        rss_lines.append(f"{b}: " + ", ".join(f"{op} {v:.1f}" for op, v in growth.items())
+                         + f" MiB (whole-table load {whole:.0f} MiB, base {n['rss0_kb'] * mb:.0f} MiB)")
+    stats = fill
+    live = summaries[names[0]]["boxes"]
+    where = ("the throwaway loopback cluster of tests/pg_server.py (fsync, synchronous_commit and "
+             "full_page_writes off, autovacuum off: its test settings)" if pg_is_throwaway()
+             else "the server RADARLABEL_TEST_PG_URL names")
+    pg_part = (f"PostgreSQL: a new database on {where}, loaded with the same rows by COPY in {pg_load_s:.0f} s; "
+               "summaries, training set, export and subset size agree between the backends. "
+               if pg_error is None else f"PostgreSQL part NOT run: {pg_error}. ")
+    pg_sample = ("On PostgreSQL most of the subset draw is db.ingest.add_to_subset's one UPDATE of "
+                 f"{children[(names[-1], 'sample')][0]['frames']:,} frames: the per-row counter trigger "
+                 "(radarlabel_count_frames, migration 0001) updates the same few counter rows once per frame inside "
+                 "one transaction, and on PostgreSQL each such update gets slower with every earlier one in the same "
+                 "transaction. " if len(names) == 2 else "")
+    notes = (f"SQLite file in WAL mode (synchronous=FULL), {path.stat().st_size / 2**20:.0f} MiB: {stats['frames']:,} "
+             f"frames in {stats['drives']} drives, {stats['boxes']:,} box rows (auto, human corrections/additions, "
+             f"predictions on the test split), {stats['subset']:,} frames in the subset, {stats['verified']:,} "
+             f"verified. Live counts: {live}. The fill (db/synthetic.py) took {stats['seconds']:.0f} s"
+             f"{' in this run' if stats.get('filled_in_this_run') else ' when the cache was built'}. " + pg_part +
+             f"Each timed query call opens a fresh session; inputs vary per call (random subset positions / frame "
+             f"ids); the fast and naive calls of both backends are interleaved. Issue-3 limit: each label-tool query "
+             f"under {LIMIT_MS:.0f} ms: {'met' if not over else 'MISSED for ' + ', '.join(over)}. "
+             f"Bulk operations: median of {bulk_reps['sample']} run(s) of the subset draw and {bulk_reps['export-json']} "
+             f"of each export per backend, every run in a fresh child process, the backends alternating; the subset "
+             f"is drawn on a copy of the DB whose subset was cleared. " + pg_sample + "Peak RSS growth per "
+             f"operation (VmHWM of the child minus its RSS after imports and connecting; the hot queries run "
+             f"{HOT_CALLS} calls each): " + "; ".join(rss_lines) + ". No operation loads a whole table (each grows "
+             f"by under {RSS_SHARE_LIMIT:.0%} of the whole-table load): {'met' if rss_ok else 'NOT MET'}. "
+             f"The PostgreSQL server's own memory is not in these figures. "
+             f"Whole bench took {time.perf_counter() - t_start:.0f} s.")
+    return {"title": "Database at the paper's scale (102,544 frames), SQLite and PostgreSQL",
             "command": ".venv/bin/python -m benchmarks.run --only bench_db", "rows": rows, "notes": notes}
+
+
+_HOT_ORDER = ("next unverified frame of the subset", "progress summary (status --json), counters",
+              "progress summary, SQL GROUP BY recount (--exact)", "one frame with its boxes",
+              "next frame (drive, index order)")
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--child", choices=("stream", "naive"))
+    ap.add_argument("--child")
     ap.add_argument("--db")
+    ap.add_argument("--out-dir")
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     if args.child:
-        print(json.dumps(_child(args.child, args.db)))
+        print(json.dumps(_child(args.child, args.db, args.out_dir)))
         return 0
     print(json.dumps(run(quick=args.quick), indent=1))
     return 0
