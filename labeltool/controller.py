@@ -791,7 +791,29 @@ class ReviewSession:
                 return self._done(Result(False, "no unverified frame left in the subset", "info"))
             if self.frame is not None and fid == self.frame.id and self.gold is None:
                 return self._done(Result(False, "this is the only unverified frame left", "info"))
-            return self.open_frame(fid)
+            return self.open_frame(self._claim_from(fid, now))
+
+    def _claim_from(self, fid: int, now, tries: int = 8) -> int:  # noqa: ANN001
+        """Take the lease of `fid`, or of the next unverified frames when another reviewer took
+        it between the query and now (reviewers working in step race for the same frame); the
+        frame to open. Its lease is taken again, in the same transaction as the old one's release,
+        by open_frame; when every try loses, `fid` opens read-only as before."""
+        first = fid
+        for _ in range(tries):
+            try:
+                run_write(self.c.engine, lambda s, f=fid: q.acquire_lease(
+                    s, f, annotator=self.annotator, ttl_s=self.c.config.lease_ttl_s, now=now))
+                return fid
+            except LeaseHeldError:
+                with session_scope(self.c.engine) as s:
+                    f = q.next_unverified_frame(s, after_frame_id=fid, annotator=self.annotator, now=now)
+                    nxt = f.id if f is not None else None
+                if nxt is None or nxt in (fid, first) or (self.frame is not None and nxt == self.frame.id):
+                    return first
+                fid = nxt
+            except DatabaseBusyError:
+                return fid
+        return first
 
     def close(self) -> None:
         """Give up this session's lease (a browser closed)."""

@@ -306,6 +306,23 @@ def test_lease_blocks_other_annotators_until_it_expires(project):
     c.engine.dispose()
 
 
+def test_a_frame_taken_between_query_and_lease_moves_on_to_the_next(project):
+    """Reviewers in step race for the same next frame: the loser takes the one after it instead
+    of opening the winner's frame read-only."""
+    clock = Clock()
+    c = make_controller(project, clock, lease_ttl_s=60)
+    ana = opened(c, "ana")
+    bob = c.session("bob")
+    claimed = bob._claim_from(ana.frame.id, clock())   # bob's query still saw ana's frame as free
+    assert claimed != ana.frame.id
+    r = bob.open_frame(claimed)
+    assert r.ok and not bob.read_only
+    with session_scope(c.engine) as db:
+        assert q.lease_holder(db, claimed, now=clock()).annotator == "bob"
+        assert q.lease_holder(db, ana.frame.id, now=clock()).annotator == "ana"
+    c.engine.dispose()
+
+
 def test_undo_of_a_change_someone_else_overwrote_is_refused(ctl):
     s1, s2 = opened(ctl), opened(ctl)
     b = s1.boxes[0]
