@@ -37,7 +37,9 @@ def _built(seconds: float) -> tuple[Path, Path]:
     from radarlabel.cli import main
     from sim.simulate import SimOptions, simulate_drive
 
-    root = _cache() / f"s{SEED}-{seconds:g}s"
+    from db.engine import head_revision
+
+    root = _cache() / f"s{SEED}-{seconds:g}s-rev{head_revision()}"   # a schema change rebuilds it
     db, data, drive = root / "bench.db", root / "data", root / f"bench-{SEED}"
     if not (root / "READY").is_file():
         if root.exists():

@@ -54,6 +54,23 @@ MARK_STATES = ("verified", "skipped", "flagged")
 
 
 # ----------------------------------------------------------------------------- plain views
+
+def _item_at(items: Sequence[Any], x: float, y: float, margin_m: float) -> Any | None:
+    """The item (anything with .params = cx, cy, length, width, yaw) whose box, grown by margin_m
+    on every side, holds the ground point (x, y); the nearest centre when several do."""
+    from detector.boxes import points_in_boxes
+
+    if not items:
+        return None
+    arr = np.array([b.params for b in items], dtype=np.float64)
+    arr[:, 2] += 2 * margin_m
+    arr[:, 3] += 2 * margin_m
+    hit = np.flatnonzero(points_in_boxes(np.array([[x, y]]), arr)[0])
+    if not len(hit):
+        return None
+    d = np.hypot(arr[hit, 0] - x, arr[hit, 1] - y)
+    return items[int(hit[int(np.argmin(d))])]
+
 @dataclass(frozen=True)
 class BoxView:
     """A box as the client sees it (a detached copy of the row)."""
@@ -874,18 +891,7 @@ class ReviewSession:
 
     def box_at(self, x: float, y: float, margin_m: float = 0.5) -> BoxView | None:
         """The box under a ground point (grown by margin_m), nearest centre first."""
-        from detector.boxes import points_in_boxes
-
-        if not self.boxes:
-            return None
-        arr = np.array([b.params for b in self.boxes], dtype=np.float64)
-        arr[:, 2] += 2 * margin_m
-        arr[:, 3] += 2 * margin_m
-        hit = np.flatnonzero(points_in_boxes(np.array([[x, y]]), arr)[0])
-        if not len(hit):
-            return None
-        d = np.hypot(arr[hit, 0] - x, arr[hit, 1] - y)
-        return self.boxes[int(hit[int(np.argmin(d))])]
+        return _item_at(self.boxes, x, y, margin_m)
 
     def click(self, x: float, y: float, add: bool = False) -> Result:
         """A click on the ground at (x, y): select the box there; with add, a new box when there
@@ -1334,18 +1340,7 @@ class ReviewSession:
 
     def prediction_at(self, x: float, y: float, margin_m: float = 0.5) -> PredictionView | None:
         """The prediction under a ground point (grown by margin_m), nearest centre first."""
-        from detector.boxes import points_in_boxes
-
-        if not self.predictions:
-            return None
-        arr = np.array([p.params for p in self.predictions], dtype=np.float64)
-        arr[:, 2] += 2 * margin_m
-        arr[:, 3] += 2 * margin_m
-        hit = np.flatnonzero(points_in_boxes(np.array([[x, y]]), arr)[0])
-        if not len(hit):
-            return None
-        d = np.hypot(arr[hit, 0] - x, arr[hit, 1] - y)
-        return self.predictions[int(hit[int(np.argmin(d))])]
+        return _item_at(self.predictions, x, y, margin_m)
 
     def select_prediction(self, pid: int | None) -> Result:
         """Select a prediction (for its numbers and for Adopt); clears the label selection, so the
