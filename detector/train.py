@@ -69,7 +69,7 @@ class TrainOptions:
     max_seconds: float | None = None   # stop (with a checkpoint) after this much wall time
     grad_clip: float = 0.0             # max gradient norm; 0 = off
     soft_negatives: float = 0.0        # p > 0: negatives overlapping a box get objectness weight (1 - IoU)^p
-    ignore_iou: float = 1.0            # negatives overlapping a box with IoU >= this get weight 0 (1: none)
+    ignore_iou: float = 1.0            # build_targets' ignore threshold: negatives with IoU > this get weight 0
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
@@ -137,7 +137,7 @@ def mean_loss(net, records, cfg: DetectorConfig, anchors: AnchorSet, batch_size:
     return {k: v / max(n, 1) for k, v in sums.items()}
 
 
-def soften_negatives(targets, boxes_list, anchors: AnchorSet, grid, power: float, ignore_iou: float = 1.0):
+def soften_negatives(targets, boxes_list, anchors: AnchorSet, grid, power: float):
     """Down-weight the objectness loss of negative anchors that overlap a ground-truth box.
 
     Each box keeps its single positive anchor (detector.anchors.assign). Every other anchor whose
@@ -147,15 +147,12 @@ def soften_negatives(targets, boxes_list, anchors: AnchorSet, grid, power: float
     almost the same input, and pushing them to 0 with full weight holds the positive's score near
     the share of positives among its look-alikes (about 0.2 measured) instead of above the 0.5
     inference threshold. Anchors that do not overlap a box keep weight 1.
-
-    ignore_iou < 1 adds RetinaNet's ignore band: a negative whose IoU with a box is at least
-    ignore_iou gets weight 0 (it is neither pushed up nor down).
     """
     import torch
 
     from detector.anchors import overlapping_anchors
 
-    if power <= 0 and ignore_iou >= 1.0:
+    if power <= 0:
         return targets
     w = targets.weight.numpy().copy()
     pos = targets.pos.numpy()
@@ -164,8 +161,7 @@ def soften_negatives(targets, boxes_list, anchors: AnchorSet, grid, power: float
             a, r, c, iou = overlapping_anchors(box, anchors, grid)
             keep = ~pos[f, a, r, c]
             a, r, c, iou = a[keep], r[keep], c[keep], iou[keep]
-            soft = (1.0 - iou) ** power if power > 0 else np.ones_like(iou)
-            w[f, a, r, c] = np.minimum(w[f, a, r, c], np.where(iou >= ignore_iou, 0.0, soft))
+            w[f, a, r, c] = np.minimum(w[f, a, r, c], (1.0 - iou) ** power)
     targets.weight = torch.from_numpy(w)
     return targets
 
@@ -350,8 +346,8 @@ def train(opts: TrainOptions) -> dict[str, Any]:
             loader = torch.utils.data.DataLoader(dataset, batch_sampler=_BatchList(batches), collate_fn=collate,
                                                  num_workers=opts.workers)
             for x, boxes, _ids in loader:
-                targets = soften_negatives(build_targets(boxes, anchors, head_grid), boxes, anchors, head_grid,
-                                           opts.soft_negatives, opts.ignore_iou).to(device)
+                targets = soften_negatives(build_targets(boxes, anchors, head_grid, ignore_iou=opts.ignore_iou), boxes,
+                                           anchors, head_grid, opts.soft_negatives).to(device)
                 parts = detection_loss(model(x.to(device, non_blocking=True)), targets, cfg)
                 loss = parts["total"]
                 if not torch.isfinite(loss):

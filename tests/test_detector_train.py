@@ -228,14 +228,14 @@ def test_ignore_band_zeroes_only_negatives_with_high_iou():
     grid = BEVGrid(1.0)
     anchors = default_anchors()
     box = np.array([20.3, 5.2, 4.6, 1.9, anchors.yaws[1]])
-    t = soften_negatives(build_targets([box[None]], anchors, grid), [box[None]], anchors, grid, 0.0, ignore_iou=0.4)
+    t = build_targets([box[None]], anchors, grid, ignore_iou=0.4)
     w, pos = t.weight.numpy()[0], t.pos.numpy()[0]
     assert pos.sum() == 1 and w[pos].item() == 1.0  # the single positive keeps its full weight
     a, r, c, iou = overlapping_anchors(box, anchors, grid)
     neg = ~pos[a, r, c]
     got = w[a[neg], r[neg], c[neg]]
-    assert (iou[neg] >= 0.4).any() and (iou[neg] < 0.4).any()
-    assert np.all(got[iou[neg] >= 0.4] == 0.0) and np.all(got[iou[neg] < 0.4] == 1.0)
+    assert (iou[neg] > 0.4).any() and (iou[neg] <= 0.4).any()
+    assert np.all(got[iou[neg] > 0.4] == 0.0) and np.all(got[iou[neg] <= 0.4] == 1.0)
 
 
 # ----------------------------------------------------------------------------- training errors

@@ -133,7 +133,7 @@ def train_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
               soft_negatives: float = typer.Option(0.0, "--soft-negatives", help="P > 0: negative anchors "
                                                    "overlapping a box get objectness weight (1 - IoU)^P (docs/training.md)."),
               ignore_iou: float = typer.Option(1.0, "--ignore-iou", help="Negative anchors overlapping a box "
-                                               "with IoU >= this are ignored in the objectness loss (1: none)."),
+                                               "with IoU > this are ignored in the objectness loss (1: none)."),
               checkpoint_every: int = typer.Option(500, "--checkpoint-every", help="Iterations between checkpoints."),
               max_minutes: Optional[float] = typer.Option(None, "--max-minutes", help="Stop (with a checkpoint) "
                                                           "after this many minutes; --resume continues."),
