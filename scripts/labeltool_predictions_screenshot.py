@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import argparse
 import re
-import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -61,62 +59,30 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "docs" / "img" / "labeltool-predictions.png"))
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
-    from autolabel.buildup import build_drive
-    from db.engine import open_db
     from detector.predict import predict
-    from labeltool.app import LabelApp
-    from labeltool.sampling import sample_subset
-    from labeltool_screenshot import autolabel_geometric
+    from labeltool_screenshot import make_project, photograph
 
     work = Path(args.work)
-    drive = Path(args.drive) if args.drive else work / "drive"
-    if not (drive / "drive.json").exists():
-        subprocess.run([str(Path(sys.executable).with_name("radarlabel")), "simulate", "--out", str(drive),
-                        "--seconds", "6", "--scene", "local", "--seed", str(args.seed), "--overwrite"], check=True)
-    db = work / "project.db"
-    for p in (db, Path(f"{db}-wal"), Path(f"{db}-shm")):
-        p.unlink(missing_ok=True)
-    engine = open_db(db, create=True)
-    build_drive(drive, engine, work / "data")
-    print(f"auto boxes: {autolabel_geometric(engine)}", file=sys.stderr)
-    sample_subset(engine, 0.5, seed=0, doubtful_first=False)
+    engine, db = make_project(work, Path(args.drive) if args.drive else None, args.seed)
     res = predict(str(db), args.model, run_name="screenshot-run", threads=1, device="cpu", progress=False,
                   score_threshold=args.score_threshold)
     print(f"predictions: {res['predictions']} on {res['frames']} frames", file=sys.stderr)
     fid = pick_frame(engine, res["run_id"])
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    app = LabelApp(engine, port=port, annotator="ana")
-    from playwright.sync_api import sync_playwright
 
-    try:
-        with sync_playwright() as p:
-            b = p.chromium.launch(executable_path="/usr/bin/chromium",
-                                  args=["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                                        "--disable-component-update", "--disable-sync", "--no-first-run"])
-            page = b.new_page(viewport={"width": 1600, "height": 1000})
-            page.goto(f"http://127.0.0.1:{port}/")
-            page.get_by_text("saved actions: 0").wait_for(timeout=60_000)
-            ui = next(iter(app.clients.values()))
-            ui._do(lambda: ui.session.open_frame(fid))
-            time.sleep(2)
-            for folder in ("Box", "Frame", "View"):          # fold these so the Predictions folder shows
-                page.get_by_text(folder, exact=True).first.click()
-            page.get_by_text("Predictions", exact=True).click()
-            page.keyboard.press("Shift+B")                 # show the layer
-            page.get_by_text("predictions:").first.wait_for(timeout=20_000)
-            page.keyboard.press("b")                       # the highest-scoring prediction
-            page.get_by_text(re.compile(r"^Prediction \d+")).first.wait_for(timeout=20_000)
-            time.sleep(4)
-            page.add_style_tag(content=".mantine-Notification-root { display: none !important; }")
-            time.sleep(1)
-            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-            page.screenshot(path=args.out)
-            b.close()
-    finally:
-        app.stop()
-        engine.dispose()
+    def act(page, app) -> None:  # noqa: ANN001
+        ui = next(iter(app.clients.values()))
+        ui._do(lambda: ui.session.open_frame(fid))
+        time.sleep(2)
+        for folder in ("Box", "Frame", "View"):          # fold these so the Predictions folder shows
+            page.get_by_text(folder, exact=True).first.click()
+        page.get_by_text("Predictions", exact=True).click()
+        page.keyboard.press("Shift+B")                 # show the layer
+        page.get_by_text("predictions:").first.wait_for(timeout=20_000)
+        page.keyboard.press("b")                       # the highest-scoring prediction
+        page.get_by_text(re.compile(r"^Prediction \d+")).first.wait_for(timeout=20_000)
+        time.sleep(4)
+
+    photograph(engine, args.out, act)
     print(args.out)
     return 0
 

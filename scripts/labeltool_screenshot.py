@@ -4,9 +4,10 @@
 
 Simulates a short local drive (`radarlabel simulate`), builds it (autolabel.buildup), puts auto
 boxes on its frames and samples the subset, serves the label tool in this process and photographs
-it in Debian's headless chromium after one box has been accepted. Until the full auto-labelling
-command lands, the boxes come from the geometric LiDAR detector alone (autolabel.lidar_geometric,
-in the LiDAR frame, mapped into the radar frame) with the radar response of autolabel.radar_response.
+it in Debian's headless chromium after one box has been accepted. To keep it quick the boxes come
+from the geometric LiDAR detector alone (autolabel.lidar_geometric,
+in the LiDAR frame, mapped into the radar frame) with the radar response of autolabel.radar_response;
+scripts/labeltool_predictions_screenshot.py reuses the project and the photographing.
 """
 from __future__ import annotations
 
@@ -61,35 +62,37 @@ def autolabel_geometric(engine) -> int:  # noqa: ANN001
     return n
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=str(ROOT / "docs" / "img" / "labeltool.png"))
-    ap.add_argument("--work", default="/tmp/labeltool-shot")
-    ap.add_argument("--seed", type=int, default=1)
-    args = ap.parse_args()
+def make_project(work: Path, drive: Path | None = None, seed: int = 1):  # noqa: ANN201
+    """(engine, db path) of the screenshot project: a 6 s local drive (simulated unless `drive`
+    already holds one), built, with geometric auto boxes and a 50 % subset."""
     from autolabel.buildup import build_drive
     from db.engine import open_db
-    from labeltool.app import LabelApp
     from labeltool.sampling import sample_subset
 
-    work = Path(args.work)
-    drive = work / "drive"
+    drive = drive or work / "drive"
     if not (drive / "drive.json").exists():
         subprocess.run([str(Path(sys.executable).with_name("radarlabel")), "simulate", "--out", str(drive),
-                        "--seconds", "6", "--scene", "local", "--seed", str(args.seed), "--overwrite"], check=True)
+                        "--seconds", "6", "--scene", "local", "--seed", str(seed), "--overwrite"], check=True)
     db = work / "project.db"
-    if db.exists():
-        db.unlink()
+    for p in (db, Path(f"{db}-wal"), Path(f"{db}-shm")):
+        p.unlink(missing_ok=True)
     engine = open_db(db, create=True)
     build_drive(drive, engine, work / "data")
     print(f"auto boxes: {autolabel_geometric(engine)}", file=sys.stderr)
     sample_subset(engine, 0.5, seed=0, doubtful_first=False)
+    return engine, db
+
+
+def photograph(engine, out: str, act) -> None:  # noqa: ANN001
+    """Serve the label tool in this process, open it in Debian's headless chromium, run
+    act(page, app) (the scene-specific keys and clicks), then save the page to `out`."""
+    from labeltool.app import LabelApp
+    from playwright.sync_api import sync_playwright
+
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     app = LabelApp(engine, port=port, annotator="ana")
-    from playwright.sync_api import sync_playwright
-
     try:
         with sync_playwright() as p:
             b = p.chromium.launch(executable_path="/usr/bin/chromium",
@@ -98,19 +101,33 @@ def main() -> int:
             page = b.new_page(viewport={"width": 1600, "height": 1000})
             page.goto(f"http://127.0.0.1:{port}/")
             page.get_by_text("saved actions: 0").wait_for(timeout=60_000)
-            time.sleep(2)
-            page.keyboard.press("y")                       # accept the nearest box
-            page.get_by_text("saved actions: 1").wait_for(timeout=20_000)
-            time.sleep(3)
+            act(page, app)
             # viser's "software WebGL rendering" notice is about this headless machine, not the app
             page.add_style_tag(content=".mantine-Notification-root { display: none !important; }")
             time.sleep(1)
-            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-            page.screenshot(path=args.out)
+            Path(out).parent.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=out)
             b.close()
     finally:
         app.stop()
         engine.dispose()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default=str(ROOT / "docs" / "img" / "labeltool.png"))
+    ap.add_argument("--work", default="/tmp/labeltool-shot")
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args()
+    engine, _ = make_project(Path(args.work), seed=args.seed)
+
+    def act(page, app) -> None:  # noqa: ANN001
+        time.sleep(2)
+        page.keyboard.press("y")                       # accept the nearest box
+        page.get_by_text("saved actions: 1").wait_for(timeout=20_000)
+        time.sleep(3)
+
+    photograph(engine, args.out, act)
     print(args.out)
     return 0
 
