@@ -67,6 +67,19 @@ def _device(device: str | None):
     return torch.device(device) if device else torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
+def load_model(model: str, threads: int | None = None, device: str | None = None):  # noqa: ANN201
+    """(checkpoint dict, network in eval mode, config, anchors, torch device) of a checkpoint file,
+    with torch's CPU threads set: what predict, detect and the score calibration start from."""
+    import torch
+
+    if threads:
+        torch.set_num_threads(int(threads))
+    dev = _device(device)
+    ckpt = load_checkpoint(model)
+    net, cfg, anchors = model_from_checkpoint(ckpt, dev)
+    return ckpt, net, cfg, anchors, dev
+
+
 def predict(db: str, model: str, split: str | None = None, *, run_name: str | None = None, batch_size: int = 8,
             threads: int | None = None, device: str | None = None, progress: bool = True,
             frame_ids: Sequence[int] | None = None, score_threshold: float | None = None) -> dict[str, Any]:
@@ -74,7 +87,6 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
 
     score_threshold None: the config's (0.5, the paper's); a lower one keeps more boxes, e.g. to
     measure how well the scores rank detections independently of the operating point."""
-    import torch
     from sqlalchemy import func, select
     from tqdm import tqdm
 
@@ -87,11 +99,7 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
         raise ValueError(f"split {split!r} is not one of {', '.join(SPLITS)}")
     if score_threshold is not None and not 0.0 < float(score_threshold) < 1.0:
         raise ValueError(f"score threshold must be in (0, 1), got {score_threshold}")
-    if threads:
-        torch.set_num_threads(int(threads))
-    dev = _device(device)
-    ckpt = load_checkpoint(model)
-    net, cfg, anchors = model_from_checkpoint(ckpt, dev)
+    ckpt, net, cfg, anchors, dev = load_model(model, threads, device)
     thr = cfg.score_threshold if score_threshold is None else float(score_threshold)
     engine = open_db(db)
     try:
@@ -146,17 +154,11 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
 def detect(adc_path: str, model: str, *, threads: int | None = None, device: str | None = None) -> dict[str, Any]:
     """One raw ADC frame (.npy, complex (1024, 32)) end to end: DSP into the checkpoint's format,
     network, decoding; returns the boxes with uncertainty and the timings."""
-    import torch
-
     from detector.dataset import check_input
     from radar.formats import compute_format
     from radar.validate import load_adc
 
-    if threads:
-        torch.set_num_threads(int(threads))
-    dev = _device(device)
-    ckpt = load_checkpoint(model)
-    net, cfg, anchors = model_from_checkpoint(ckpt, dev)
+    ckpt, net, cfg, anchors, dev = load_model(model, threads, device)
     adc = load_adc(adc_path)
     t0 = time.monotonic()
     img = compute_format(adc, cfg.data_format, cfg.bev_resolution)

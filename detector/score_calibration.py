@@ -76,17 +76,16 @@ def calibrate_checkpoint(db: str, model: str, *, split: str = "val", truth: bool
                          batch_size: int = 8, threads: int | None = None, device: str | None = None,
                          progress: bool = True) -> dict[str, Any]:
     """Fit (a, b) on `split` of `db` and store them in the checkpoint file `model` (atomically)."""
-    import torch
     from sqlalchemy import select
     from tqdm import tqdm
 
     from db.engine import open_db, session_scope
     from db.models import SPLITS, Frame
-    from detector.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
+    from detector.checkpoint import save_checkpoint
     from detector.dataset import frame_records, load_input
     from detector.evaluate import reference_boxes
     from detector.metrics import match_frame
-    from detector.predict import _device, run_network
+    from detector.predict import load_model, run_network
 
     if split not in SPLITS:
         raise ValueError(f"split {split!r} is not one of {', '.join(SPLITS)}")
@@ -94,11 +93,7 @@ def calibrate_checkpoint(db: str, model: str, *, split: str = "val", truth: bool
         raise ValueError("calibrating scores on the test split would leak it into the model; use val")
     if not 0.0 < iou < 1.0:
         raise ValueError(f"--iou must be in (0, 1), got {iou}")
-    if threads:
-        torch.set_num_threads(int(threads))
-    dev = _device(device)
-    ckpt = load_checkpoint(model)
-    net, cfg, anchors = model_from_checkpoint(ckpt, dev)
+    ckpt, net, cfg, anchors, dev = load_model(model, threads, device)
     engine = open_db(db)
     try:
         records = frame_records(engine, cfg.data_format, split=split, db_url=db)

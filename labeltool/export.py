@@ -60,6 +60,16 @@ class _AtomicText:
             finally:
                 self.f.close()
 
+    def __enter__(self) -> "_AtomicText":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:  # noqa: ANN001
+        """Closing moves the file into place; an exception inside the block removes it instead."""
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
     def abort(self) -> None:
         with contextlib.suppress(OSError):   # closing flushes, which fails again on a full disk
             self.f.close()
@@ -114,9 +124,8 @@ def export_json(engine: Engine, out: str | os.PathLike, *, drive: str | None = N
     """OUT/labels.jsonl (one verified frame per line) and OUT/manifest.json."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    writer = _AtomicText(out / "labels.jsonl")
     n_frames = n_boxes = 0
-    try:
+    with _AtomicText(out / "labels.jsonl") as writer:
         for page, names, people, originals in _pages(engine, drive):
             for f, boxes in page:
                 row = {"drive": names.get(f.drive_id), "frame_index": f.index, "frame_id": f.id,
@@ -128,10 +137,6 @@ def export_json(engine: Engine, out: str | os.PathLike, *, drive: str | None = N
                 writer.write(json.dumps(row, allow_nan=False) + "\n")
                 n_frames += 1
                 n_boxes += len(boxes)
-    except BaseException:
-        writer.abort()
-        raise
-    writer.close()
     manifest = _manifest(engine, "json", n_frames, n_boxes)
     _write_json(out / "manifest.json", manifest)
     return manifest
@@ -231,34 +236,31 @@ def export_human_work(engine: Engine, out: str | os.PathLike, drive: str) -> dic
     from sqlalchemy import and_, or_
 
     out = Path(out)
-    writer = _AtomicText(out / f"{_safe(drive)}-human-work.jsonl")
     n_frames = n_boxes = 0
-    try:
-        with session_scope(engine) as s:
-            d = q.get_drive(s, drive)
-            people = dict(s.execute(select(Annotator.id, Annotator.name)).all())
-            rows = s.scalars(select(Box).join(Frame, Frame.id == Box.frame_id)
-                             .where(Frame.drive_id == d.id,
-                                    or_(Box.source == "human", and_(Box.source == "auto", Box.review != "pending"),
-                                        Box.updated_by_id.is_not(None)))
-                             .order_by(Box.frame_id, Box.id))
-            by_frame: dict[int, list[Box]] = {}
-            for b in rows:
-                by_frame.setdefault(b.frame_id, []).append(b)
-            for fid, boxes in by_frame.items():
-                f = s.get(Frame, fid)
-                originals = _originals(s, [(f, boxes)])
-                row = {"drive": drive, "frame_index": f.index, "frame_id": f.id, "radar_t": f.radar_t,
-                       "verification": f.verification, "scene": f.scene,
-                       "boxes": [{**_box_json(b, originals), "deleted": b.deleted_at is not None,
-                                  "updated_by": people.get(b.updated_by_id)} for b in boxes]}
-                writer.write(json.dumps(row, allow_nan=False) + "\n")
-                n_frames += 1
-                n_boxes += len(boxes)
-    except BaseException:
-        writer.abort()
-        raise
-    writer.close()
+    with _AtomicText(out / f"{_safe(drive)}-human-work.jsonl") as writer, session_scope(engine) as s:
+        d = q.get_drive(s, drive)
+        people = dict(s.execute(select(Annotator.id, Annotator.name)).all())
+        rows = s.scalars(select(Box).join(Frame, Frame.id == Box.frame_id)
+                         .where(Frame.drive_id == d.id,
+                                or_(Box.source == "human", and_(Box.source == "auto", Box.review != "pending"),
+                                    Box.updated_by_id.is_not(None)))
+                         .order_by(Box.frame_id, Box.id))
+        by_frame: dict[int, list[Box]] = {}
+        for b in rows:
+            by_frame.setdefault(b.frame_id, []).append(b)
+        ids = list(by_frame)
+        frames = {f.id: f for st in range(0, len(ids), 900)
+                  for f in s.scalars(select(Frame).where(Frame.id.in_(ids[st:st + 900])))}
+        originals = _originals(s, [(frames[fid], boxes) for fid, boxes in by_frame.items()])
+        for fid, boxes in by_frame.items():
+            f = frames[fid]
+            row = {"drive": drive, "frame_index": f.index, "frame_id": f.id, "radar_t": f.radar_t,
+                   "verification": f.verification, "scene": f.scene,
+                   "boxes": [{**_box_json(b, originals), "deleted": b.deleted_at is not None,
+                              "updated_by": people.get(b.updated_by_id)} for b in boxes]}
+            writer.write(json.dumps(row, allow_nan=False) + "\n")
+            n_frames += 1
+            n_boxes += len(boxes)
     return {"path": str(writer.path), "frames": n_frames, "boxes": n_boxes}
 
 
