@@ -1,7 +1,7 @@
 """Dataset buildup of one drive (paper Sec. 3.2 and 3.4): from a drive folder to DB frames.
 
 Stages (docs/buildup.md):
-1. `plan_drive` (serial per drive): validate the drive (sim.driveformat.validate_drive) and leave
+1. `plan_drive` (serial per drive): validate the drive (store.drive.validate_drive) and leave
    out what is damaged (autolabel.inputs); spatial calibration from the calibration sequence
    (autolabel.calibration) unless a manual one is stored; the scan geometry and the re-packing
    cut (autolabel.repack); the clock offset (autolabel.sync) unless a manual one is stored;
@@ -10,7 +10,7 @@ Stages (docs/buildup.md):
    derivation are left out of the work list.
 2. `build_frames` (parallel, any process): per kept pair, the four radar formats
    (radar.formats.compute_all) and the re-packed sweep in the radar frame, written atomically to
-   the data folder (autolabel.arrays); returns the frame rows. Nothing touches the DB here.
+   the data folder (store.data_folder); returns the frame rows. Nothing touches the DB here.
 3. `commit_frames`: one transaction per batch of rows, so a frame row only ever appears with all
    its arrays on disk. A frame that existed and whose geometry moved (new calibration, or another
    radar frame after a new offset) loses its pending auto boxes (the auto-labeller redoes them)
@@ -31,15 +31,25 @@ from typing import Any, Callable
 
 import numpy as np
 
-from autolabel.arrays import (FORMAT_OF_KIND, RADAR_KINDS, frame_relpath, npy_bytes, npz_bytes, prepare_drive_dir,
-                              radar_array, sha256_file, sweep_arrays, write_atomic)
 from autolabel.calibration import CalibrationConfig, calibrate, manual_transform, nominal_mounts
 from autolabel.inputs import DriveInputs, open_inputs
 from autolabel.pairing import Pair, downsample_step, pair_frames, repacked_times
 from autolabel.repack import RawSweep, ScanGeometry, cut_and_reference, repack_pair, scan_geometry
 from autolabel.sync import CONFIDENT, SyncConfig, sync_drive
-from radar.frames import apply, invert
+from geometry.frames import apply, invert
 from radar.grid import BEVGrid
+from store.checksum import sha256_file, sha256_file_or_none
+from store.data_folder import (
+    FORMAT_OF_KIND,
+    RADAR_KINDS,
+    frame_relpath,
+    npy_bytes,
+    npz_bytes,
+    prepare_drive_dir,
+    radar_array,
+    sweep_arrays,
+    write_atomic,
+)
 
 DERIVED_VERSION = 1   # bump when the content of the derived arrays changes
 ESTIMATOR_VERSION = 1  # bump when calibration or sync change their results
@@ -72,7 +82,7 @@ class DrivePlan:
     source: str
     data_dir: str
     drive_id: int
-    problems: list                    # sim.driveformat.Problem, so workers need not re-validate
+    problems: list                    # store.drive.Problem, so workers need not re-validate
     T_radar_lidar: np.ndarray
     geometry: ScanGeometry
     cut_azimuth: float
@@ -94,7 +104,7 @@ def drive_name_of(path: str | Path) -> str:
 
 
 def _fingerprint(path: Path) -> str:
-    return hashlib.sha256((path / "drive.json").read_bytes()).hexdigest()
+    return sha256_file(path / "drive.json")
 
 
 def _derivation_key(T: np.ndarray, cut: float, ref: float, options: BuildOptions) -> str:
@@ -144,14 +154,15 @@ def plan_drive(path: str | Path, engine, data_root: str | Path, options: BuildOp
     (then nothing of it is written, except a 'failed' state on a drive row that already existed
     or whose calibration failed, so a manual calibration can be stored for it).
     """
+    from sqlalchemy import select
+
     from db.engine import run_write, session_scope
     from db.ingest import upsert_drive
     from db.models import Drive, Frame
-    from sqlalchemy import select
 
     path = Path(path).resolve()
     say = log or (lambda m: None)
-    from sim.driveformat import validate_drive
+    from store.drive import validate_drive
 
     problems = validate_drive(path)
     inputs = open_inputs(path, problems)   # raises for an unreadable drive as a whole
@@ -306,7 +317,7 @@ def plan_drive(path: str | Path, engine, data_root: str | Path, options: BuildOp
     for p in pairs:
         r = stored.get(p.index)
         if r is not None and not derivation_changed and r[2] == p.radar_t and r[3] == p.lidar_t \
-                and all(r[4 + i] and r[9 + i] and sha256_file(Path(data_dir) / r[4 + i]) == r[9 + i]
+                and all(r[4 + i] and r[9 + i] and sha256_file_or_none(Path(data_dir) / r[4 + i]) == r[9 + i]
                         for i in range(len(kinds))):
             continue
         todo.append(p)

@@ -29,11 +29,10 @@ from pathlib import Path
 import numpy as np
 
 from autolabel.repack import RawSweep, ScanGeometry, repack_pair
-from radar.frames import Pose2D, apply, invert
+from geometry.frames import Pose2D, apply, invert
 from radar.grid import BEVGrid
-from sim.driveformat import open_drive
 from sim.truth import open_truth
-
+from store.drive import open_drive
 
 SHORT_SCAN_MS = 8.0   # vehicles the beam crosses within this time (< ~29 deg of the turn)
 

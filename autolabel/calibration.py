@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.ndimage import maximum_filter
 
+from geometry.frames import Pose2D, invert, pose_matrix
 from radar.fft import azimuth_power, range_fft
-from radar.frames import Pose2D, invert, pose_matrix
 from radar.grid import PolarGrid
 from radar.params import RANGE_RESOLUTION
 
@@ -320,7 +320,7 @@ def calibrate(sequence, meta: dict, config: CalibrationConfig = CalibrationConfi
     """Fit T_radar_lidar from a calibration sequence.
 
     `sequence` is an autolabel.inputs.SequenceInputs (damaged frames and sweeps already left
-    out) or a sim.driveformat.Recording. Raises ValueError with a message naming what is missing
+    out) or a store.drive.Recording. Raises ValueError with a message naming what is missing
     when the reflectors cannot be found or matched.
     """
     nominal_T = nominal_radar_lidar(meta)

@@ -151,9 +151,9 @@ def remove_drive(engine, name: str, force: bool = False) -> dict:
     Refused while the drive holds human labels (human boxes, or auto boxes a person reviewed)
     unless `force`: labels are exported by the label tool before a drive goes.
     """
-    from autolabel.arrays import remove_drive_dir
     from db.engine import run_write
     from db.ingest import count_human_labels, delete_drive
+    from store.data_folder import remove_drive_dir
 
     def write(session):
         d = _drive(session, name)

@@ -2,7 +2,7 @@
 
 Method (docs/autolabel.md):
 1. All sets are pooled. Soft-NMS on rotated IoU with the paper's threshold 0.9
-   (detector.boxes.soft_nms_rotated, Gaussian decay exp(-IoU^2 / sigma), sigma 0.5) orders the
+   (geometry.boxes.soft_nms_rotated, Gaussian decay exp(-IoU^2 / sigma), sigma 0.5) orders the
    pool: a box whose IoU with an already picked box exceeds 0.9 has its score decayed, so
    near-identical copies (TTA variants that agree) stop outranking distinct boxes. Identical
    rows (the 8 copies of an invariant detector's set) enter soft-NMS once: a copy would only
@@ -34,7 +34,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from detector.boxes import normalize_boxes, rotated_iou, soft_nms_rotated, validate_boxes
+from geometry.boxes import normalize_boxes, rotated_iou, soft_nms_rotated, validate_boxes
 
 __all__ = ["FusionConfig", "FusedDetections", "fuse_detections"]
 

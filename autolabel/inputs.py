@@ -1,6 +1,6 @@
 """A drive's inputs as the buildup reads them: tolerant of the damage validate_drive reports.
 
-sim.driveformat defines the layout and the validator; its `Recording` reader indexes every radar
+store.drive defines the layout and the validator; its `Recording` reader indexes every radar
 chunk up front, so one unreadable chunk makes the whole sequence unreadable. Here every file
 validate_drive found unreadable (missing, corrupt, truncated, wrong shape or dtype) is left out,
 and every radar frame / LiDAR sweep a problem names is marked unusable, so the rest of the drive
@@ -15,8 +15,17 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.driveformat import (CHUNK_RE, LIDAR_DIR, RADAR_DIR, SEQUENCES, SWEEP_RE, LidarSweep, Problem,
-                             open_drive, validate_drive)
+from store.drive import (
+    CHUNK_RE,
+    LIDAR_DIR,
+    RADAR_DIR,
+    SEQUENCES,
+    SWEEP_RE,
+    LidarSweep,
+    Problem,
+    open_drive,
+    validate_drive,
+)
 
 UNREADABLE = {"missing_file", "corrupt_file", "truncated_file", "bad_shape", "bad_dtype"}
 

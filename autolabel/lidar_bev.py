@@ -30,7 +30,6 @@ under the TTA group). Training: autolabel/lidar_bev_train.py; docs/autolabel.md.
 """
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 import os
@@ -42,13 +41,13 @@ from typing import Any, Sequence
 import numpy as np
 
 from autolabel.tta import TTA_VARIANTS, unaugment_boxes
-from detector.boxes import mirror_boxes_y, normalize_boxes, rotate_boxes_90
-from radar.atomic import atomic_replace
+from geometry.boxes import mirror_boxes_y, normalize_boxes, rotate_boxes_90
 from radar.grid import BEVGrid
+from store.atomic import atomic_replace
 
 __all__ = ["BEVRaster", "LidarBEVConfig", "LidarBEVDetector", "augment_bev", "augment_boxes",
            "lidar_bev_detector_config", "save_checkpoint", "load_checkpoint", "DEFAULT_CHECKPOINT",
-           "REPO_ROOT", "file_sha256"]
+           "REPO_ROOT"]
 
 log = logging.getLogger(__name__)
 
@@ -196,14 +195,6 @@ def lidar_bev_detector_config(raster: BEVRaster | None = None, **overrides: Any)
 
 
 # ----------------------------------------------------------------------------- checkpoints
-
-def file_sha256(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
 
 def save_checkpoint(path: str | os.PathLike, net, cfg, raster: BEVRaster, anchors, meta: dict | None = None) -> Path:
     """Write the weights (float32 state dict), the configs and `meta` atomically."""

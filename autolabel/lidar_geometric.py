@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from detector.boxes import nms_rotated, normalize_boxes, points_in_boxes
+from geometry.boxes import nms_rotated, normalize_boxes, points_in_boxes
 
 __all__ = ["GeometricDetectorConfig", "GroundPlane", "ClusterFit", "GeometricDetector",
            "detect_vehicles", "remove_ground", "cluster_points", "lshape_yaw", "fit_cluster_box",

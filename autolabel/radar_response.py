@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from detector.boxes import box_corners, enlarge_boxes, points_in_boxes, validate_boxes
+from geometry.boxes import box_corners, enlarge_boxes, points_in_boxes, validate_boxes
 from radar.grid import BEVGrid
 
 __all__ = ["RadarFilterConfig", "normalise_db", "sorted_response_auc", "box_pixel_values",

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from radar.frames import apply
+from geometry.frames import apply
 from radar.grid import BEVGrid
 
 TWO_PI = 2.0 * math.pi
@@ -43,7 +43,7 @@ class RawSweep:
 
     @classmethod
     def from_recorded(cls, sweep) -> "RawSweep":
-        """From a sim.driveformat.LidarSweep (or anything with points, t, column, t_start)."""
+        """From a store.drive.LidarSweep (or anything with points, t, column, t_start)."""
         return cls(sweep.points, sweep.t, sweep.column, float(sweep.t_start))
 
 

@@ -8,7 +8,7 @@ Per frame (`label_sweep`; docs/autolabel.md "Full pipeline"):
 2. the geometric detector runs once and counts as its 8 TTA sets (it is invariant to them);
    the learned BEV detector runs on the 8 variants (one batch of pixel-permuted images);
 3. the 16 sets are fused by soft-NMS at IoU 0.9 (autolabel.fusion);
-4. the fused boxes go into the radar frame with the same calibration (detector.boxes.transform_boxes);
+4. the fused boxes go into the radar frame with the same calibration (geometry.boxes.transform_boxes);
 5. the false-positive filter keeps a box when its label score (a noisy-OR of the detectors'
    weighted per-detector fused scores, PipelineConfig.label_score) reaches pipeline.min_score
    and its radar response (AUC) on the frame's radar image (pipeline.radar_format) reaches
@@ -19,7 +19,7 @@ Per frame (`label_sweep`; docs/autolabel.md "Full pipeline"):
    human already decided, at IoU >= REVIEWED_IOU, is not added), with provenance:
    detectors and variants that found each, fused and per-detector scores, label score, AUC.
 A stage file per frame (`<data_dir>/autolabel/<index>.npz`) keeps the intermediate sets for
-the quality report (radarlabel/autolabel_quality.py): the geometric set, the BEV detector's 8
+the quality report (autolabel/quality.py): the geometric set, the BEV detector's 8
 sets, the fused boxes with their AUC and whether the filter kept them.
 
 Parallel runs: batches of frames go to worker processes (spawn; each dies with its parent,
@@ -48,8 +48,8 @@ import numpy as np
 from autolabel.config import AutolabelConfig, load_autolabel_config
 from autolabel.fusion import fuse_detections
 from autolabel.tta import run_tta
-from detector.boxes import points_in_boxes, rotated_iou, transform_boxes
-from radar.frames import Pose2D, apply, invert
+from geometry.boxes import points_in_boxes, rotated_iou, transform_boxes
+from geometry.frames import Pose2D, apply, invert
 from radar.grid import DEFAULT_RESOLUTION, BEVGrid
 
 __all__ = ["Detectors", "FrameLabels", "load_detectors", "sweep_problem", "label_sweep", "label_frame",
@@ -220,7 +220,7 @@ def stage_path(data_dir: str | os.PathLike, index: int) -> Path:
 
 
 def _write_stages(path: Path, stages: dict, meta: dict) -> None:
-    from autolabel.arrays import npz_bytes, write_atomic
+    from store.data_folder import npz_bytes, write_atomic
 
     arrays = {k: np.asarray(v) for k, v in stages.items()}
     arrays["meta"] = np.array(json.dumps(meta, sort_keys=True))
@@ -232,7 +232,7 @@ def label_frame(frame: dict, detectors: Detectors, cfg: AutolabelConfig, run_id:
     """Label a frame given as {id, index, data_dir, sweep_path, <kind>_path}: load its sweep and
     radar image, label it, write its stage file. FileNotFoundError / ValueError for missing or
     unreadable arrays."""
-    from autolabel.arrays import load_array, load_sweep
+    from store.data_folder import load_array, load_sweep
 
     data_dir = Path(frame["data_dir"])
     kind = _KIND_OF_FORMAT[cfg.pipeline.radar_format]
@@ -396,9 +396,9 @@ def run_autolabel(db_url: str, workers: int = 1, config_path: str | os.PathLike 
                   drives: Sequence[str] | None = None, batch: int = 6, progress: bool = True,
                   log_fn: Callable[[str], None] | None = None) -> dict:
     """Auto-label every unverified frame with a stored sweep (of `drives`, or all); returns a report."""
-    from autolabel.lidar_bev import file_sha256
     from db.engine import normalize_url, open_db, run_write
     from db.ingest import upsert_model_run
+    from store.checksum import sha256_file
 
     say = log_fn or (lambda m: None)
     t0 = time.perf_counter()
@@ -407,7 +407,7 @@ def run_autolabel(db_url: str, workers: int = 1, config_path: str | os.PathLike 
     ckpt = cfg.lidar_bev.checkpoint_path()
     if not ckpt.is_file():
         raise FileNotFoundError(f"LiDAR BEV checkpoint not found: {ckpt} (train one with `radarlabel train-lidar`)")
-    sha = file_sha256(ckpt)
+    sha = sha256_file(ckpt)
     url = normalize_url(db_url)
     engine = open_db(url)
     try:

@@ -8,7 +8,7 @@ runs on each variant's points and its boxes are mapped back by the inverse, M^m 
 all 8 sets are in the original frame. z and any extra point columns (intensity, ...) are
 unchanged; box columns beyond the first five (score, z_min, z_max, ...) pass through.
 
-The transforms are detector.boxes' exact integer rotations and reflection, so the round
+The transforms are geometry.boxes' exact integer rotations and reflection, so the round
 trip is exact up to float rounding.
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from detector.boxes import mirror_boxes_y, mirror_points_y, rotate_boxes_90, rotate_points_90
+from geometry.boxes import mirror_boxes_y, mirror_points_y, rotate_boxes_90, rotate_points_90
 
 __all__ = ["TTA_VARIANTS", "augment_points", "unaugment_boxes", "run_tta"]
 

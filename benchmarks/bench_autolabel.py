@@ -34,10 +34,9 @@ def _cache() -> Path:
 
 def _built(seconds: float) -> tuple[Path, Path]:
     """(db, data) of the benchmark drive, simulated and built once per cache."""
+    from db.engine import head_revision
     from radarlabel.cli import main
     from sim.simulate import SimOptions, simulate_drive
-
-    from db.engine import head_revision
 
     root = _cache() / f"s{SEED}-{seconds:g}s-rev{head_revision()}"   # a schema change rebuilds it
     db, data, drive = root / "bench.db", root / "data", root / f"bench-{SEED}"

@@ -14,9 +14,20 @@ T_LIDAR_Z = 1.95
 def _street_world(seed: int):
     """~18 parked / standing vehicles (some vans and trucks) around the ego, a guardrail, a
     3 m wall and poles: a sweep of about 115k points."""
-    from detector.boxes import rotated_iou
-    from sim.world import (BARRIER, CAR, CONCRETE, GUARDRAIL, METAL_POLE, POLE, TRUCK, VEHICLE,
-                           WALL, ObjectTable, StaticWorld)
+    from geometry.boxes import rotated_iou
+    from sim.world import (
+        BARRIER,
+        CAR,
+        CONCRETE,
+        GUARDRAIL,
+        METAL_POLE,
+        POLE,
+        TRUCK,
+        VEHICLE,
+        WALL,
+        ObjectTable,
+        StaticWorld,
+    )
 
     rng = np.random.default_rng(seed)
     tab = ObjectTable()
@@ -43,7 +54,7 @@ def _street_world(seed: int):
 
 
 def _sweeps(n: int):
-    from radar.frames import invert, pose_matrix
+    from geometry.frames import invert, pose_matrix
     from sim.lidar import LidarConfig, cast_sweep, count_points_per_object
     from sim.world import VEHICLE, cuboids_to_frame
 
@@ -96,7 +107,7 @@ def _shapely_auc(image_db, grid, boxes, enlarge=1.2, floor_db=-40.0):
     """Baseline strength: a shapely containment test of every pixel centre per box."""
     import shapely
 
-    from detector.boxes import box_polygons, enlarge_boxes
+    from geometry.boxes import box_polygons, enlarge_boxes
 
     norm = np.clip((np.asarray(image_db, dtype=np.float64) - floor_db) / -floor_db, 0, 1).ravel()
     rr, cc = np.meshgrid(np.arange(grid.rows), np.arange(grid.cols), indexing="ij")

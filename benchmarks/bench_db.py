@@ -12,7 +12,7 @@ SQLite and on PostgreSQL.
   into Python and filter there); each call opens a fresh session and the inputs vary per call.
   The calls of every query, fast and naive, on both backends, are interleaved over the run.
 - The bulk operations (streaming the training set, drawing the 25 % subset with
-  labeltool.sampling on a copy of the DB whose subset was cleared, `radarlabel export` as JSON
+  review.sampling on a copy of the DB whose subset was cleared, `radarlabel export` as JSON
   lines and as KITTI BEV files) each run in a fresh child process that records its time and its
   peak RSS (VmHWM), so each memory figure is one operation's alone. The same child loading the
   frames and boxes tables whole is the reference: no operation may come near it.
@@ -201,9 +201,9 @@ def _child(op: str, db_url: str, out_dir: str | None) -> dict:
                                     .limit(2000))) if op in ("next_unverified", "next_frame", "frame_boxes") else []
         max_id = s.scalar(select(Frame.id).order_by(Frame.id.desc()).limit(1)) or 1
     if op in ("export-json", "export-kitti"):
-        import labeltool.export  # noqa: F401 - its imports are not the operation's memory
+        import review.export  # noqa: F401 - its imports are not the operation's memory
     if op == "sample":
-        import labeltool.sampling  # noqa: F401
+        import review.sampling  # noqa: F401
     rng = random.Random(1)
     rss0 = peak_rss_kb()
     t0 = time.perf_counter()
@@ -243,12 +243,12 @@ def _child(op: str, db_url: str, out_dir: str | None) -> dict:
         elif op == "summary_exact":
             n_frames = q.progress_summary(s, exact=True)["frames"]
         elif op in ("export-json", "export-kitti"):
-            from labeltool.export import export_labels
+            from review.export import export_labels
 
             m = export_labels(engine, "json" if op == "export-json" else "kitti-bev", out_dir)
             n_frames, n_boxes = m["frames"], m["boxes"]
         elif op == "sample":
-            from labeltool.sampling import sample_subset
+            from review.sampling import sample_subset
 
             r = sample_subset(engine, SAMPLE_FRACTION, seed=0)
             n_frames, n_boxes = r.added, r.adjacent_pairs
@@ -484,7 +484,7 @@ def _measure(quick: bool, path: Path, fill: dict, backends: dict, pg_error: str 
                         s["frames"] / s["seconds"], "frames/s", n["frames"] / n["seconds"],
                         "naive: load all, group in Python", True))
         ref = None if b == names[0] else names[0]
-        for op, label in (("sample", f"draw the {SAMPLE_FRACTION:.0%} subset (labeltool.sampling, "
+        for op, label in (("sample", f"draw the {SAMPLE_FRACTION:.0%} subset (review.sampling, "
                                      f"{children[(b, 'sample')][0]['frames']:,} frames)"),
                           ("export-json", f"export JSON lines ({children[(b, 'export-json')][0]['frames']:,} "
                                           "verified frames)"),

@@ -1,4 +1,4 @@
-"""Rotated IoU and soft-NMS speed (detector.boxes) against shapely baselines in the same run."""
+"""Rotated IoU and soft-NMS speed (geometry.boxes) against shapely baselines in the same run."""
 from __future__ import annotations
 
 import math
@@ -50,7 +50,7 @@ def _soft_nms_shapely(polys, scores, thr=0.9, sigma=0.5, min_score=1e-3):
 
 
 def run(quick: bool = False) -> dict:
-    from detector.boxes import box_polygons, nms_rotated, rotated_iou, soft_nms_rotated
+    from geometry.boxes import box_polygons, nms_rotated, rotated_iou, soft_nms_rotated
 
     rng = np.random.default_rng(0)
     reps = 3 if quick else 7
@@ -94,7 +94,7 @@ def run(quick: bool = False) -> dict:
     notes = (f"Dense case: {overl:.0%} of pairs overlap; max |IoU - shapely| = {err:.1e}. "
              "Baselines use the same boxes as shapely polygons built once outside the timing. "
              "One thread (OMP_NUM_THREADS=1 recommended).")
-    return {"title": "Oriented-box geometry (detector.boxes)",
+    return {"title": "Oriented-box geometry (geometry.boxes)",
             "command": ".venv/bin/python -m benchmarks.run --only bench_geometry", "rows": rows,
             "notes": notes}
 

@@ -1,7 +1,7 @@
 """Label tool: frame-switch latency on the server and hotkey-to-image latency in headless Chromium,
 for frames with a 100k-point LiDAR sweep, against a naive redraw measured in the same run.
 
-- Server side: a headless websocket client (labeltool.wsclient, viser's wire protocol) fires the
+- Server side: a headless websocket client (tests/wsclient.py, viser's wire protocol) fires the
   "Next frame" command; the time is taken from sending it until the batch holding the new
   frame's status line arrives. The status line is the last message of a frame switch and the
   client's messages are sent in order, so by then every scene update (image, 100k points,
@@ -28,7 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchmarks.common import row
+from benchmarks.common import row, tests_module
 
 N_POINTS = 100_000
 TARGET_MS = 100.0
@@ -100,8 +100,7 @@ def _marker(engine, frame_index: int) -> str:
 
 def _server_side(app, engine, url: str, n_frames: int, rounds: int) -> dict:
     """Median ms from the Next/Previous frame command to the new frame's last update, per mode."""
-    from labeltool import frame_data
-    from labeltool.wsclient import HeadlessClient
+    HeadlessClient = tests_module("wsclient").HeadlessClient
 
     client = HeadlessClient(url)
     client.wait_until(lambda: app.clients, timeout=20)

@@ -1,7 +1,7 @@
 """Label tool: five simulated reviewers at once on one server, on SQLite and on PostgreSQL.
 
 - One label-tool server (labeltool.app.LabelApp) runs in its own process; each simulated reviewer
-  is a headless viser client (labeltool.wsclient: viser's wire protocol, no browser) in its own
+  is a headless viser client (tests/wsclient.py: viser's wire protocol, no browser) in its own
   process, so neither the clients' decoding nor each other's work shares a Python interpreter
   with the server.
 - Each client first types its own annotator name into the "Annotator" panel (so the frame leases
@@ -41,7 +41,7 @@ import traceback
 from collections import Counter
 from pathlib import Path
 
-from benchmarks.common import percentile, row
+from benchmarks.common import percentile, row, tests_module
 
 N_CLIENTS = 5
 N_POINTS = 100_000
@@ -135,7 +135,7 @@ class Reviewer:
     """A scripted reviewer on a HeadlessClient: sends one action, waits for its acknowledgement."""
 
     def __init__(self, url: str, name: str) -> None:
-        from labeltool.wsclient import HeadlessClient
+        HeadlessClient = tests_module("wsclient").HeadlessClient
 
         self.name = name
         self.c = HeadlessClient(url)

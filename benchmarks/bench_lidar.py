@@ -96,7 +96,7 @@ def _per_ray_loop(world, t_ego_lidar, start_azimuth, config, n_rays: int, rng) -
 
 
 def run(quick: bool = False) -> dict:
-    from radar.frames import pose_matrix
+    from geometry.frames import pose_matrix
     from sim.lidar import LidarConfig, cast_sweep, cast_sweep_reference, count_points_per_object
 
     world = _HighwayWorld()

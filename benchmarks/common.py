@@ -1,8 +1,12 @@
 """Shared timing helpers for benchmarks: medians over repeats, ratios against a same-run baseline."""
 from __future__ import annotations
 
+import importlib
 import statistics
+import sys
 import time
+from pathlib import Path
+from types import ModuleType
 from typing import Callable
 
 
@@ -79,11 +83,8 @@ def peak_rss_kb() -> int:
 
 
 # ----------------------------------------------------------------------------- PostgreSQL
-def _tests_module(name: str):  # noqa: ANN202 - a module of tests/ (the throwaway cluster lives there)
-    import importlib
-    import sys
-    from pathlib import Path
-
+def tests_module(name: str) -> ModuleType:
+    """A module of tests/ (test support: the throwaway PostgreSQL cluster, the headless client)."""
     tests = str(Path(__file__).resolve().parent.parent / "tests")
     if tests not in sys.path:
         sys.path.insert(0, tests)
@@ -94,7 +95,7 @@ def postgres_url() -> str:
     """The admin URL of a PostgreSQL server for the benchmarks: RADARLABEL_TEST_PG_URL when set, else
     the throwaway loopback cluster of tests/pg_server.py (started on first use, stopped at exit).
     Raises RuntimeError saying why when there is none (RADARLABEL_TEST_PG=0, no binaries)."""
-    pg_server = _tests_module("pg_server")
+    pg_server = tests_module("pg_server")
     try:
         url = pg_server.url()
     except pg_server.PgUnavailable as exc:
@@ -107,13 +108,13 @@ def postgres_url() -> str:
 def pg_create_database(prefix: str, template: str | None = None) -> str:
     """A new database on postgres_url()'s server (a copy of `template` when given); its URL."""
     postgres_url()
-    return _tests_module("db_fixtures").pg_create_database(template, prefix=prefix)
+    return tests_module("db_fixtures").pg_create_database(template, prefix=prefix)
 
 
 def pg_drop_database(url: str) -> None:
-    _tests_module("db_fixtures").pg_drop_database(url)
+    tests_module("db_fixtures").pg_drop_database(url)
 
 
 def pg_is_throwaway() -> bool:
     """Whether postgres_url() is the throwaway cluster this process started (not a given server)."""
-    return _tests_module("pg_server")._cluster is not None
+    return tests_module("pg_server")._cluster is not None

@@ -34,7 +34,8 @@ def machine() -> str:
             mem = f"{int(f.readline().split()[1]) / 2**20:.0f} GiB RAM"
     except OSError:
         pass
-    import numpy, torch  # noqa: E401
+    import numpy  # noqa: E401
+    import torch
     return (f"{cpu}, {os.cpu_count()} logical cores, {mem}; Python {platform.python_version()}, "
             f"numpy {numpy.__version__}, torch {torch.__version__}; {platform.platform()}")
 

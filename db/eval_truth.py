@@ -8,7 +8,6 @@ from __future__ import annotations
 from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
-
 from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 

@@ -16,8 +16,7 @@ from sqlalchemy import and_, bindparam, delete, exists, func, or_, select, updat
 from sqlalchemy.orm import Session, aliased
 
 from db.errors import HumanLabelsExistError, RecordNotFoundError
-from db.models import (ARRAY_KINDS, BUILD_STATES, MODEL_KINDS, SPLITS, Annotator, Box, Drive, Frame, ModelRun,
-                       utcnow)
+from db.models import ARRAY_KINDS, BUILD_STATES, MODEL_KINDS, SPLITS, Annotator, Box, Drive, Frame, ModelRun, utcnow
 from db.validation import annotator_name, finite, validate_machine_box
 
 FRAME_BUILD_FIELDS = ("radar_t", "lidar_t", "sweep_n_points",

@@ -18,16 +18,46 @@ from typing import Any, Iterator, NamedTuple, Sequence
 from sqlalchemy import exists, func, select, true
 from sqlalchemy.orm import Session
 
-from db.actions import (DEFAULT_LEASE_S, Lease, accept_all, accept_box, acquire_lease, add_box,  # noqa: F401
-                        adopt_prediction, assign_gold_review, delete_box, edit_box, lease_holder, mark_frame,
-                        record_gold_result, reject_box, release_lease, restore_box, revert_box, set_scene)
+from db.actions import (  # noqa: F401
+    DEFAULT_LEASE_S,
+    Lease,
+    accept_all,
+    accept_box,
+    acquire_lease,
+    add_box,
+    adopt_prediction,
+    assign_gold_review,
+    delete_box,
+    edit_box,
+    lease_holder,
+    mark_frame,
+    record_gold_result,
+    reject_box,
+    release_lease,
+    restore_box,
+    revert_box,
+    set_scene,
+)
 from db.errors import RecordNotFoundError
-from db.ingest import (ReplaceResult, add_to_subset, count_human_labels, delete_drive,  # noqa: F401
-                       find_annotator_id, flag_geometry_changed, get_drive, get_or_create_annotator,
-                       replace_pending_auto_boxes, replace_predictions, set_drive_override, set_split,
-                       upsert_drive, upsert_frame, upsert_frames, upsert_model_run)
-from db.models import (REVIEW_STATES, SCENES, SOURCES, SPLITS, AuditLog, Box, BoxCount, Drive, Frame,
-                       FrameCount, utcnow)
+from db.ingest import (  # noqa: F401
+    ReplaceResult,
+    add_to_subset,
+    count_human_labels,
+    delete_drive,
+    find_annotator_id,
+    flag_geometry_changed,
+    get_drive,
+    get_or_create_annotator,
+    replace_pending_auto_boxes,
+    replace_predictions,
+    set_drive_override,
+    set_split,
+    upsert_drive,
+    upsert_frame,
+    upsert_frames,
+    upsert_model_run,
+)
+from db.models import REVIEW_STATES, SCENES, SOURCES, SPLITS, AuditLog, Box, BoxCount, Drive, Frame, FrameCount, utcnow
 
 LABEL_SOURCES = ("auto", "human")
 FINAL_REVIEW = ("accepted", "edited", "added")

@@ -11,6 +11,7 @@ import math
 from typing import Any, Mapping
 
 from db.errors import InvalidEditError
+from geometry.angles import wrap_half_pi
 
 MIN_SIZE_M = 0.3      # a human box's length and width lie strictly between these
 MAX_SIZE_M = 30.0
@@ -46,16 +47,6 @@ def finite(name: str, value: Any) -> float:
     if not math.isfinite(v):
         raise InvalidEditError(f"{name} must be a finite number, got {v}")
     return v
-
-
-def wrap_half_pi(yaw: float) -> float:
-    """yaw modulo pi in [-pi/2, pi/2): a BEV box has no front. In-range values are kept exactly."""
-    if -math.pi / 2 <= yaw < math.pi / 2:
-        return yaw
-    y = (yaw + math.pi / 2) % math.pi - math.pi / 2
-    if y >= math.pi / 2:  # rounding of a tiny negative input
-        y -= math.pi
-    return y
 
 
 def canonical_box(cx: float, cy: float, length: float, width: float, yaw: float) -> tuple[float, float, float, float, float]:

@@ -1,5 +1,4 @@
-"""The radar detector: oriented-box geometry, network, anchors, losses, training, inference, metrics.
-
-Kept import-light on purpose: `detector.boxes` and `detector.metrics` are numpy-only and are used
-by sim/, autolabel/ and labeltool/ without pulling in torch. Import submodules explicitly.
+"""The radar detector: network, anchors, losses, training, inference, metrics, rerun views.
+Box geometry lives in geometry/ (layer 1); drive and data folders in store/. Import submodules
+explicitly: `detector.metrics` is numpy-only and used by review/ and labeltool/ without torch.
 """

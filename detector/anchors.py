@@ -26,22 +26,14 @@ from typing import Sequence
 
 import numpy as np
 
-from detector.boxes import normalize_boxes, rotated_iou, rotated_iou_pairs, validate_boxes
-from detector.config import (DEFAULT_ANCHOR_LENGTH, DEFAULT_ANCHOR_WIDTH, PAPER_ANCHOR_ANGLES_DEG,
-                             paper_angle_to_yaw)
+from detector.config import DEFAULT_ANCHOR_LENGTH, DEFAULT_ANCHOR_WIDTH, PAPER_ANCHOR_ANGLES_DEG, paper_angle_to_yaw
+from geometry.angles import wrap_half_pi
+from geometry.boxes import normalize_boxes, rotated_iou, rotated_iou_pairs, validate_boxes
 from radar.grid import BEVGrid
 
-__all__ = ["AnchorSet", "default_anchors", "compute_anchors", "periodic_kmeans", "wrap_half_pi",
+__all__ = ["AnchorSet", "default_anchors", "compute_anchors", "periodic_kmeans",
            "anchor_grid", "encode", "decode", "assign", "overlapping_anchors", "Targets", "build_targets"]
 
-HALF_PI = 0.5 * math.pi
-
-
-def wrap_half_pi(a):
-    """Wrap angles to [-pi/2, pi/2): the period of a front-less box's yaw."""
-    out = np.mod(np.asarray(a, dtype=np.float64) + HALF_PI, math.pi) - HALF_PI
-    out = np.where(out >= HALF_PI, out - math.pi, out)
-    return float(out) if out.ndim == 0 else out
 
 
 @dataclass(frozen=True)
@@ -179,7 +171,7 @@ def encode(boxes, anchors) -> np.ndarray:
 def decode(offsets, anchors) -> np.ndarray:
     """(N, 5) boxes from offsets (N, 6) and aligned anchors (N, 5); yaw wrapped to [-pi/2, pi/2).
 
-    Sizes are as decoded (length may come out below width); detector.boxes.normalize_boxes
+    Sizes are as decoded (length may come out below width); geometry.boxes.normalize_boxes
     gives the stored form.
     """
     o = np.asarray(offsets, dtype=np.float64).reshape(-1, 6)

@@ -18,7 +18,6 @@ saving leaves the previous checkpoint intact.
 """
 from __future__ import annotations
 
-import hashlib
 import io
 import os
 import tempfile
@@ -27,21 +26,13 @@ from typing import Any
 
 from detector.anchors import AnchorSet
 from detector.config import DetectorConfig
-from radar.atomic import atomic_replace
+from store.atomic import atomic_replace
 
 __all__ = ["CHECKPOINT_FORMAT", "CHECKPOINT_VERSION", "save_checkpoint", "load_checkpoint", "slim_checkpoint",
-           "check_compatible", "model_from_checkpoint", "file_sha256"]
+           "check_compatible", "model_from_checkpoint"]
 
 CHECKPOINT_FORMAT = "radarlabel-radar-detector"
 CHECKPOINT_VERSION = 1
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def save_checkpoint(path: str | os.PathLike, ckpt: dict[str, Any]) -> str:

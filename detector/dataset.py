@@ -8,7 +8,7 @@ at a time in __getitem__. A frame whose drive holds test frames is refused here 
 AssertionError, whatever the caller asked: no frame of a test drive is ever trained on.
 
 Loading. The stored file (the build's .npy, float16 or float32 dB, docs/data-folder.md; or a
-radar.store .npz) is hashed and compared with the DB's sha256, its format (.npz) and shape are
+store.radar_images .npz) is hashed and compared with the DB's sha256, its format (.npz) and shape are
 checked against the config, and NaN / Inf raise ValueError naming the file.
 Inputs are the stored dB values (max 0, floor -120) as float32 (1, H, W); the network's input
 BatchNorm normalises them.
@@ -17,11 +17,11 @@ Augmentation (training only; seeded per (seed, epoch, frame), so a resumed run d
 - intensity jitter: x' = a x + b + n, a ~ U(0.9, 1.1), b ~ U(-3, 3) dB, n ~ N(0, 1 dB) per pixel,
   then clipped to [-120, 0] dB;
 - horizontal flip (p = 0.5): the image's columns are reversed and the boxes mirrored with
-  detector.boxes.mirror_boxes_y (y -> -y, yaw -> -yaw). On the BEV grid column c holds
+  geometry.boxes.mirror_boxes_y (y -> -y, yaw -> -yaw). On the BEV grid column c holds
   y = 40 - (c + 0.5) res, so column W-1-c holds -y exactly; on the polar grid column j holds
   azimuth -pi/2 + (j + 0.5) pi / N and column N-1-j holds its negative: both flips are y -> -y.
 - DSP phase offset (paper Sec. 5.4, off by default, p = phase_prob): the frame's raw ADC is read
-  from the drive (sim.driveformat, frame found by its radar timestamp), multiplied by
+  from the drive (store.drive, frame found by its radar timestamp), multiplied by
       exp(j 2 pi db n / 1024)   (n = fast-time sample: the range FFT peak moves by db bins,
                                  i.e. 0.15 db metres; db ~ U(-range_shift_bins, +range_shift_bins))
       exp(j pi k du)            (k = channel: sin(azimuth) moves by du ~ U(-max_du, +max_du))
@@ -35,7 +35,6 @@ Augmentation (training only; seeded per (seed, epoch, frame), so a resumed run d
 """
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 from dataclasses import dataclass, field
@@ -50,9 +49,10 @@ from sqlalchemy.orm import Session
 from db.engine import session_scope, sqlite_path
 from db.models import Box, Drive, Frame
 from db.queries import training_set
-from detector.boxes import mirror_boxes_y
 from detector.config import DetectorConfig
 from detector.splits import test_drive_ids
+from geometry.boxes import mirror_boxes_y
+from store.checksum import sha256_file
 
 __all__ = ["FrameRecord", "AugmentConfig", "collect_records", "frame_records", "RadarFrameDataset",
            "collate", "array_kind", "phase_offset_adc", "shift_boxes_polar", "resolve_data_dir",
@@ -227,29 +227,21 @@ def records_boxes(records: Sequence[FrameRecord]) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- loading
 
-def _sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def load_input(rec: FrameRecord, cfg: DetectorConfig, verify: bool = True) -> np.ndarray:
     """The frame's stored array as float32 (C, H, W), checked (sha256, format, shape, finite)."""
-    from radar.store import load_radar_image
+    from store.radar_images import load_radar_image
 
     if rec.path is None:
         raise ValueError(f"frame {rec.frame_id} has no {cfg.data_format} array")
     if not os.path.isfile(rec.path):
         raise FileNotFoundError(f"frame {rec.frame_id}: {cfg.data_format} array {rec.path} is missing")
-    if verify and rec.sha256 and _sha256(rec.path) != rec.sha256:
+    if verify and rec.sha256 and sha256_file(rec.path) != rec.sha256:
         raise ValueError(f"frame {rec.frame_id}: {rec.path} does not match its sha256 in the DB "
                          "(changed or corrupt; rebuild the drive)")
     try:
         if rec.path.endswith(".npy"):  # the build's data folder (docs/data-folder.md): a bare dB array
             arr = np.load(rec.path, allow_pickle=False)
-        else:                          # radar.store's .npz, which names its format
+        else:                          # store.radar_images's .npz, which names its format
             img = load_radar_image(rec.path)
             if img.format != cfg.data_format:
                 raise ValueError(f"{rec.path} holds {img.format}, not {cfg.data_format}")
@@ -315,7 +307,7 @@ class _RecordingCache:
         self.drives: dict[str, Any] = {}
 
     def adc(self, rec: FrameRecord) -> np.ndarray:
-        from sim.driveformat import open_drive
+        from store.drive import open_drive
 
         if not rec.recording:
             raise ValueError(f"frame {rec.frame_id}: drive {rec.drive} has no recording path (source_path); "

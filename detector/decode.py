@@ -2,8 +2,8 @@
 
 Inference: sigmoid scores, keep those >= score_threshold (0.5), at most pre_nms_top_k per frame,
 decode against their anchors (detector.anchors.decode), rotated NMS at IoU 0.0001
-(detector.boxes.nms_rotated: any real overlap suppresses, since cars do not overlap in BEV),
-then detector.boxes.normalize_boxes (length >= width, yaw in [-pi/2, pi/2)).
+(geometry.boxes.nms_rotated: any real overlap suppresses, since cars do not overlap in BEV),
+then geometry.boxes.normalize_boxes (length >= width, yaw in [-pi/2, pi/2)).
 
 Implied distribution. The per-value loss SL1_beta(e) / sigma + log sigma is, up to a constant,
 the negative log-likelihood of the density p(e) ~ exp(-SL1_beta(e) / sigma) only when the
@@ -36,8 +36,8 @@ import numpy as np
 from scipy.special import erf
 
 from detector.anchors import AnchorSet, anchor_grid, decode
-from detector.boxes import nms_rotated, normalize_boxes
 from detector.config import DetectorConfig
+from geometry.boxes import nms_rotated, normalize_boxes
 
 __all__ = ["Detections", "UNCERTAINTY_COLUMNS", "RAW_SIGMA_COLUMNS", "decode_outputs", "box_uncertainty",
            "implied_variance", "implied_share_1d", "implied_position_share", "gaussian_2d_share",
@@ -189,7 +189,7 @@ def decode_outputs(out, cfg: DetectorConfig, anchors: AnchorSet | None = None, *
     mapped through it before the threshold, so the threshold applies to calibrated scores."""
     import torch
 
-    from detector.score_calibration import apply_calibration
+    from detector.platt import apply_calibration
 
     anchors = anchors or AnchorSet.from_config(cfg)
     thr = cfg.score_threshold if score_threshold is None else score_threshold

@@ -34,88 +34,18 @@ sin for yaw; an approximation where normalisation swapped length and width) and 
 from __future__ import annotations
 
 import math
-from collections import defaultdict
 from typing import Any, Sequence
 
 import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from detector.metrics import (average_precisions, effective_region_subset, match_frame, range_band_subsets,
-                              threshold_key)
+from db.runs import PREDICTION_COLUMNS, covered_frames, get_run, run_predictions
+from detector.metrics import average_precisions, effective_region_subset, match_frame, range_band_subsets, threshold_key
 
-__all__ = ["evaluate", "newest_run", "get_run", "covered_frames", "run_predictions", "calibration_report",
-           "IOU_THRESHOLDS", "frame_scene_lookup",
-           "reference_boxes"]
+__all__ = ["evaluate", "calibration_report", "IOU_THRESHOLDS", "frame_scene_lookup", "reference_boxes"]
 
 IOU_THRESHOLDS = (0.3, 0.5, 0.7)
-_PRED_COLS = ("cx", "cy", "length", "width", "yaw", "score", "var_x", "cov_xy", "var_y", "sigma_length",
-              "sigma_width", "sigma_yaw", "sigma_x_o", "sigma_y_o", "sigma_w_o", "sigma_h_o", "sigma_cos",
-              "sigma_sin")
-
-
-def newest_run(session: Session, kind: str | None = "radar_detector"):
-    from db.models import ModelRun
-
-    q = select(ModelRun).order_by(ModelRun.created_at.desc(), ModelRun.id.desc()).limit(1)
-    if kind:
-        q = q.where(ModelRun.kind == kind)
-    return session.scalars(q).first()
-
-
-def get_run(session: Session, run: str | int | None):
-    from db.models import ModelRun
-
-    if run is None:
-        found = newest_run(session)
-        if found is None:
-            raise ValueError("the database holds no model run (run `radarlabel predict` first)")
-        return found
-    found = None
-    if isinstance(run, int) or str(run).isdigit():
-        found = session.get(ModelRun, int(run))
-    if found is None:
-        found = session.scalars(select(ModelRun).where(ModelRun.name == str(run))).first()
-    if found is None:
-        raise ValueError(f"no model run named or numbered {run!r}")
-    return found
-
-
-def covered_frames(session: Session, run, split: str | None) -> list:
-    from db.models import Frame
-
-    cov = (run.metrics or {}).get("coverage") or {}
-    q = select(Frame.id, Frame.drive_id, Frame.radar_t, Frame.scene, Frame.verification, Frame.split)
-    if cov.get("frame_ids") is not None:
-        q = q.where(Frame.id.in_([int(i) for i in cov["frame_ids"]]))
-    if cov.get("split") is not None:
-        if split is not None and split != cov["split"]:
-            raise ValueError(f"model run {run.name} covers the {cov['split']} split, not {split}")
-        q = q.where(Frame.split == cov["split"])
-    if cov.get("max_frame_id") is not None:
-        q = q.where(Frame.id <= int(cov["max_frame_id"]))
-    if split is not None:
-        q = q.where(Frame.split == split)
-    if not cov:  # a run written by something else: the frames it has predictions on
-        from db.models import Box
-
-        q = q.where(Frame.id.in_(select(Box.frame_id).where(Box.model_run_id == run.id).distinct()))
-    return list(session.execute(q.order_by(Frame.id)))
-
-
-def run_predictions(session: Session, run_id: int, frame_ids: Sequence[int]) -> dict[int, np.ndarray]:
-    from db.models import Box
-
-    out: dict[int, list] = defaultdict(list)
-    ids = list(frame_ids)
-    cols = [getattr(Box, c) for c in _PRED_COLS]
-    for i in range(0, len(ids), 500):
-        chunk = ids[i:i + 500]
-        for row in session.execute(select(Box.frame_id, *cols).where(
-                Box.model_run_id == run_id, Box.source == "prediction", Box.frame_id.in_(chunk),
-                Box.deleted_at.is_(None)).order_by(Box.frame_id, Box.id)):
-            out[row[0]].append([math.nan if v is None else float(v) for v in row[1:]])
-    return {k: np.asarray(v, dtype=np.float64).reshape(-1, len(_PRED_COLS)) for k, v in out.items()}
 
 
 def frame_scene_lookup(session: Session):
@@ -151,9 +81,9 @@ def _ap_dict(gts, preds, ignore, thresholds) -> dict[str, float]:
 
 def calibration_report(gts: list[np.ndarray], preds: list[np.ndarray], beta: float,
                        iou: float = 0.3) -> dict[str, Any]:
-    """Coverage of the predicted uncertainty (module docstring). preds rows use _PRED_COLS."""
-    from detector.anchors import wrap_half_pi
+    """Coverage of the predicted uncertainty (module docstring). preds rows use PREDICTION_COLUMNS."""
     from detector.decode import GAUSSIAN_2D_SHARE, implied_position_share, implied_share_1d, mahalanobis2
+    from geometry.angles import wrap_half_pi
 
     centre, pc, unc, raw, box_t, box_p = [], [], [], [], [], []
     for g, p in zip(gts, preds):
@@ -264,7 +194,7 @@ def evaluate(db: str, run: str | int | None = None, split: str | None = None, tr
         engine.dispose()
 
     g = [gts.get(f.id, np.zeros((0, 5))) for f in used]
-    p_full = [preds.get(f.id, np.zeros((0, len(_PRED_COLS)))) for f in used]
+    p_full = [preds.get(f.id, np.zeros((0, len(PREDICTION_COLUMNS)))) for f in used]
     p = [a[:, :6] for a in p_full]
     ig = [ign.get(f.id, np.zeros((0, 5))) for f in used] if truth else None
     thr = list(iou_thresholds)

@@ -1,7 +1,7 @@
 """Detection metrics on oriented BEV boxes: matching, AP, precision/recall and the breakdowns.
 
 One implementation for the detector's `eval`, the auto-label quality report and anything else
-that scores boxes (method: docs/metrics.md). numpy only; IoU comes from detector.boxes.
+that scores boxes (method: docs/metrics.md). numpy only; IoU comes from geometry.boxes.
 
 Inputs, everywhere: `gts` is a list with one (N, 5) array of truth boxes per frame
 (cx, cy, length, width, yaw); `preds` a list of (M, 6) arrays, the same columns plus a score;
@@ -16,7 +16,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from detector.boxes import boxes_range_azimuth, rotated_iou, validate_boxes
+from geometry.boxes import boxes_range_azimuth, rotated_iou, validate_boxes
 
 __all__ = [
     "FrameMatch", "match_frame", "average_precision", "average_precisions",

@@ -24,8 +24,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from detector.checkpoint import file_sha256, load_checkpoint, model_from_checkpoint
+from detector.checkpoint import load_checkpoint, model_from_checkpoint
 from detector.decode import RAW_SIGMA_COLUMNS, UNCERTAINTY_COLUMNS, Detections, decode_outputs
+from store.checksum import sha256_file
 
 __all__ = ["detection_rows", "predict", "detect", "run_network"]
 
@@ -114,7 +115,7 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
         load_input(records[0], cfg)  # a checkpoint for another grid fails here, before any write
         with engine.connect() as conn:
             max_id = int(conn.execute(select(func.max(Frame.id))).scalar() or 0)
-        sha = file_sha256(model)
+        sha = sha256_file(model)
         stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
         name = run_name or f"{Path(model).stem}-{sha[:8]}-{stamp}"
         coverage = {"split": split, "frames": len(records), "max_frame_id": max_id,

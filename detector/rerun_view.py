@@ -8,13 +8,13 @@ Array level: a caller (the `radarlabel view` command, tests, the demo) turns eac
 - `bev/...`: the radar image in pixel coordinates (uint8, `floor_db` .. 0 dB -> 0 .. 255), the
   ground-truth and predicted boxes as closed line strips coloured TP / FP / FN at the IoU
   threshold, the ignore boxes in grey, the 1- and 2-sigma position ellipses, the +-1-sigma yaw
-  wedge and the +-1-sigma size outlines (detector/uncertainty_shapes.py);
+  wedge and the +-1-sigma size outlines (geometry/uncertainty_shapes.py);
 - `world/...`: the LiDAR points coloured by height and the boxes as rotated Boxes3D;
 - `series/...`: per-frame TP / FP / FN counts and the mean predicted sigmas;
 - `info`: a short text of the frame (index, time, scene, where the truth comes from, the counts)
   and a table of its predictions with their score, class and sigmas.
 
-Matching is detector.metrics.match_frame; box corners come from detector.boxes. Class colours
+Matching is detector.metrics.match_frame; box corners come from geometry.boxes. Class colours
 live in one annotation context at the root, so every entity uses the same class ids.
 """
 from __future__ import annotations
@@ -28,11 +28,11 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from detector.boxes import validate_boxes
 from detector.metrics import match_frame
-from detector.uncertainty_shapes import closed_box_outlines, prediction_shapes, validate_uncertainty
-from radar.atomic import atomic_replace
+from geometry.boxes import validate_boxes
+from geometry.uncertainty_shapes import closed_box_outlines, prediction_shapes, validate_uncertainty
 from radar.grid import BEVGrid
+from store.atomic import atomic_replace
 
 __all__ = [
     "FrameView", "ViewOptions", "FrameSummary", "write_recording", "log_frame", "log_static",

@@ -33,10 +33,10 @@ from typing import Any
 import numpy as np
 
 from detector.anchors import AnchorSet, compute_anchors, default_anchors
-from detector.checkpoint import (check_compatible, load_checkpoint, save_checkpoint, slim_checkpoint)
+from detector.checkpoint import check_compatible, load_checkpoint, save_checkpoint, slim_checkpoint
 from detector.config import DetectorConfig, preset
 from detector.dataset import AugmentConfig, RadarFrameDataset, collate, collect_records, records_boxes
-from radar.atomic import atomic_replace
+from store.atomic import atomic_replace
 
 __all__ = ["TrainOptions", "train", "MIN_ANCHOR_BOXES", "anchors_for", "parse_overrides", "make_config",
            "mean_loss", "soften_negatives"]

@@ -9,7 +9,7 @@ prediction on is drawn with no predictions: the model saw it and found nothing.
 
 What each frame holds:
 - the radar image: the frame's img-music BEV array, read and sha256-checked by
-  labeltool.frame_data (the label tool's reader), on the grid its axes define;
+  store.frame_files (the label tool's reader), on the grid its axes define;
 - the LiDAR: the re-packed sweep (radar frame), read the same way; none when the frame has none;
 - the predictions of the run with their uncertainty in DESIGN.md's form (var_x, cov_xy, var_y,
   sigma_length, sigma_width, sigma_yaw, as detector.predict stored them); a prediction stored
@@ -45,7 +45,7 @@ __all__ = ["TRUTH_MODES", "ViewFrame", "ViewPlan", "parse_frame_spec", "plan_vie
 TRUTH_MODES = ("auto", "labels", "sim")
 REFERENCE_NAMES = {"labels": "verified labels", "sim": "simulator truth", "none": "none"}
 IMAGE_FORMAT = "img-music"
-_UNC = slice(6, 12)   # detector.evaluate._PRED_COLS: cx..score, then the six uncertainty columns
+_UNC = slice(6, 12)   # db.runs.PREDICTION_COLUMNS: cx..score, then the six uncertainty columns
 
 
 @dataclass(frozen=True)
@@ -139,7 +139,7 @@ def plan_view(session: Session, run: str | int | None = None, frames: str | None
               truth: str = "auto") -> ViewPlan:
     """Choose the run (None: the newest radar_detector run; else a name or id), the frames and
     the reference (module docstring). Raises ValueError naming the problem."""
-    from detector.evaluate import covered_frames, get_run
+    from db.runs import covered_frames, get_run
 
     if truth not in TRUTH_MODES:
         raise ValueError(f"--truth must be one of {', '.join(TRUTH_MODES)}, got {truth!r}")
@@ -215,14 +215,15 @@ def iter_frame_views(engine: Engine, plan: ViewPlan, db_url: str | None = None,
     """The plan's frames as FrameViews, read in batches (memory: one batch of arrays).
 
     db_url locates relative data folders (detector.dataset.resolve_data_dir). A missing,
-    unreadable or corrupt array file raises labeltool.frame_data.FrameDataError (a
+    unreadable or corrupt array file raises store.frame_files.FrameDataError (a
     RuntimeError) naming the file.
     """
     from db.engine import normalize_url, session_scope
     from db.models import Drive, Frame
     from detector.dataset import resolve_data_dir
-    from detector.evaluate import frame_scene_lookup, run_predictions
-    from labeltool.frame_data import FrameFiles, load_image, load_sweep
+    from db.runs import run_predictions
+    from detector.evaluate import frame_scene_lookup
+    from store.frame_files import FrameFiles, load_image, load_sweep
 
     url = normalize_url(db_url) if db_url else None
     with session_scope(engine) as s:

@@ -25,9 +25,9 @@ import numpy as np
 from db.models import SCENES
 from labeltool import panels
 from labeltool.controller import Controller, ControllerConfig, Result, ReviewSession
-from labeltool.frame_data import IMAGE_FORMATS, FrameDataError, load_image, load_sweep
 from labeltool.prediction_panel import PredictionPanel
 from labeltool.view import SceneView, lut, top_down_camera
+from store.frame_files import IMAGE_FORMATS, FrameDataError, load_image, load_sweep
 
 log = logging.getLogger(__name__)
 EDIT_DEBOUNCE_S = 0.4   # number fields send every keystroke; an edit is committed after a pause
@@ -387,7 +387,7 @@ class ClientUI:
         b = s.selected_box
         n = None
         if b is not None and self._points is not None and s._ground_cache is not None:
-            from labeltool.fit import points_in_box
+            from review.fit import points_in_box
 
             if s._ground_cache[0] == (s.frame.id if s.frame else None):
                 n = points_in_box(self._points, s._ground_cache[1], b.params)

@@ -16,7 +16,7 @@ The predictions layer: a session shows one model run's predictions of the open f
 (PredictionView, never labels: they cannot be selected as boxes or reviewed), matched to the
 frame's current labels with detector.metrics.match_frame (prediction_layer: TP / FP / FN). A
 selected prediction can be adopted as a label (db.actions.adopt_prediction), undone like an
-added box. Controller.review_queue ranks frames by disagreement (labeltool.queries.review_queue).
+added box. Controller.review_queue ranks frames by disagreement (review.queries.review_queue).
 
 Gold frames (quality control): a share of verified frames is served again, blind, to a different
 annotator. The gold annotator sees the frame's auto boxes as auto-labelling left them and works
@@ -42,9 +42,10 @@ from db import queries as q
 from db.engine import run_write, session_scope, sqlite_path
 from db.errors import ConflictError, DatabaseBusyError, InvalidEditError, LeaseHeldError, RecordNotFoundError
 from db.models import SCENES, Box, Drive, Frame, GoldReview, utcnow
-from db.validation import finite, validate_human_box, wrap_half_pi
-from labeltool import queries as lq
-from labeltool.frame_data import FrameDataError, FrameFiles, load_sweep
+from db.validation import finite, validate_human_box
+from geometry.angles import wrap_half_pi
+from review import queries as lq
+from store.frame_files import FrameDataError, FrameFiles, load_sweep
 
 VEHICLE_LENGTH_M = 4.5   # a new box: the fitter's vehicle prior (autolabel GeometricDetectorConfig)
 VEHICLE_WIDTH_M = 1.85
@@ -58,7 +59,7 @@ MARK_STATES = ("verified", "skipped", "flagged")
 def _item_at(items: Sequence[Any], x: float, y: float, margin_m: float) -> Any | None:
     """The item (anything with .params = cx, cy, length, width, yaw) whose box, grown by margin_m
     on every side, holds the ground point (x, y); the nearest centre when several do."""
-    from detector.boxes import points_in_boxes
+    from geometry.boxes import points_in_boxes
 
     if not items:
         return None
@@ -153,7 +154,7 @@ class PredictionView:
         """The (2, 2) position covariance, or None when the run stored none."""
         if self.var_x is None or self.var_y is None:
             return None
-        from detector.uncertainty_shapes import covariance_matrix
+        from geometry.uncertainty_shapes import covariance_matrix
 
         return covariance_matrix(self.var_x, self.cov_xy or 0.0, self.var_y)
 
@@ -291,7 +292,7 @@ class Controller:
 
     def review_queue(self, run_id: int, order: str = "disagreement", *, max_age_s: float | None = None
                      ) -> list[dict[str, Any]]:
-        """The review queue of a run (labeltool.queries.review_queue), cached for max_age_s
+        """The review queue of a run (review.queries.review_queue), cached for max_age_s
         (default config.queue_max_age_s): the disagreement scan reads every covered frame."""
         age = self.config.queue_max_age_s if max_age_s is None else max_age_s
         key = (int(run_id), order)
@@ -1030,7 +1031,7 @@ class ReviewSession:
                 arr = np.array([b.params for b in labels])
                 d = np.hypot(arr[:, 0] - x, arr[:, 1] - y)
                 near = d < NEIGHBOUR_RADIUS_M
-                from labeltool.fit import pi_periodic_mean
+                from review.fit import pi_periodic_mean
 
                 yaw = (pi_periodic_mean(arr[near, 4], 1.0 / (1.0 + d[near])) if near.any()
                        else pi_periodic_mean(arr[:, 4]))
@@ -1048,7 +1049,7 @@ class ReviewSession:
     def copy_previous(self) -> Result:
         """Copy the labels of the drive's previous frame as added boxes, skipping any that overlap
         a box already here."""
-        from detector.boxes import rotated_iou
+        from geometry.boxes import rotated_iou
 
         with self.lock:
             if self.frame is None:
@@ -1078,9 +1079,9 @@ class ReviewSession:
 
             return self._act("copy previous frame", fn)
 
-    def ground(self, points: np.ndarray):  # noqa: ANN201 - labeltool.fit.GroundModel
+    def ground(self, points: np.ndarray):  # noqa: ANN201 - review.fit.GroundModel
         """The fitter's ground model of the open frame's sweep (cached per frame)."""
-        from labeltool.fit import ground_model
+        from review.fit import ground_model
 
         fid = self.frame.id if self.frame else -1
         if self._ground_cache is None or self._ground_cache[0] != fid:
@@ -1089,7 +1090,7 @@ class ReviewSession:
 
     def fit_to_lidar(self, points: np.ndarray | None = None) -> Result:
         """Re-fit the selected box to the LiDAR points around it (the auto-labeller's fitter)."""
-        from labeltool.fit import FitError, fit_box
+        from review.fit import FitError, fit_box
 
         b = self._need_selected()
         if isinstance(b, Result):

@@ -174,7 +174,7 @@ def prediction_text(layer: Any, item: Any | None, run_name: str | None) -> str:
               f"| yaw | {math.degrees(p.yaw):.1f} deg |"]
     cov = p.covariance
     if cov is not None:
-        from detector.uncertainty_shapes import ellipse_axes
+        from geometry.uncertainty_shapes import ellipse_axes
 
         try:
             major, minor, angle = ellipse_axes(cov)

@@ -4,7 +4,7 @@ drawing (a part of app.ClientUI, kept apart so the app's own panel code stays as
 - "Predictions": show / hide the layer, choose the model run (default: the newest
   radar-detector run with predictions), the selected prediction's numbers, "Adopt as label".
 - "Review queue": frames sorted by FP + FN against the labels, or by mean predicted sigma,
-  computed off the request path (labeltool.queries.review_queue via Controller.review_queue,
+  computed off the request path (review.queries.review_queue via Controller.review_queue,
   cached); choosing an entry opens that frame.
 
 Every action goes through ClientUI._do, so it runs under the session's lock and is redrawn like

@@ -1,6 +1,6 @@
 """A small review project on disk without the simulator: a DB with drives, frames, pending auto
 boxes and a subset, and per frame an img-music and an img-fft image and a LiDAR sweep written
-the way the dataset build stores them (autolabel.arrays' layout, paths relative to the drive's
+the way the dataset build stores them (store.data_folder' layout, paths relative to the drive's
 data folder, sha256 in the frames table). For the label tool's tests, benchmark and docs when no built drive is at hand.
 
 The arrays are made up but shaped like the real ones: a dB image (max 0) with a bright patch on
@@ -9,7 +9,6 @@ about 0.5 m below the radar plus points on each vehicle's visible faces.
 """
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 from dataclasses import dataclass
@@ -20,10 +19,11 @@ import numpy as np
 
 from db import queries as q
 from db.engine import open_db, run_write
-from detector.boxes import box_corners
+from geometry.boxes import box_corners
 from radar.formats import RadarImage
 from radar.grid import BEVGrid
-from radar.store import save_radar_image
+from store.checksum import sha256_file
+from store.radar_images import save_radar_image
 
 GROUND_Z = -0.5
 
@@ -34,10 +34,6 @@ class Fixture:
     data_root: Path
     frame_ids: list[int]
     drive_names: list[str]
-
-
-def _sha(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _boxes_for(rng: np.random.Generator, k: int, t: float) -> np.ndarray:
@@ -98,9 +94,9 @@ def write_fixture(db_path: str | os.PathLike, data_root: str | os.PathLike, *, n
                   subset_every: int = 1, resolution: float = 0.25, layout: str = "build") -> Fixture:
     """Build the DB at db_path (a new SQLite file) and the arrays under data_root/<drive>/.
 
-    layout "build": the dataset build's files (autolabel.arrays: frames/<index>/img_music.npy,
-    sweep.npz ...); "store": radar.store .npz images with their axes and .npy sweeps."""
-    from autolabel.arrays import frame_relpath, npy_bytes, npz_bytes, write_atomic
+    layout "build": the dataset build's files (store.data_folder: frames/<index>/img_music.npy,
+    sweep.npz ...); "store": store.radar_images .npz images with their axes and .npy sweeps."""
+    from store.data_folder import frame_relpath, npy_bytes, npz_bytes, write_atomic
 
     if layout not in ("build", "store"):
         raise ValueError(f"layout must be 'build' or 'store', got {layout!r}")
@@ -131,7 +127,7 @@ def write_fixture(db_path: str | os.PathLike, data_root: str | os.PathLike, *, n
                         rel = f"{kind}/{i:06d}.npz"
                         (ddir / kind).mkdir(exist_ok=True)
                         save_radar_image(ddir / rel, img)
-                        sha = _sha(ddir / rel)
+                        sha = sha256_file(ddir / rel)
                     row[f"{kind}_path"], row[f"{kind}_sha256"] = rel, sha
                 if layout == "build":
                     rel = frame_relpath(i, "sweep")
@@ -140,7 +136,7 @@ def write_fixture(db_path: str | os.PathLike, data_root: str | os.PathLike, *, n
                     rel = f"sweep/{i:06d}.npy"
                     (ddir / "sweep").mkdir(exist_ok=True)
                     np.save(ddir / rel, pts)
-                    sha = _sha(ddir / rel)
+                    sha = sha256_file(ddir / rel)
                 row["sweep_path"], row["sweep_sha256"], row["sweep_n_points"] = rel, sha, len(pts)
                 rows.append(row)
 

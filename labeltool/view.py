@@ -18,7 +18,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from detector.boxes import box_corners
+from geometry.boxes import box_corners
 
 # Review state -> outline colour (RGB 0..255).
 STATE_COLORS = {
@@ -198,9 +198,9 @@ def _stack(parts: list[tuple[np.ndarray, tuple[int, int, int]]]) -> tuple[np.nda
 def prediction_drawing(layer: Any, selected_id: int | None = None, n_ellipse: int = 64) -> PredictionDrawing:
     """Segments of a labeltool.controller.PredictionLayer: each prediction's dashed outline and its
     1-sigma (solid) and 2-sigma (dashed) position ellipses from the stored covariance
-    (detector.uncertainty_shapes.covariance_ellipse), coloured TP / FP; a dashed ring around each
+    (geometry.uncertainty_shapes.covariance_ellipse), coloured TP / FP; a dashed ring around each
     FN label. A prediction whose covariance is missing or invalid is drawn without ellipses."""
-    from detector.uncertainty_shapes import covariance_ellipse
+    from geometry.uncertainty_shapes import covariance_ellipse
 
     outlines, ellipses, selected = [], [], []
     for it in layer.items:

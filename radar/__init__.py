@@ -1,4 +1,3 @@
 """Radar signal processing: range/azimuth FFT, MUSIC, polar <-> Cartesian BEV, the BEV grid.
-
-This package depends on no other package of ours (see docs/conventions.md).
+Layer 2: imports geometry only (docs/architecture.md). Radar images on disk are store's.
 """

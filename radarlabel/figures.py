@@ -4,13 +4,12 @@ Kept out of the library packages so that matplotlib is only imported when a pict
 """
 from __future__ import annotations
 
-import math
 import os
 from pathlib import Path
 
 import numpy as np
 
-from radar.atomic import atomic_replace
+from store.atomic import atomic_replace
 
 FORMAT_TITLES = {"data-fft": "data-fft (polar)", "img-fft": "img-fft (BEV)",
                  "data-music": "data-music (polar)", "img-music": "img-music (BEV)"}
@@ -53,7 +52,7 @@ def draw_format(ax, img, fmt: str, boxes: np.ndarray | None = None,
         ax.set_xlabel("y (m, + left)")
         ax.set_ylabel("x (m, forward)")
         if boxes is not None and len(boxes):
-            from detector.boxes import box_corners
+            from geometry.boxes import box_corners
 
             for poly in box_corners(np.asarray(boxes)[:, :5]):
                 p = np.vstack([poly, poly[:1]])
@@ -103,7 +102,7 @@ def _save(fig, out) -> Path:
 
 
 def _outline(ax, boxes, color: str, lw: float = 1.0, ls: str = "-") -> None:
-    from detector.boxes import box_corners
+    from geometry.boxes import box_corners
 
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, np.shape(boxes)[-1] if np.size(boxes) else 5)
     if len(b) == 0:

@@ -21,8 +21,8 @@ def overlay_views(drive_path: str | Path, meta: dict, sweep_j: int, offset_s: fl
     from autolabel.calibration import nominal_radar_lidar
     from autolabel.inputs import open_inputs
     from autolabel.repack import RawSweep, ScanGeometry, reference_time, repack_pair
+    from geometry.frames import apply
     from radar.formats import compute_format
-    from radar.frames import apply
 
     inputs = open_inputs(drive_path)
     scan = meta["scan"]
@@ -53,7 +53,7 @@ def overlay_views(drive_path: str | Path, meta: dict, sweep_j: int, offset_s: fl
 
 def _seam_line(ax, T_radar_lidar: np.ndarray, azimuth: float, color: str) -> None:
     """The seam direction (LiDAR frame azimuth) drawn from the LiDAR origin in radar coordinates."""
-    from radar.frames import apply
+    from geometry.frames import apply
 
     ray = np.array([[0.0, 0.0, 0.0], [80.0 * math.cos(azimuth), 80.0 * math.sin(azimuth), 0.0]])
     p = apply(T_radar_lidar, ray)
@@ -137,7 +137,7 @@ def buildup_overlay(engine, drive_name: str, out: str | Path, frame: int | None 
     views = overlay_views(source, meta, int(sweep), offset)
     tb = ta = None
     if truth and (Path(source) / "truth" / "meta.json").is_file():
-        from sim.truth import open_truth   # oracle: only for the picture's truth outlines
+        from sim.truth import open_truth  # oracle: only for the picture's truth outlines
 
         tr = open_truth(source)
         tb = tr.boxes_at(views["before"]["radar_t"], clock="radar")["radar_box"]

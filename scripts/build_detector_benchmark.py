@@ -49,8 +49,8 @@ def build(db: str, data: Path, drives: list[Path], rate_hz: float, formats: tupl
     from db.eval_truth import replace_truth_boxes
     from db.models import Drive, Frame
     from radar.formats import compute_all, compute_format
-    from sim.driveformat import open_drive
     from sim.truth import open_truth
+    from store.drive import open_drive
 
     engine = open_db(db, create=True)
     try:

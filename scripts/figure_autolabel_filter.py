@@ -19,11 +19,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
 def main() -> int:
-    from autolabel.arrays import load_array, load_sweep
     from autolabel.config import load_autolabel_config
+    from autolabel.quality import load_eval_frames
     from radar.grid import BEVGrid
-    from radarlabel.autolabel_quality import load_eval_frames
     from radarlabel.figures import autolabel_filter_png
+    from store.data_folder import load_array, load_sweep
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--db", required=True)

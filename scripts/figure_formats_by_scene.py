@@ -16,8 +16,8 @@ import numpy as np
 
 from radar.formats import compute_all
 from radarlabel.figures import scenes_grid_png
-from sim.driveformat import open_drive
 from sim.truth import open_truth
+from store.drive import open_drive
 
 SCENES = ("highway", "local", "crossing", "parking-lot", "other")
 

@@ -59,8 +59,9 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "docs" / "img" / "labeltool-predictions.png"))
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
-    from detector.predict import predict
     from labeltool_screenshot import make_project, photograph
+
+    from detector.predict import predict
 
     work = Path(args.work)
     engine, db = make_project(work, Path(args.drive) if args.drive else None, args.seed)

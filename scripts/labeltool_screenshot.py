@@ -29,11 +29,11 @@ def autolabel_geometric(engine) -> int:  # noqa: ANN001
     from autolabel.radar_response import radar_response_auc
     from db import queries as q
     from db.engine import run_write, session_scope
-    from detector.boxes import transform_boxes
-    from labeltool.frame_data import load_image, load_sweep
+    from geometry.boxes import transform_boxes
+    from geometry.frames import apply, invert
     from labeltool.controller import Controller
-    from radar.frames import apply, invert
     from radar.grid import BEVGrid
+    from store.frame_files import load_image, load_sweep
 
     c = Controller(engine)
     s = c.session("screenshot")
@@ -67,7 +67,7 @@ def make_project(work: Path, drive: Path | None = None, seed: int = 1):  # noqa:
     already holds one), built, with geometric auto boxes and a 50 % subset."""
     from autolabel.buildup import build_drive
     from db.engine import open_db
-    from labeltool.sampling import sample_subset
+    from review.sampling import sample_subset
 
     drive = drive or work / "drive"
     if not (drive / "drive.json").exists():
@@ -86,8 +86,9 @@ def make_project(work: Path, drive: Path | None = None, seed: int = 1):  # noqa:
 def photograph(engine, out: str, act) -> None:  # noqa: ANN001
     """Serve the label tool in this process, open it in Debian's headless chromium, run
     act(page, app) (the scene-specific keys and clicks), then save the page to `out`."""
-    from labeltool.app import LabelApp
     from playwright.sync_api import sync_playwright
+
+    from labeltool.app import LabelApp
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

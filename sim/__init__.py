@@ -1,6 +1,5 @@
 """Synthetic drives: scenes and traffic, FMCW radar ADC, spinning LiDAR, clocks, calibration
-targets, truth, and the on-disk drive format (docs/sim.md, docs/drive-format.md).
-
-Import submodules explicitly; this package imports nothing heavy by itself. The pipeline may
-import `sim.driveformat` only; `sim.truth` is for evaluation and oracle code.
+targets and truth (docs/sim.md). The simulator writes drives with store.drive, the same writer a
+real recording's importer uses. The pipeline never imports sim/; `sim.truth` is for evaluation
+and oracle code (tests/test_layers.py keeps the list).
 """

@@ -13,11 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from radar.frames import apply, invert
+from geometry.frames import apply, invert
 from sim.radar_model import RadarConfig, trihedral_peak_rcs
 from sim.rig import Rig
-from sim.world import (BUILDING, METAL_POLE, PLASTIC, POLE, REFLECTOR, TRIHEDRAL, WALL,
-                       ObjectTable, StaticWorld)
+from sim.world import BUILDING, METAL_POLE, PLASTIC, POLE, REFLECTOR, TRIHEDRAL, WALL, ObjectTable, StaticWorld
 
 REFLECTOR_SIZE = 0.14   # the cuboid the LiDAR sees (edge 0.10 m trihedral in its housing)
 

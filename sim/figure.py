@@ -18,13 +18,13 @@ def main(argv: list[str] | None = None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from detector.boxes import box_corners
+    from geometry.boxes import box_corners
+    from geometry.frames import apply
     from radar.formats import compute_format
-    from radar.frames import apply
-    from sim.driveformat import open_drive
     from sim.scenes import SCENES
     from sim.simulate import SimOptions, simulate_drive
     from sim.truth import open_truth
+    from store.drive import open_drive
 
     fig, axes = plt.subplots(2, 3, figsize=(18, 7.2))
     with tempfile.TemporaryDirectory() as tmp:

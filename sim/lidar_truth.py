@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from detector.boxes import enlarge_boxes, normalize_boxes, points_in_boxes, transform_boxes
-from radar.frames import apply, invert
+from geometry.boxes import enlarge_boxes, normalize_boxes, points_in_boxes, transform_boxes
+from geometry.frames import apply, invert
 
 __all__ = ["SweepTruth", "LidarTimeTruth", "MAX_Z"]
 
@@ -90,7 +90,7 @@ class LidarTimeTruth:
 
     def sweep(self, sweep, ground_clearance: float = 0.25, enlarge: float = 1.15,
               max_time_spread: float = 0.05, max_range: float = 80.0) -> SweepTruth:
-        """LiDAR-time boxes of the vehicles of one recorded sweep (sim.driveformat.LidarSweep)."""
+        """LiDAR-time boxes of the vehicles of one recorded sweep (store.drive.LidarSweep)."""
         pts = np.asarray(sweep.points, dtype=np.float64)
         t_pts = np.asarray(sweep.t, dtype=np.float64)
         if len(pts) == 0:

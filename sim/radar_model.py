@@ -34,12 +34,30 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from radar.frames import invert
-from radar.params import (CARRIER_HZ, N_CHANNELS, N_SAMPLES, RANGE_RESOLUTION, SPEED_OF_LIGHT,
-                          WAVELENGTH)
-from sim.world import (BARRIER, BUILDING, CAR, CLUTTER_METAL, CLUTTER_SOFT, CONCRETE, GUARDRAIL,
-                       METAL_POLE, OTHER, PLASTIC, POLE, REFLECTOR, TREE, TRUCK, VAN,
-                       VEHICLE, WALL, WorldSnapshot, cuboids_to_frame, ego_matrix)
+from geometry.frames import invert
+from radar.params import CARRIER_HZ, N_CHANNELS, N_SAMPLES, RANGE_RESOLUTION, SPEED_OF_LIGHT, WAVELENGTH
+from sim.world import (
+    BARRIER,
+    BUILDING,
+    CAR,
+    CLUTTER_METAL,
+    CLUTTER_SOFT,
+    CONCRETE,
+    GUARDRAIL,
+    METAL_POLE,
+    OTHER,
+    PLASTIC,
+    POLE,
+    REFLECTOR,
+    TREE,
+    TRUCK,
+    VAN,
+    VEHICLE,
+    WALL,
+    WorldSnapshot,
+    cuboids_to_frame,
+    ego_matrix,
+)
 
 BOLTZMANN = 1.380649e-23
 T0_K = 290.0
@@ -334,7 +352,7 @@ class RadarModel:
         dist = np.hypot(cub[:, 0], cub[:, 1])
         near = (dist - rad < cfg.max_range_m) & (cub[:, 0] + rad > 0.0)
         cub, kinds, ids, mat = cub[near], kinds[near], ids[near], mat[near]
-        from detector.boxes import box_corners
+        from geometry.boxes import box_corners
 
         corners = box_corners(cub[:, :5]) if len(cub) else np.zeros((0, 4, 2))
         parts = []

@@ -17,11 +17,11 @@ from __future__ import annotations
 
 import hashlib
 import math
-from dataclasses import dataclass, asdict
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from radar.frames import pose_matrix
+from geometry.frames import pose_matrix
 from radar.params import N_CHANNELS, N_SAMPLES, RANGE_RESOLUTION
 from sim.radar_model import RadarConfig
 

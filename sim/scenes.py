@@ -20,10 +20,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sim.road import Path
-from sim.traffic import EgoPlan, Lane, StopLine, TrafficWorld
-from sim.traffic import draw_class, draw_vehicle_size
-from sim.world import (BARRIER, BUILDING, CLUTTER_METAL, CLUTTER_SOFT, CONCRETE, GUARDRAIL, METAL_POLE,
-                       OTHER, POLE, TREE, VEHICLE, WALL, ObjectTable)
+from sim.traffic import EgoPlan, Lane, StopLine, TrafficWorld, draw_class, draw_vehicle_size
+from sim.world import (
+    BARRIER,
+    BUILDING,
+    CLUTTER_METAL,
+    CLUTTER_SOFT,
+    CONCRETE,
+    GUARDRAIL,
+    METAL_POLE,
+    OTHER,
+    POLE,
+    TREE,
+    VEHICLE,
+    WALL,
+    ObjectTable,
+)
 
 SCENES = ("highway", "local", "crossing", "parking-lot", "other")
 SCENE_SHARES = {"highway": 0.22, "local": 0.47, "crossing": 0.22, "parking-lot": 0.07, "other": 0.02}
@@ -192,7 +204,7 @@ def _add_at(tab: ObjectTable, road: Path, s: float, d: float, length: float, wid
 def _parked_car(tab: ObjectTable, road: Path, rng: np.random.Generator, s: float, d: float,
                 yaw_rel: float, mix=(0.8, 0.2, 0.0)) -> bool:
     """Add a parked vehicle unless it would touch one already parked nearby (0.3 m margin)."""
-    from detector.boxes import rotated_iou
+    from geometry.boxes import rotated_iou
 
     cls = draw_class(rng, mix)
     L, W, H = draw_vehicle_size(rng, cls)

@@ -13,16 +13,16 @@ from pathlib import Path
 
 import numpy as np
 
-from radar.frames import invert
+from geometry.frames import invert
 from radar.grid import BEVGrid
-from radar.params import FRAME_RATE_HZ, N_CHANNELS, N_SAMPLES, RANGE_RESOLUTION, CARRIER_HZ, BANDWIDTH_HZ
+from radar.params import BANDWIDTH_HZ, CARRIER_HZ, FRAME_RATE_HZ, N_CHANNELS, N_SAMPLES, RANGE_RESOLUTION
 from sim.calibration import build_calibration
-from sim.driveformat import DriveWriter
 from sim.radar_model import RadarConfig, RadarModel
 from sim.rig import NOMINAL_LIDAR_MOUNT, NOMINAL_RADAR_MOUNT, Clocks, Rig
 from sim.scenes import SCENE_CODES, build_drive
 from sim.traffic import DYNAMIC_ID0
 from sim.world import VEHICLE, World, WorldSnapshot, cuboids_to_frame, ego_matrix
+from store.drive import DriveWriter
 
 DRIVE_T0 = 100.0          # true time of the drive's first radar frame (s)
 CALIB_T0 = 10.0           # true time of the calibration sequence's first frame
@@ -46,7 +46,7 @@ class SimOptions:
 def _truth_rows(world: World, snap: WorldSnapshot, T_ego_radar: np.ndarray, vis, frame: int,
                 t_true: float, t_sensor: float, lidar_counts: dict | None) -> dict[str, np.ndarray]:
     """Truth table rows for the vehicles of one snapshot within TRUTH_RADIUS_M of the ego."""
-    from detector.boxes import normalize_boxes
+    from geometry.boxes import normalize_boxes
 
     m = snap.kinds == VEHICLE
     cub = snap.cuboids[m]

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.driveformat import CHUNK_RE, TRUTH_DIR, _numbered
+from store.drive import CHUNK_RE, TRUTH_DIR, _numbered
 
 
 def _load_tables(folder: Path) -> dict[str, np.ndarray]:
@@ -104,8 +104,8 @@ class Truth:
         """Vehicle boxes at any time, linearly interpolated between the two radar frames that
         bracket it (20 ms apart). `clock`: 'radar' (= true time) or 'lidar'. Returns ids, ego
         boxes (cx, cy, l, w, heading), radar boxes (normalised, DESIGN.md), cls, parked."""
-        from detector.boxes import transform_boxes
-        from radar.frames import invert
+        from geometry.boxes import transform_boxes
+        from geometry.frames import invert
 
         if clock == "lidar":
             t = t - self.clock_offset

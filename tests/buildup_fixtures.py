@@ -29,11 +29,11 @@ __all__ = ["MOVING", "STATIC_SECONDS", "moving_drive", "static_drive", "built_mo
 def write_static_drive(out: Path, seconds: float = STATIC_SECONDS, seed: int = 77) -> Path:
     """A drive in which nothing moves: ego parked, parked cars, poles and a wall around it."""
     from sim.calibration import build_calibration
-    from sim.driveformat import DriveWriter
     from sim.radar_model import RadarConfig, RadarModel
     from sim.rig import Clocks, Rig
     from sim.simulate import CALIB_T0, DRIVE_T0, _sequence, drive_metadata
     from sim.world import BUILDING, CAR, METAL_POLE, POLE, VEHICLE, WALL, ObjectTable, StaticWorld
+    from store.drive import DriveWriter
 
     cfg = RadarConfig()
     rig = Rig.from_id(f"static-rig-{seed}", cfg)

@@ -10,9 +10,8 @@ from __future__ import annotations
 
 import os
 
-import pytest
-
 import pg_server
+import pytest
 
 
 def pytest_configure(config: pytest.Config) -> None:

@@ -10,12 +10,12 @@ import time
 import uuid
 from typing import Any
 
+import pg_server
 import pytest
 from sqlalchemy import create_engine
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import OperationalError
 
-import pg_server
 from db import queries as q
 from db.engine import normalize_url, open_db, run_write
 

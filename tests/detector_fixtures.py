@@ -50,9 +50,9 @@ def build_sim_db(root: Path, seconds: float = 3.0, seed: int = 5) -> SimDB:
     from db.engine import open_db, run_write
     from db.eval_truth import replace_truth_boxes
     from radar.formats import compute_all
-    from sim.driveformat import open_drive
     from sim.simulate import SimOptions, simulate_drive
     from sim.truth import open_truth
+    from store.drive import open_drive
 
     rec = root / "drive"
     simulate_drive(rec, SimOptions(seconds=seconds, scene="mixed", seed=seed, calib_seconds=0.2, progress=False))

@@ -11,10 +11,10 @@ import shutil
 from datetime import datetime, timedelta, timezone
 
 import pytest
+from db_fixtures import BACKENDS, pg_create_database, pg_drop_database
 from sqlalchemy.engine import make_url
 
 from db.engine import open_db
-from db_fixtures import BACKENDS, pg_create_database, pg_drop_database
 from labeltool.controller import Controller, ControllerConfig
 from labeltool.synthetic import write_fixture
 

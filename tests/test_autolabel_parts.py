@@ -9,17 +9,41 @@ import pytest
 
 from autolabel.config import DEFAULT_CONFIG_PATH, load_autolabel_config
 from autolabel.fusion import FusionConfig, fuse_detections
-from autolabel.lidar_geometric import (GeometricDetector, GeometricDetectorConfig, detect_vehicles,
-                                       fit_cluster_box, lshape_yaw, remove_ground)
-from autolabel.radar_response import (box_pixel_values, f1_curve, normalise_db, pick_threshold,
-                                      radar_response_auc, sorted_response_auc)
+from autolabel.lidar_geometric import (
+    GeometricDetector,
+    GeometricDetectorConfig,
+    detect_vehicles,
+    fit_cluster_box,
+    lshape_yaw,
+    remove_ground,
+)
+from autolabel.radar_response import (
+    box_pixel_values,
+    f1_curve,
+    normalise_db,
+    pick_threshold,
+    radar_response_auc,
+    sorted_response_auc,
+)
 from autolabel.tta import TTA_VARIANTS, augment_points, run_tta, unaugment_boxes
-from detector.boxes import box_polygons, points_in_boxes, rotated_iou, soft_nms_rotated
-from radar.frames import invert, pose_matrix
+from geometry.boxes import box_polygons, points_in_boxes, rotated_iou, soft_nms_rotated
+from geometry.frames import invert, pose_matrix
 from radar.grid import BEVGrid
 from sim.lidar import LidarConfig, cast_sweep, count_points_per_object
-from sim.world import (BARRIER, CAR, CONCRETE, GUARDRAIL, METAL_POLE, POLE, VAN, VEHICLE, WALL,
-                       ObjectTable, StaticWorld, cuboids_to_frame)
+from sim.world import (
+    BARRIER,
+    CAR,
+    CONCRETE,
+    GUARDRAIL,
+    METAL_POLE,
+    POLE,
+    VAN,
+    VEHICLE,
+    WALL,
+    ObjectTable,
+    StaticWorld,
+    cuboids_to_frame,
+)
 
 H = 1.95                               # nominal LiDAR height: ground at z = -H in its frame
 T_LIDAR = pose_matrix(1.30, 0.0, H)

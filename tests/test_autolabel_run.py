@@ -15,7 +15,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from buildup_fixtures import *  # noqa: F401,F403
 from buildup_fixtures import run_cli
 
@@ -110,9 +109,9 @@ def test_pipeline_modules_read_no_truth():
 
 
 def test_rerun_leaves_reviewed_boxes_alone(tmp_path, labelled):
+    from autolabel.run import run_autolabel
     from db import queries as q
     from db.engine import open_db, run_write
-    from autolabel.run import run_autolabel
 
     d = _copy_built(labelled, tmp_path / "rerun")
     before = _auto_boxes(d["db"])
@@ -148,7 +147,7 @@ def test_rerun_leaves_reviewed_boxes_alone(tmp_path, labelled):
 
 def _replace_sweep(path: Path, points: np.ndarray) -> None:
     """A new file (new inode: the original is a hard link into the fixture) with other points."""
-    from autolabel.arrays import load_sweep, npz_bytes, write_atomic
+    from store.data_folder import load_sweep, npz_bytes, write_atomic
 
     arrays = load_sweep(path)
     arrays["points"] = points.astype(np.float32)
@@ -196,12 +195,12 @@ def test_degenerate_sweep_unit(caplog):
 def test_filter_drops_a_box_over_empty_radar(labelled):
     """The same sweep with the radar image blanked (noise level) under one kept box: that box
     goes, the others stay."""
-    from autolabel.arrays import load_array, load_sweep
     from autolabel.config import load_autolabel_config
     from autolabel.run import label_sweep, load_detectors
-    from detector.boxes import enlarge_boxes, points_in_boxes, rotated_iou
-    from radar.frames import apply, invert
+    from geometry.boxes import enlarge_boxes, points_in_boxes, rotated_iou
+    from geometry.frames import apply, invert
     from radar.grid import BEVGrid
+    from store.data_folder import load_array, load_sweep
 
     con = sqlite3.connect(labelled["db"])
     rows = con.execute("SELECT sweep_path, img_music_path, drives.data_dir, frames.id FROM frames JOIN drives "
@@ -270,7 +269,7 @@ def test_report_json_shape_and_ranges(labelled, capsys):
 
 def test_threshold_procedure_writes_a_loadable_config(tmp_path, labelled):
     from autolabel.config import DEFAULT_CONFIG_PATH, load_autolabel_config
-    from radarlabel.autolabel_quality import choose_thresholds, write_thresholds
+    from autolabel.quality import choose_thresholds, write_thresholds
 
     rep = choose_thresholds(str(labelled["db"]))
     b = rep["best"]

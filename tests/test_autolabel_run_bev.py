@@ -6,11 +6,10 @@ import math
 
 import numpy as np
 import pytest
-
-from autolabel.lidar_bev import (BEVRaster, LidarBEVDetector, REPO_ROOT, augment_bev, augment_boxes,
-                                 load_checkpoint)
-from autolabel.tta import TTA_VARIANTS, augment_points, unaugment_boxes
 from buildup_fixtures import moving_drive  # noqa: F401  (session fixture: a 3 s simulated drive)
+
+from autolabel.lidar_bev import REPO_ROOT, BEVRaster, LidarBEVDetector, augment_bev, augment_boxes, load_checkpoint
+from autolabel.tta import TTA_VARIANTS, augment_points, unaugment_boxes
 
 CKPT = REPO_ROOT / "checkpoints" / "lidar-bev.pt"
 
@@ -22,9 +21,9 @@ def detector() -> LidarBEVDetector:
 
 def _street_points(seed: int = 0) -> np.ndarray:
     """A sweep of the simulator's LiDAR over parked cars (LiDAR frame, x, y, z, intensity)."""
-    from radar.frames import pose_matrix
+    from geometry.frames import pose_matrix
     from sim.lidar import LidarConfig, cast_sweep
-    from sim.world import CAR, GUARDRAIL, BARRIER, VEHICLE, ObjectTable, StaticWorld
+    from sim.world import BARRIER, CAR, GUARDRAIL, VEHICLE, ObjectTable, StaticWorld
 
     rng = np.random.default_rng(seed)
     tab = ObjectTable()
@@ -72,7 +71,7 @@ def test_augment_boxes_is_undone_by_unaugment_boxes():
     rng = np.random.default_rng(1)
     boxes = np.c_[rng.uniform(-40, 40, (20, 2)), rng.uniform(3.5, 5, 20), rng.uniform(1.6, 2, 20),
                   rng.uniform(-math.pi / 2, math.pi / 2, 20), rng.uniform(0, 1, 20)]
-    from detector.boxes import normalize_boxes, rotated_iou
+    from geometry.boxes import normalize_boxes, rotated_iou
 
     for v in TTA_VARIANTS:
         back = unaugment_boxes(augment_boxes(boxes, v), v)
@@ -83,7 +82,7 @@ def test_augment_boxes_is_undone_by_unaugment_boxes():
 
 
 def test_tta_sets_map_back_to_the_original_frame(detector):
-    from detector.boxes import rotated_iou
+    from geometry.boxes import rotated_iou
 
     pts = _street_points()
     batched = detector.detect_tta(pts, batched=True)
@@ -124,11 +123,11 @@ def test_lidar_time_truth_and_training_samples(tmp_path, moving_drive):
     """Training labels: each vehicle's box at its own firing time holds its returns, and the
     geometric detector (no learning) finds them there; the sample cache round-trips."""
     from autolabel.lidar_geometric import GeometricDetector
+    from autolabel.lidar_training import build_samples, load_samples, save_samples
     from detector.metrics import match_frame
-    from radarlabel.lidar_training import build_samples, load_samples, save_samples
-    from sim.driveformat import open_drive
     from sim.lidar_truth import LidarTimeTruth
     from sim.truth import open_truth
+    from store.drive import open_drive
 
     sweeps = open_drive(moving_drive).lidar_sweeps()
     lt = LidarTimeTruth(open_truth(moving_drive))

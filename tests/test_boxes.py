@@ -11,13 +11,26 @@ import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from detector.boxes import (box_areas, box_corners, box_polygons, boxes_range_azimuth,
-                            enlarge_boxes, mirror_boxes_y, mirror_points_y, nms_rotated,
-                            normalize_boxes, points_in_boxes, rotate_boxes_90, rotate_points_90,
-                            rotated_iou, rotated_iou_pairs, soft_nms_rotated, transform_boxes,
-                            validate_boxes)
-from radar.frames import Pose2D
-
+from geometry.boxes import (
+    box_areas,
+    box_corners,
+    box_polygons,
+    boxes_range_azimuth,
+    enlarge_boxes,
+    mirror_boxes_y,
+    mirror_points_y,
+    nms_rotated,
+    normalize_boxes,
+    points_in_boxes,
+    rotate_boxes_90,
+    rotate_points_90,
+    rotated_iou,
+    rotated_iou_pairs,
+    soft_nms_rotated,
+    transform_boxes,
+    validate_boxes,
+)
+from geometry.frames import Pose2D
 
 # ----------------------------------------------------------------------------- references
 
@@ -412,6 +425,6 @@ def test_boxes_range_azimuth():
 
 
 def test_geometry_modules_do_not_import_torch():
-    code = ("import sys, detector, detector.boxes, detector.metrics; "
+    code = ("import sys, detector, geometry.boxes, detector.metrics; "
             "sys.exit(1 if 'torch' in sys.modules else 0)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0

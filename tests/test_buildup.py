@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from buildup_fixtures import *  # noqa: F401,F403
 
 from autolabel.calibration import calibrate, ransac_rigid_2d, rigid_fit_2d
 from autolabel.inputs import open_inputs
 from autolabel.repack import RawSweep, cut_and_reference, repack_pair, scan_geometry
-from buildup_fixtures import *  # noqa: F401,F403
-from radar.frames import Pose2D, apply, invert
+from geometry.frames import Pose2D, apply, invert
 from radar.grid import BEVGrid
 from sim.truth import open_truth
 
@@ -173,8 +173,8 @@ def test_pairing_yields_2s_frames_at_2hz(built_moving):
 
 
 def test_arrays_on_disk_with_checksums_and_float16_precision(built_moving):
-    from autolabel.arrays import load_array, load_sweep
     from radar.formats import compute_all
+    from store.data_folder import load_array, load_sweep
 
     rows = frame_rows(built_moving["db"])
     data_dir = Path(rows[0]["data_dir"])
@@ -204,8 +204,8 @@ def test_overlay_lines_up_with_truth(built_moving):
     """The LiDAR sweep in the radar frame falls on the imported truth boxes (the overlay lines up)."""
     import sqlite3
 
-    from autolabel.arrays import load_sweep
-    from detector.boxes import points_in_boxes
+    from geometry.boxes import points_in_boxes
+    from store.data_folder import load_sweep
 
     rows = frame_rows(built_moving["db"])
     con = sqlite3.connect(str(built_moving["db"]))

@@ -7,12 +7,12 @@ import sqlite3
 from pathlib import Path
 
 import pytest
-
 from buildup_fixtures import *  # noqa: F401,F403
+from sqlalchemy import select
+
 from db import queries as q
 from db.engine import open_db, run_write, session_scope
 from db.models import Box, Drive, Frame
-from sqlalchemy import select
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +69,7 @@ def test_manual_offset_wins_rederives_and_keeps_human_work(fresh, capsys):
 
 
 def test_manual_calibration_wins_and_moves_every_sweep(fresh, capsys):
-    from autolabel.arrays import load_sweep
+    from store.data_folder import load_sweep
 
     eng = open_db(fresh["db"])
     try:

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from buildup_fixtures import *  # noqa: F401,F403
-from sim.driveformat import write_json, write_npz
+
+from store.drive import write_json, write_npz
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -64,9 +64,10 @@ def mixed_bag(tmp_path_factory, moving_drive, static_drive):
     damaged = damaged_copy(moving_drive, root / "damaged", _damage)
     broken = damaged_copy(moving_drive, root / "broken", _break)
     db, data = root / "db.sqlite", root / "data"
-    from radarlabel.cli import main
     import contextlib
     import io
+
+    from radarlabel.cli import main
 
     out = io.StringIO()
     with contextlib.redirect_stdout(out):

@@ -4,7 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from radar.frames import Pose2D, apply, invert, pose_matrix, wrap_angle
+from geometry.angles import wrap_angle
+from geometry.frames import Pose2D, apply, invert, pose_matrix
 from radar.grid import BEVGrid, PolarGrid, polar_lookup
 
 

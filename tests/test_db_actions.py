@@ -5,6 +5,7 @@ import datetime as dt
 import math
 
 import pytest
+from db_fixtures import *  # noqa: F401,F403
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
@@ -12,7 +13,6 @@ from db import queries as q
 from db.engine import open_db, run_write, session_scope
 from db.errors import HumanLabelsExistError, InvalidEditError, LeaseHeldError, StaleEditError
 from db.models import Annotator, AuditLog, Box
-from db_fixtures import *  # noqa: F401,F403
 
 
 def _audit_rows(engine, frame_id=None):

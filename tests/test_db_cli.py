@@ -3,9 +3,10 @@ from __future__ import annotations
 
 import json
 
+from db_fixtures import *  # noqa: F401,F403
+
 from db import queries as q
 from db.engine import current_revision, head_revision, make_engine, open_db, run_write, session_scope, upgrade
-from db_fixtures import *  # noqa: F401,F403
 from radarlabel.cli import main
 
 TOP_KEYS = {"drives", "frames", "boxes", "review", "verification", "scenes"}

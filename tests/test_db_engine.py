@@ -7,15 +7,24 @@ import time
 from pathlib import Path
 
 import pytest
+from db_fixtures import *  # noqa: F401,F403
 from sqlalchemy import text
 from sqlalchemy.exc import IntegrityError
 
 from db import queries as q
-from db.engine import (RetryPolicy, current_revision, head_revision, make_engine, normalize_url, open_db,
-                       run_write, session_scope, upgrade)
+from db.engine import (
+    RetryPolicy,
+    current_revision,
+    head_revision,
+    make_engine,
+    normalize_url,
+    open_db,
+    run_write,
+    session_scope,
+    upgrade,
+)
 from db.errors import DatabaseBusyError, NotARadarlabelDBError, SchemaVersionError
 from db.models import Box
-from db_fixtures import *  # noqa: F401,F403
 
 
 def test_normalize_url(tmp_path):

@@ -3,13 +3,13 @@ navigation, and the truth table staying out of every label query."""
 from __future__ import annotations
 
 import pytest
+from db_fixtures import *  # noqa: F401,F403
 from sqlalchemy import func, select
 
 from db import eval_truth
 from db import queries as q
 from db.engine import run_write, session_scope
 from db.models import Box, Drive, Frame
-from db_fixtures import *  # noqa: F401,F403
 
 
 def _count(engine, model) -> int:

@@ -7,13 +7,13 @@ import datetime as dt
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
+from db_fixtures import *  # noqa: F401,F403
 from sqlalchemy import MetaData, select, text
 from sqlalchemy.exc import DBAPIError
 
 from db import queries as q
 from db.engine import head_revision, make_engine, open_db, run_write, session_scope, upgrade
 from db.models import AuditLog, Base
-from db_fixtures import *  # noqa: F401,F403
 
 
 def test_migrations_build_exactly_the_models(engine):

@@ -7,15 +7,32 @@ import numpy as np
 import pytest
 import torch
 
-from detector.anchors import (AnchorSet, anchor_grid, assign, build_targets, compute_anchors, decode,
-                              default_anchors, encode, periodic_kmeans, wrap_half_pi)
-from detector.boxes import normalize_boxes, rotated_iou
+from detector.anchors import (
+    AnchorSet,
+    anchor_grid,
+    assign,
+    build_targets,
+    compute_anchors,
+    decode,
+    default_anchors,
+    encode,
+    periodic_kmeans,
+)
 from detector.config import PRESETS, DetectorConfig, paper_angle_to_yaw, preset
-from detector.decode import (GAUSSIAN_2D_SHARE, box_uncertainty, decode_outputs, implied_position_share,
-                             implied_share_1d, implied_variance, mahalanobis2)
+from detector.decode import (
+    GAUSSIAN_2D_SHARE,
+    box_uncertainty,
+    decode_outputs,
+    implied_position_share,
+    implied_share_1d,
+    implied_variance,
+    mahalanobis2,
+)
 from detector.loss import detection_loss, focal_loss
 from detector.net import HeadOutput, build_network
 from detector.polar_layer import PolarToBEV
+from geometry.angles import wrap_half_pi
+from geometry.boxes import normalize_boxes, rotated_iou
 from radar.grid import BEVGrid, PolarGrid, polar_lookup
 
 torch.set_num_threads(1)

@@ -15,24 +15,31 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from detector_fixtures import *  # noqa: F401,F403
 from sqlalchemy import select
 
 from db import queries as q
 from db.engine import open_db, run_write, session_scope
 from db.eval_truth import truth_for_frame
-from db.models import AuditLog, Annotator, Box, Frame
-from detector.boxes import mirror_boxes_y, rotated_iou
+from db.models import Annotator, AuditLog, Box, Frame
 from detector.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
-from detector.dataset import (AugmentConfig, FrameRecord, RadarFrameDataset, collect_records, frame_records,
-                              load_input, phase_offset_adc, shift_boxes_polar)
+from detector.dataset import (
+    AugmentConfig,
+    FrameRecord,
+    RadarFrameDataset,
+    collect_records,
+    frame_records,
+    load_input,
+    phase_offset_adc,
+    shift_boxes_polar,
+)
 from detector.decode import UNCERTAINTY_COLUMNS
 from detector.train import TrainOptions, make_config, mean_loss, soften_negatives, train
+from geometry.boxes import mirror_boxes_y, rotated_iou
 from radar.fft import range_fft
-from radar.grid import BEVGrid, PolarGrid
+from radar.grid import BEVGrid
 from radar.synthetic import point_targets_adc
 from radarlabel.cli import main
-
-from detector_fixtures import *  # noqa: F401,F403
 
 torch.set_num_threads(1)
 TINY = {"base_channels": 4, "neck_channels": 4}
@@ -453,7 +460,7 @@ def test_oracle_review_acts_through_the_label_tool_actions(sim_db, capsys):
 
 
 def test_detect_runs_one_raw_frame_end_to_end(trained, sim_db, tmp_path, capsys):
-    from sim.driveformat import open_drive
+    from store.drive import open_drive
 
     adc = tmp_path / "frame.npy"
     np.save(adc, open_drive(sim_db.recording).read_radar(40))

@@ -29,7 +29,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from buildup_fixtures import *  # noqa: F401,F403
 from buildup_fixtures import frame_rows, run_cli
 from labeltool_fixtures import *  # noqa: F401,F403
@@ -125,15 +124,17 @@ def _rows(db: Path, sql: str, *args) -> list[dict]:  # noqa: ANN002
 
 
 def _check_frames_through_the_reader(db: Path) -> int:
-    """Every frame row's five files, read the way the label tool reads them (labeltool.frame_data:
+    """Every frame row's five files, read the way the label tool reads them (store.frame_files:
     the sha256 in the row is checked before the array is used; the polar images, which the label
-    tool does not show, by the same checksum and autolabel.arrays.load_array). Returns the number
+    tool does not show, by the same checksum and store.data_folder.load_array). Returns the number
     of frames."""
-    from autolabel.arrays import load_array
+    from sqlalchemy import select
+
     from db.engine import open_db, session_scope
     from db.models import Drive, Frame
-    from labeltool.frame_data import FrameFiles, clear_cache, load_image, load_sweep, sha256_file
-    from sqlalchemy import select
+    from store.checksum import sha256_file
+    from store.data_folder import load_array
+    from store.frame_files import FrameFiles, clear_cache, load_image, load_sweep
 
     clear_cache()
     eng = open_db(str(db))
@@ -225,7 +226,7 @@ def test_autolabel_killed_mid_run_loses_no_review_and_resumes_without_duplicates
     from autolabel.run import REVIEWED_IOU
     from db import queries as q
     from db.engine import open_db, run_write
-    from detector.boxes import rotated_iou
+    from geometry.boxes import rotated_iou
 
     d = _copy_built(built_moving, tmp_path / "al")
     db = d["db"]

@@ -19,13 +19,12 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+from labeltool_fixtures import *  # noqa: F401,F403
 from sqlalchemy import func, select
 
 from db import queries as q
 from db.engine import open_db, run_write, session_scope
 from db.models import Annotator, AuditLog, Box, Frame
-
-from labeltool_fixtures import *  # noqa: F401,F403
 
 RADARLABEL = str(Path(sys.executable).with_name("radarlabel"))
 CHROMIUM = "/usr/bin/chromium"

@@ -7,16 +7,15 @@ import math
 
 import numpy as np
 import pytest
+from labeltool_fixtures import *  # noqa: F401,F403
 from sqlalchemy import func, select
 
 from db import queries as q
 from db.engine import session_scope
 from db.models import Annotator, AuditLog, Box, Frame, GoldReview
-from detector.boxes import rotated_iou
-from labeltool import queries as lq
-from labeltool.frame_data import FrameDataError, FrameFiles, clear_cache, load_image, load_sweep
-
-from labeltool_fixtures import *  # noqa: F401,F403
+from geometry.boxes import rotated_iou
+from review import queries as lq
+from store.frame_files import FrameDataError, FrameFiles, clear_cache, load_image, load_sweep
 
 
 def row(c, bid):  # noqa: ANN001, ANN201

@@ -3,12 +3,13 @@ TP / FP / FN against the frame's current labels, the drawn 1- and 2-sigma ellips
 stored covariance, the queue's order, and adopt with provenance, audit, undo / redo and refusals."""
 from __future__ import annotations
 
-import math
-
 import datetime as dt
+import math
 
 import numpy as np
 import pytest
+from db_fixtures import db_url  # noqa: F401
+from labeltool_fixtures import *  # noqa: F401,F403
 from sqlalchemy import MetaData, select
 
 from db import queries as q
@@ -16,11 +17,8 @@ from db.engine import head_revision, make_engine, open_db, run_write, session_sc
 from db.errors import InvalidEditError
 from db.models import Annotator, AuditLog, Box
 from labeltool import panels
-from labeltool import queries as lq
 from labeltool.view import PREDICTION_COLORS, prediction_drawing
-
-from db_fixtures import db_url  # noqa: F401
-from labeltool_fixtures import *  # noqa: F401,F403
+from review import queries as lq
 
 COV = {"var_x": 0.09, "cov_xy": 0.05, "var_y": 0.16}   # an oblique ellipse (correlated x, y)
 

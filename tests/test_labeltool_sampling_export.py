@@ -9,17 +9,16 @@ import socket
 
 import numpy as np
 import pytest
+from db_fixtures import add_drive, auto_box
+from labeltool_fixtures import *  # noqa: F401,F403
 from sqlalchemy import select
 
 from db import queries as q
 from db.engine import open_db, run_write, session_scope
 from db.models import Frame
-from labeltool.export import kitti_line, parse_kitti_line
-from labeltool.sampling import sample_subset
 from radarlabel.cli import main
-
-from db_fixtures import add_drive, auto_box
-from labeltool_fixtures import *  # noqa: F401,F403
+from review.export import kitti_line, parse_kitti_line
+from review.sampling import sample_subset
 
 
 @pytest.fixture(scope="session")

@@ -8,15 +8,15 @@ import socket
 
 import numpy as np
 import pytest
-
 import viser.transforms as tf
+
 from db.engine import open_db
 from labeltool import panels
 from labeltool.controller import Controller
-from labeltool.frame_data import FrameDataError, clear_cache, load_image, load_sweep
 from labeltool.synthetic import write_fixture
-from labeltool.view import (above_ground, bev_rgb, box_segments, image_placement, wxyz_yaw, yaw_wxyz)
+from labeltool.view import above_ground, bev_rgb, box_segments, image_placement, wxyz_yaw, yaw_wxyz
 from radar.grid import BEVGrid
+from store.frame_files import FrameDataError, clear_cache, load_image, load_sweep
 
 
 def test_image_pixels_land_on_their_grid_positions():
@@ -96,8 +96,9 @@ def test_both_file_layouts_load(tmp_path):
 
 
 def test_headless_client_drives_the_app(tmp_path):
+    from wsclient import HeadlessClient
+
     from labeltool.app import LabelApp
-    from labeltool.wsclient import HeadlessClient
 
     fx = write_fixture(tmp_path / "r.db", tmp_path / "data", n_frames=3, n_points=800)
     engine = open_db(fx.db_url)

@@ -8,10 +8,21 @@ import pytest
 import shapely
 from shapely import affinity
 
-from detector.metrics import (RANGE_BANDS, average_precision, average_precisions, evaluate_ap,
-                              evaluate_pr, effective_region_subset, in_effective_region,
-                              match_frame, precision_recall_curve, precision_recall_iou,
-                              range_band_masks, range_band_subsets, threshold_key)
+from detector.metrics import (
+    RANGE_BANDS,
+    average_precision,
+    average_precisions,
+    effective_region_subset,
+    evaluate_ap,
+    evaluate_pr,
+    in_effective_region,
+    match_frame,
+    precision_recall_curve,
+    precision_recall_iou,
+    range_band_masks,
+    range_band_subsets,
+    threshold_key,
+)
 
 
 def box(cx, cy, l=4.0, w=2.0, yaw=0.0):

@@ -36,7 +36,6 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
 from labeltool_fixtures import *  # noqa: F401,F403
 
 SCALE = float(os.environ.get("RADARLABEL_PROPERTY_SCALE", "1"))
@@ -455,9 +454,9 @@ def tiny_drive(tmp_path_factory) -> Path:
 
 
 def _read_everything(root: Path) -> dict:
-    """What the pipeline reads through sim.driveformat: metadata, timestamps, every radar frame
+    """What the pipeline reads through store.drive: metadata, timestamps, every radar frame
     and LiDAR sweep of both sequences."""
-    from sim.driveformat import open_drive
+    from store.drive import open_drive
 
     d = open_drive(root)
     out = {"meta": d.meta}
@@ -482,7 +481,7 @@ def _same(a, b) -> bool:  # noqa: ANN001
 
 
 def test_damaged_drive_files_are_named_never_a_raw_traceback(tiny_drive):
-    from sim.driveformat import validate_drive
+    from store.drive import validate_drive
 
     assert validate_drive(tiny_drive) == []
     original = _read_everything(tiny_drive)

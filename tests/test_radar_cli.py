@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from radar.formats import grids
-from radar.store import load_radar_image
 from radar.synthetic import point_targets_adc
 from radarlabel.cli import main
+from store.radar_images import load_radar_image
 
 R, AZ = 18.0, math.radians(-20.0)
 

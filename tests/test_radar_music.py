@@ -7,8 +7,16 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from radar.fft import range_fft
 from radar.formats import grids
-from radar.music import (MusicConfig, _trig_basis, _trig_map, music, music_loop, smoothed_covariance_real,
-                         steering, unitary_q)
+from radar.music import (
+    MusicConfig,
+    _trig_basis,
+    _trig_map,
+    music,
+    music_loop,
+    smoothed_covariance_real,
+    steering,
+    unitary_q,
+)
 from radar.synthetic import demo_scene_adc, point_targets_adc
 
 

@@ -14,12 +14,30 @@ import pytest
 from detector.metrics import match_frame
 from detector.rerun_synthetic import synthetic_frames
 from detector.rerun_view import (
-    CLASS_FN, CLASS_FP, CLASS_IGNORED, CLASS_PRED, CLASS_TP, CLASS_TRUTH, CLASSES, ENTITY, ViewOptions,
-    db_to_uint8, metres_to_pixels, pixels_to_metres, read_entity_rows, write_recording,
+    CLASS_FN,
+    CLASS_FP,
+    CLASS_IGNORED,
+    CLASS_PRED,
+    CLASS_TP,
+    CLASS_TRUTH,
+    CLASSES,
+    ENTITY,
+    ViewOptions,
+    db_to_uint8,
+    metres_to_pixels,
+    pixels_to_metres,
+    read_entity_rows,
+    write_recording,
 )
-from detector.uncertainty_shapes import (
-    MIN_SIZE_M, covariance_ellipse, covariance_matrix, ellipse_axes, prediction_shapes,
-    size_outlines, validate_uncertainty, yaw_wedge,
+from geometry.uncertainty_shapes import (
+    MIN_SIZE_M,
+    covariance_ellipse,
+    covariance_matrix,
+    ellipse_axes,
+    prediction_shapes,
+    size_outlines,
+    validate_uncertainty,
+    yaw_wedge,
 )
 from radar.grid import BEVGrid
 

@@ -8,16 +8,15 @@ import shutil
 import numpy as np
 import pytest
 import torch
+from detector_fixtures import *  # noqa: F401,F403
 from sqlalchemy import select
 
 from db.engine import open_db, session_scope
 from db.models import Box
 from detector.checkpoint import load_checkpoint, save_checkpoint, slim_checkpoint
-from detector.score_calibration import apply_calibration, fit_platt
+from detector.platt import apply_calibration, fit_platt
 from detector.train import TrainOptions, train
 from radarlabel.cli import main
-
-from detector_fixtures import *  # noqa: F401,F403
 
 torch.set_num_threads(1)
 

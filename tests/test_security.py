@@ -151,8 +151,7 @@ def test_websocket_needs_the_token_and_then_gets_the_scene(public_server, review
     import viser
     from websockets.exceptions import InvalidStatus
     from websockets.sync.client import connect
-
-    from labeltool.wsclient import HeadlessClient
+    from wsclient import HeadlessClient
 
     url, port, _internal, err = public_server
     proto = [f"viser-v{viser.__version__}"]

@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from detector.boxes import points_in_boxes
-from radar.frames import apply, invert
+from geometry.boxes import points_in_boxes
+from geometry.frames import apply, invert
 from radar.grid import BEVGrid
-from sim.driveformat import open_drive, validate_drive
 from sim.rig import NOMINAL_LIDAR_MOUNT, NOMINAL_RADAR_MOUNT
 from sim.simulate import SimOptions, simulate_drive
 from sim.truth import open_truth
+from store.drive import open_drive, validate_drive
 
 ARGS = dict(seconds=1.0, scene="crossing", seed=5, calib_seconds=0.5, progress=False)
 
@@ -123,7 +123,7 @@ def test_truth_tables_hold_what_the_docs_list(drives):
     assert tr.scene_at(100.5) == "crossing"
     assert tr.ego["radar_scene"].shape == (50,)
     # Radar frame boxes are the ego boxes moved by the true mount.
-    from detector.boxes import transform_boxes
+    from geometry.boxes import transform_boxes
     assert np.allclose(transform_boxes(rt["ego_box"][:, :5], invert(tr.T_ego_radar)), b, atol=1e-6)
 
 

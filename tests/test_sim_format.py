@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.driveformat import DriveWriter, open_drive, validate_drive, write_npz
 from sim.simulate import SimOptions, simulate_drive
+from store.drive import DriveWriter, open_drive, validate_drive, write_npz
 
 
 @pytest.fixture(scope="session")
@@ -56,7 +56,7 @@ def test_writer_killed_mid_drive_leaves_nothing_that_reads_as_valid(tmp_path):
     out = tmp_path / "killed"
     script = (
         "import numpy as np, sys\n"
-        "from sim.driveformat import DriveWriter\n"
+        "from store.drive import DriveWriter\n"
         f"w = DriveWriter({str(out)!r})\n"
         "adc = np.zeros((50, 1024, 32, 2), np.int16)\n"
         "for c in range(100000):\n"

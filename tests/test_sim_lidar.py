@@ -6,9 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from radar.frames import apply, pose_matrix
-from sim.lidar import (LidarConfig, LidarSweep, cast_sweep, cast_sweep_reference,
-                       count_points_per_object)
+from geometry.frames import apply, pose_matrix
+from sim.lidar import LidarConfig, LidarSweep, cast_sweep, cast_sweep_reference, count_points_per_object
 from sim.world import BARRIER, VEHICLE, ObjectTable, StaticWorld, World, WorldSnapshot
 
 CFG = LidarConfig()

@@ -9,11 +9,19 @@ import pytest
 from scipy import stats
 
 from radar.params import N_CHANNELS, N_SAMPLES, RANGE_RESOLUTION
-from sim.radar_model import (DIRECT, GHOST_DOUBLE, GHOST_SINGLE, RadarConfig, RadarModel,
-                             counts_to_complex, naive_synthesize, quantize, trihedral_peak_rcs)
+from sim.radar_model import (
+    DIRECT,
+    GHOST_DOUBLE,
+    GHOST_SINGLE,
+    RadarConfig,
+    RadarModel,
+    counts_to_complex,
+    naive_synthesize,
+    quantize,
+    trihedral_peak_rcs,
+)
 from sim.rig import Rig
-from sim.world import (BARRIER, CAR, CONCRETE, METAL_POLE, POLE, REFLECTOR, TRIHEDRAL, TRUCK,
-                       VEHICLE, WorldSnapshot)
+from sim.world import BARRIER, CAR, CONCRETE, METAL_POLE, POLE, REFLECTOR, TRIHEDRAL, TRUCK, VEHICLE, WorldSnapshot
 
 QUIET = RadarConfig(fluctuation="none", prune_snr_db=-300.0)
 

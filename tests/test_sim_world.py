@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from detector.boxes import rotated_iou
+from geometry.boxes import rotated_iou
 from sim.scenes import SCENE_SHARES, SCENES, build_drive, plan_segments, vehicles_near
 from sim.world import BARRIER, VEHICLE, WALL, WorldSnapshot
 

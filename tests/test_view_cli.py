@@ -26,18 +26,26 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from detector_fixtures import build_sim_db
 
 from db import queries as q
 from db.engine import open_db, run_write
 from db.eval_truth import truth_for_frame
-from detector.boxes import box_corners, rotated_iou
-from detector.rerun_view import (CLASS_FN, CLASS_FP, CLASS_IGNORED, CLASS_PRED, CLASS_TP, CLASS_TRUTH, CLASSES,
-                                 ENTITY, read_entity_rows)
+from detector.rerun_view import (
+    CLASS_FN,
+    CLASS_FP,
+    CLASS_IGNORED,
+    CLASS_PRED,
+    CLASS_TP,
+    CLASS_TRUTH,
+    CLASSES,
+    ENTITY,
+    read_entity_rows,
+)
 from detector.view_data import parse_frame_spec
+from geometry.boxes import box_corners, rotated_iou
 from radar.grid import BEVGrid
 from radarlabel.cli import main
-
-from detector_fixtures import build_sim_db
 
 RL = str(Path(sys.executable).with_name("radarlabel"))
 WHO = "tester"

@@ -43,7 +43,7 @@ def autolabel_report(db_url: str = typer.Option(..., "--db", help=DB_HELP),
                      as_json: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
     """Quality of the auto labels against simulator truth (evaluation only): precision, recall and
     mean IoU at IoU 0.3/0.5/0.7 overall, per scene type, per range band and per pipeline stage."""
-    from radarlabel.autolabel_quality import format_report, quality_report
+    from autolabel.quality import format_report, quality_report
     from radarlabel.output import emit_json
 
     rep = quality_report(db_url, drives=drive)
@@ -62,7 +62,7 @@ def autolabel_threshold(db_url: str = typer.Option(..., "--db", help=DB_HELP + "
                         as_json: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
     """Pick the radar-response (AUC) threshold, and the minimum fused score, by the F1 maximum
     against truth on held-out drives (evaluation only); optionally commit them to the config."""
-    from radarlabel.autolabel_quality import choose_thresholds, write_thresholds
+    from autolabel.quality import choose_thresholds, write_thresholds
     from radarlabel.output import emit_json
 
     rep = choose_thresholds(db_url, config_path=config)

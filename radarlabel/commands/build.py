@@ -16,7 +16,7 @@ def recorded_data_root(db_url: str) -> str | None:
     """The data folder an earlier build recorded in the DB (drives.meta['data_root'])."""
     from sqlalchemy import select
 
-    from db.engine import open_db, session_scope, sqlite_path, normalize_url
+    from db.engine import normalize_url, open_db, session_scope, sqlite_path
     from db.models import Drive
 
     p = sqlite_path(normalize_url(db_url))

@@ -80,8 +80,16 @@ def upgrade_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
     Labels are kept: each migration runs in one transaction, and a SQLite file that holds data is
     first copied to DB.bak-REVISION (unless --no-backup).
     """
-    from db.engine import (describe, head_revision, known_revisions, make_engine, normalize_url, schema_state,
-                           sqlite_path, upgrade)
+    from db.engine import (
+        describe,
+        head_revision,
+        known_revisions,
+        make_engine,
+        normalize_url,
+        schema_state,
+        sqlite_path,
+        upgrade,
+    )
     from db.errors import NotARadarlabelDBError, SchemaVersionError
     from radarlabel.output import emit_json, log
 
@@ -140,7 +148,15 @@ def _sqlite_backup(path, revision: str):  # noqa: ANN001, ANN202 - Path in, Path
 def current_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
                 as_json: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
     """Show the DB's schema revision and whether it is the newest this code knows."""
-    from db.engine import describe, head_revision, known_revisions, make_engine, normalize_url, schema_state, sqlite_path
+    from db.engine import (
+        describe,
+        head_revision,
+        known_revisions,
+        make_engine,
+        normalize_url,
+        schema_state,
+        sqlite_path,
+    )
     from radarlabel.output import emit_json
 
     url = normalize_url(db_url)

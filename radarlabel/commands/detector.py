@@ -295,8 +295,8 @@ def oracle_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
     """Play a reviewer that corrects the subset's auto labels to the simulator's truth through the
     label tool's DB actions (accept / edit / reject / add / scene / mark verified), so every
     correction lands in the audit log like a person's."""
-    from detector.oracle import oracle_review
     from radarlabel.output import emit_json, log
+    from review.oracle import oracle_review
 
     if not 0.0 < accept_iou <= 1.0:
         raise ValueError(f"--accept-iou must be in (0, 1], got {accept_iou}")

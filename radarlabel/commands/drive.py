@@ -131,12 +131,11 @@ def remove_cmd(drive: str = typer.Argument(..., help="Drive name (radarlabel dri
     """Remove a drive: its frames, boxes, truth and its data folder. Refused while it holds human
     labels, unless --force --export DIR, which writes that work to a file first."""
     from autolabel.drives import remove_drive
-    from radarlabel.output import emit_json
-
     from db.engine import session_scope
     from db.ingest import count_human_labels
     from db.queries import get_drive
-    from labeltool.export import export_human_work
+    from radarlabel.output import emit_json
+    from review.export import export_human_work
 
     engine = _engine(db_url)
     try:

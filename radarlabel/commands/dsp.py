@@ -31,9 +31,9 @@ def dsp(adc: Path = typer.Argument(..., help="ADC frame: .npy, complex (1024 sam
     """Range FFT and azimuth DFT or MUSIC, optionally resampled onto the BEV grid (docs/radar-dsp.md)."""
     from radar.formats import compute_format
     from radar.rig import adapt_adc
-    from radar.store import save_radar_image
     from radar.validate import load_adc
     from radarlabel.output import emit_json
+    from store.radar_images import save_radar_image
 
     frame = adapt_adc(load_adc(adc), reverse_channels=reverse_channels, conjugate=conjugate)
     img = compute_format(frame, fmt.value, resolution=resolution)

@@ -26,8 +26,8 @@ def export(db_url: str = typer.Option(..., "--db", help=DB_HELP),
            as_json: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
     """Export the labels of verified frames: their final boxes (accepted, corrected, added)."""
     from db.engine import open_db
-    from labeltool.export import export_labels
     from radarlabel.output import emit_json
+    from review.export import export_labels
 
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} exists and is not a folder")

@@ -20,7 +20,7 @@ def render_frame(
     from radar.formats import compute_all
     from radarlabel.figures import four_formats_png
     from radarlabel.output import emit_json, log
-    from sim.driveformat import open_drive
+    from store.drive import open_drive
 
     drive = open_drive(drive_dir)
     n = drive.n_radar_frames

@@ -20,8 +20,8 @@ def sample(db_url: str = typer.Option(..., "--db", help=DB_HELP),
     """Grow the verification subset to --fraction of the frames, stratified over drives and time,
     avoiding adjacent frames. Frames already in the subset keep their place."""
     from db.engine import open_db
-    from labeltool.sampling import sample_subset
     from radarlabel.output import emit_json, log
+    from review.sampling import sample_subset
 
     engine = open_db(db_url)
     try:

@@ -33,7 +33,7 @@ def train_lidar(out: Path = typer.Option(Path("checkpoints/lidar-bev.pt"), "--ou
     import torch
 
     from autolabel.lidar_bev_train import train_lidar_bev
-    from radarlabel.lidar_training import build_samples, load_samples, save_samples
+    from autolabel.lidar_training import build_samples, load_samples, save_samples
     from radarlabel.output import emit_json, log
 
     torch.set_num_threads(max(1, threads))

@@ -14,7 +14,7 @@ def validate(drive: Path = typer.Argument(..., help="Drive folder (docs/drive-fo
     """List every problem of a recording (missing, corrupt or truncated files, inconsistent shapes,
     non-monotonic timestamps, LiDAR gaps) without building anything. Exit code 1 if there is any."""
     from radarlabel.output import emit_json
-    from sim.driveformat import validate_drive
+    from store.drive import validate_drive
 
     problems = validate_drive(drive)
     if as_json:

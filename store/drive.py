@@ -25,7 +25,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from radar.atomic import atomic_replace  # noqa: F401 - re-exported for older imports
+from store.atomic import atomic_replace  # noqa: F401 - re-exported for older imports
 
 FORMAT_NAME = "radarlabel-drive"
 FORMAT_VERSION = 1

@@ -11,7 +11,7 @@ sigma_width, sigma_yaw):
   since a BEV box has no front (yaw and yaw + pi are the same box);
 - the size outlines are the box with length and width shrunk / grown by one sigma.
 
-numpy only; corners come from detector.boxes. Every shape is a closed polyline (first point
+numpy only; corners come from geometry.boxes. Every shape is a closed polyline (first point
 repeated at the end) so it can be drawn as a single line strip.
 """
 from __future__ import annotations
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from detector.boxes import box_corners, validate_boxes
+from geometry.boxes import box_corners, validate_boxes
 
 __all__ = [
     "UNCERTAINTY_COLUMNS", "MIN_SIZE_M", "covariance_matrix", "validate_covariance",
@@ -154,7 +154,7 @@ def yaw_wedge(box, sigma_yaw: float, radius: float | None = None, n: int = 16) -
 
 
 def closed_box_outlines(boxes) -> np.ndarray:
-    """(N, 5, 2) closed outlines of boxes (N, >=5): the four corners of detector.boxes.box_corners
+    """(N, 5, 2) closed outlines of boxes (N, >=5): the four corners of geometry.boxes.box_corners
     and the first again."""
     b = validate_boxes(boxes, allow_extra=True)
     corners = box_corners(b[:, :5])

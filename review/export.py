@@ -24,8 +24,8 @@ from sqlalchemy.engine import Engine
 from db import queries as q
 from db.engine import describe, session_scope
 from db.models import Annotator, Box, Drive, Frame, utcnow
-from db.validation import wrap_half_pi
-from radar.atomic import atomic_replace
+from geometry.angles import wrap_half_pi
+from store.atomic import atomic_replace
 
 FORMATS = ("json", "kitti-bev")
 EXPORT_VERSION = 1
@@ -168,7 +168,7 @@ def parse_kitti_line(line: str) -> dict[str, float]:
 
 
 def _bev_pixels(cx: float, cy: float, length: float, width: float, yaw: float, res: float) -> tuple[float, ...]:
-    from detector.boxes import box_corners
+    from geometry.boxes import box_corners
     from radar.grid import BEVGrid
 
     grid = BEVGrid(res)

@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session, aliased
 
 from db import queries as q
 from db.models import SCENES, AuditLog, Box, Frame, GoldReview, ModelRun, utcnow
-from db.validation import wrap_half_pi
+from geometry.angles import wrap_half_pi
 
 ACTIVE_GAP_S = 300.0  # a pause longer than this between two actions is a break, not work
 MIN_ACTIVE_S = 60.0   # below a minute of work a rate means nothing
@@ -303,7 +303,7 @@ def review_queue(session: Session, run_id: int, order: str = "disagreement", *, 
     import heapq
 
     from db.models import Drive
-    from detector.evaluate import covered_frames
+    from db.runs import covered_frames
 
     if order not in QUEUE_ORDERS:
         raise ValueError(f"review queue order {order!r} is not one of {', '.join(QUEUE_ORDERS)}")

@@ -14,13 +14,12 @@ File layouts read (docs/data-folder.md is the build's):
 - radar images: the build's `.npy`, a float32 (rows, cols) BEV dB array on the grid
   radar.grid.BEVGrid(resolution) with the resolution from the drive's build options
   (drives.meta["options"]["resolution_m"]; if absent it follows from the row count), or
-  radar.store's `.npz`, which carries its own axes;
+  store.radar_images's `.npz`, which carries its own axes;
 - sweeps: the build's `.npz` with the points under `points` (x, y, z[, intensity] in the radar
   frame), or a `.npy` (P, >=3) array.
 """
 from __future__ import annotations
 
-import hashlib
 import os
 import threading
 from collections import OrderedDict
@@ -32,11 +31,11 @@ import numpy as np
 
 from radar.formats import CARTESIAN_FORMATS, RadarImage
 from radar.grid import X_MAX, BEVGrid
-from radar.store import load_radar_image
+from store.checksum import sha256_file
+from store.radar_images import load_radar_image
 
 IMAGE_FORMATS = CARTESIAN_FORMATS  # ("img-fft", "img-music"): the label tool draws Cartesian BEV images
 _KIND = {"img-fft": "img_fft", "img-music": "img_music", "sweep": "sweep"}
-_HASH_CHUNK = 1 << 20
 
 
 class FrameDataError(RuntimeError):
@@ -83,18 +82,6 @@ class FrameFiles:
             if isinstance(v, (int, float)) and v > 0:
                 res = float(v)
         return cls(int(frame.id), root, paths, sums, res)
-
-
-def sha256_file(path: str | os.PathLike) -> str:
-    """Hex sha256 of a file's bytes, read in 1 MiB chunks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while True:
-            chunk = f.read(_HASH_CHUNK)
-            if not chunk:
-                break
-            h.update(chunk)
-    return h.hexdigest()
 
 
 class _Cache:

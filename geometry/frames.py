@@ -15,11 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
-def wrap_angle(a):
-    """Wrap angles (float or array) to [-pi, pi)."""
-    out = np.mod(np.asarray(a, dtype=np.float64) + np.pi, 2 * np.pi) - np.pi
-    return float(out) if np.ndim(out) == 0 else out
+from geometry.angles import wrap_angle
 
 
 def rot_z(yaw: float) -> np.ndarray:

@@ -16,7 +16,8 @@ from typing import Iterable
 
 import numpy as np
 
-from radar.frames import Pose2D, range_azimuth
+from geometry.angles import HALF_PI, wrap_half_pi
+from geometry.frames import Pose2D, range_azimuth
 
 __all__ = [
     "validate_boxes", "normalize_boxes", "box_corners", "box_polygons", "box_areas",
@@ -25,7 +26,6 @@ __all__ = [
     "mirror_points_y", "rotate_points_90", "boxes_range_azimuth",
 ]
 
-_HALF_PI = 0.5 * math.pi
 # Pairs per vectorised clipping batch: small enough that the temporaries stay in cache.
 _PAIR_CHUNK = 4096
 # Pairs per prefilter block (the dense N x M distance test).
@@ -58,12 +58,6 @@ def validate_boxes(boxes, what: str = "boxes", allow_extra: bool = False) -> np.
     return arr
 
 
-def _wrap_half_pi(yaw: np.ndarray) -> np.ndarray:
-    """Wrap to [-pi/2, pi/2); guards the float rounding that np.mod can land on +pi/2."""
-    out = np.mod(yaw + _HALF_PI, math.pi) - _HALF_PI
-    return np.where(out >= _HALF_PI, out - math.pi, out)
-
-
 def normalize_boxes(boxes) -> np.ndarray:
     """Canonical form: length >= width (swap and add pi/2 where not), yaw wrapped to [-pi/2, pi/2).
 
@@ -72,8 +66,8 @@ def normalize_boxes(boxes) -> np.ndarray:
     arr = validate_boxes(boxes, allow_extra=True).copy()
     swap = arr[:, 3] > arr[:, 2]
     arr[swap, 2], arr[swap, 3] = arr[swap, 3], arr[swap, 2].copy()
-    arr[swap, 4] += _HALF_PI
-    arr[:, 4] = _wrap_half_pi(arr[:, 4])
+    arr[swap, 4] += HALF_PI
+    arr[:, 4] = wrap_half_pi(arr[:, 4])
     return arr
 
 
@@ -405,7 +399,7 @@ def _as_pose2d(pose) -> Pose2D:
     m = np.asarray(pose, dtype=np.float64)
     if m.shape == (4, 4):
         return Pose2D.from_matrix(m)
-    raise ValueError(f"pose must be a radar.frames.Pose2D or a 4x4 matrix, got {type(pose).__name__} {m.shape}")
+    raise ValueError(f"pose must be a geometry.frames.Pose2D or a 4x4 matrix, got {type(pose).__name__} {m.shape}")
 
 
 def transform_boxes(boxes, pose) -> np.ndarray:
@@ -444,6 +438,6 @@ def rotate_points_90(points, k: int) -> np.ndarray:
 
 
 def boxes_range_azimuth(boxes) -> tuple[np.ndarray, np.ndarray]:
-    """Ground range and azimuth of the box centres (radar frame), via radar.frames.range_azimuth."""
+    """Ground range and azimuth of the box centres (radar frame), via geometry.frames.range_azimuth."""
     b = validate_boxes(boxes, allow_extra=True)
     return range_azimuth(b[:, 0], b[:, 1])

@@ -203,7 +203,7 @@ def _run_config(db_url: str) -> tuple:
 
 def quality_report(db_url: str, drives: Sequence[str] | None = None) -> dict:
     """The report object (module docstring); NaN where a ratio is undefined (JSON null)."""
-    from detector.boxes import rotated_iou
+    from geometry.boxes import rotated_iou
 
     frames = load_eval_frames(db_url, drives)
     if not frames:
@@ -343,10 +343,10 @@ def choose_thresholds(db_url: str, config_path=None, formats=("img-music", "img-
     on held-out drives (module docstring)."""
     from dataclasses import replace
 
-    from autolabel.arrays import load_array
     from autolabel.config import load_autolabel_config
     from autolabel.radar_response import f1_curve, radar_response_auc
     from radar.grid import BEVGrid
+    from store.data_folder import load_array
 
     cfg = load_autolabel_config(config_path)
     rf = cfg.radar_filter

@@ -16,7 +16,7 @@ only through the db.actions primitives the label tool calls, one transaction per
 5. the frame is marked verified (mark_frame) and its lease released.
 
 So every correction is in the audit log under the annotator's name exactly as a person's would
-be. No subset yet: one is drawn with the label tool's sampler (labeltool.sampling.sample_subset,
+be. No subset yet: one is drawn with the label tool's sampler (review.sampling.sample_subset,
 stratified over drives and time) at `fraction`; without the label tool, every round(1/fraction)-th
 frame of each drive. Only oracle and evaluation code read the truth; this is one.
 """
@@ -62,12 +62,12 @@ def ensure_subset(engine, fraction: float, seed: int = 0) -> tuple[int, str]:
     from db.models import Frame
 
     try:
-        from labeltool.sampling import sample_subset
+        from review.sampling import sample_subset
     except ImportError:
         sample_subset = None
     if sample_subset is not None:
         rep = sample_subset(engine, fraction, seed=seed)
-        return int(rep.added), "labeltool.sampling.sample_subset"
+        return int(rep.added), "review.sampling.sample_subset"
     step = max(1, int(round(1.0 / fraction)))
     with session_scope(engine) as s:
         rows = s.execute(select(Frame.id, Frame.drive_id, Frame.index, Frame.in_subset)
@@ -85,7 +85,7 @@ def plan_frame(auto: np.ndarray, targets: np.ndarray, accept_iou: float = 0.95) 
     """Which auto box gets which verdict: {'accept': [i], 'edit': [(i, j)], 'reject': [i], 'add': [j]}."""
     from scipy.optimize import linear_sum_assignment
 
-    from detector.boxes import rotated_iou
+    from geometry.boxes import rotated_iou
 
     plan: dict[str, list] = {"accept": [], "edit": [], "reject": [], "add": []}
     na, nt = len(auto), len(targets)

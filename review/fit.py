@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from detector.boxes import points_in_boxes
+from geometry.boxes import points_in_boxes
 
 
 class FitError(RuntimeError):

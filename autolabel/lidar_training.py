@@ -26,9 +26,9 @@ __all__ = ["build_samples", "save_samples", "load_samples"]
 def build_samples(drives: Sequence[str | os.PathLike], every: int = 2, min_points: int = 10,
                   raster: BEVRaster | None = None, progress: bool = True) -> tuple[list[Sample], dict]:
     """Samples of the drives and a summary (drives with their seeds, counts)."""
-    from sim.driveformat import open_drive
     from sim.lidar_truth import LidarTimeTruth
     from sim.truth import open_truth
+    from store.drive import open_drive
 
     if every < 1:
         raise ValueError(f"--every must be a positive integer, got {every}")

@@ -12,8 +12,8 @@ import tempfile
 
 import numpy as np
 
-from radar.atomic import atomic_replace
 from radar.formats import FORMATS, RadarImage
+from store.atomic import atomic_replace
 
 
 def save_radar_image(path: str | os.PathLike, img: RadarImage) -> str:

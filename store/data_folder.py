@@ -18,7 +18,6 @@ rebuilt on the next run.
 """
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import os
@@ -28,7 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from radar.atomic import atomic_replace
+from store.atomic import atomic_replace
+from store.checksum import sha256_bytes
 
 MARKER = ".radarlabel-drive.json"
 RADAR_KINDS = ("data_fft", "data_music", "img_fft", "img_music")
@@ -72,18 +72,7 @@ def write_atomic(path: Path, data: bytes) -> str:
     with atomic_replace(tmp, path):
         with open(tmp, "wb") as fh:
             fh.write(data)
-    return hashlib.sha256(data).hexdigest()
-
-
-def sha256_file(path: Path) -> str | None:
-    try:
-        h = hashlib.sha256()
-        with open(path, "rb") as fh:
-            for block in iter(lambda: fh.read(1 << 20), b""):
-                h.update(block)
-        return h.hexdigest()
-    except OSError:
-        return None
+    return sha256_bytes(data)
 
 
 def radar_array(kind: str, image_db: np.ndarray) -> np.ndarray:
@@ -152,5 +141,5 @@ def remove_drive_dir(data_dir: str | os.PathLike, name: str) -> bool:
 
 
 __all__ = ["MARKER", "KINDS", "RADAR_KINDS", "FORMAT_OF_KIND", "frame_relpath", "npy_bytes", "npz_bytes",
-           "write_atomic", "sha256_file", "radar_array", "sweep_arrays", "load_array", "load_sweep",
+           "write_atomic", "radar_array", "sweep_arrays", "load_array", "load_sweep",
            "frame_file", "prepare_drive_dir", "remove_drive_dir"]
