@@ -94,6 +94,7 @@ def import_edges(root: Path = ROOT) -> list[Edge]:
     """Every import between modules of the layered packages, wherever in a file it stands."""
     modules = source_modules(root)
     edges: list[Edge] = []
+    seen: set[tuple[str, str]] = set()
     for mod, path in modules.items():
         tree = ast.parse(path.read_text(), filename=str(path))
         for node in ast.walk(tree):
@@ -112,7 +113,8 @@ def import_edges(root: Path = ROOT) -> list[Edge]:
                 # `import a.b.c` names a.b.c; keep the longest known module it starts with
                 while t and t not in modules:
                     t = t.rpartition(".")[0]
-                if t and t != mod:
+                if t and t != mod and (mod, t) not in seen:
+                    seen.add((mod, t))
                     edges.append(Edge(mod, t, node.lineno))
     return edges
 
