@@ -25,8 +25,16 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+import numpy.typing as npt
+import torch
 
-from detector.config import DEFAULT_ANCHOR_LENGTH, DEFAULT_ANCHOR_WIDTH, PAPER_ANCHOR_ANGLES_DEG, paper_angle_to_yaw
+from detector.config import (
+    DEFAULT_ANCHOR_LENGTH,
+    DEFAULT_ANCHOR_WIDTH,
+    PAPER_ANCHOR_ANGLES_DEG,
+    DetectorConfig,
+    paper_angle_to_yaw,
+)
 from geometry.angles import wrap_half_pi
 from geometry.boxes import normalize_boxes, rotated_iou, rotated_iou_pairs, validate_boxes
 from radar.grid import BEVGrid
@@ -69,7 +77,7 @@ class AnchorSet:
         return cls(float(d["length"]), float(d["width"]), tuple(float(y) for y in d["yaws"]))
 
     @classmethod
-    def from_config(cls, cfg) -> "AnchorSet":
+    def from_config(cls, cfg: DetectorConfig) -> "AnchorSet":
         return cls(cfg.anchor_length, cfg.anchor_width, tuple(cfg.anchor_yaws))
 
 
@@ -90,7 +98,7 @@ def _circular_mean_half(yaws: np.ndarray) -> float:
     return wrap_half_pi(0.5 * math.atan2(np.sin(2 * yaws).sum(), np.cos(2 * yaws).sum()))
 
 
-def periodic_kmeans(yaws, k: int = 3, n_init: int = 8, iters: int = 100, seed: int = 0) -> np.ndarray:
+def periodic_kmeans(yaws: npt.ArrayLike, k: int = 3, n_init: int = 8, iters: int = 100, seed: int = 0) -> np.ndarray:
     """k-means of yaws with period pi (distance |wrap_half_pi(a - b)|); sorted (k,) centres.
 
     k-means++ seeding, Lloyd iterations with circular means, best of `n_init` restarts by the
@@ -133,7 +141,7 @@ def periodic_kmeans(yaws, k: int = 3, n_init: int = 8, iters: int = 100, seed: i
     return np.sort(best)
 
 
-def compute_anchors(boxes, k: int = 3, seed: int = 0) -> AnchorSet:
+def compute_anchors(boxes: npt.ArrayLike, k: int = 3, seed: int = 0) -> AnchorSet:
     """Anchors from ground-truth boxes (N, 5): mean normalised size, k-means yaw centres."""
     b = normalize_boxes(validate_boxes(boxes, "ground-truth boxes"))
     if len(b) == 0:
@@ -157,7 +165,7 @@ def anchor_grid(anchors: AnchorSet, grid: BEVGrid) -> np.ndarray:
     return out
 
 
-def encode(boxes, anchors) -> np.ndarray:
+def encode(boxes: npt.ArrayLike, anchors: npt.ArrayLike) -> np.ndarray:
     """(N, 6) offsets (x_o, y_o, w_o, h_o, cos_o, sin_o) of boxes against aligned anchors (N, 5)."""
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
     a = np.asarray(anchors, dtype=np.float64).reshape(-1, 5)
@@ -168,7 +176,7 @@ def encode(boxes, anchors) -> np.ndarray:
                      np.log(b[:, 2] / a[:, 2]), np.log(b[:, 3] / a[:, 3]), np.cos(d), np.sin(d)], axis=1)
 
 
-def decode(offsets, anchors) -> np.ndarray:
+def decode(offsets: npt.ArrayLike, anchors: npt.ArrayLike) -> np.ndarray:
     """(N, 5) boxes from offsets (N, 6) and aligned anchors (N, 5); yaw wrapped to [-pi/2, pi/2).
 
     Sizes are as decoded (length may come out below width); geometry.boxes.normalize_boxes
@@ -185,7 +193,8 @@ def decode(offsets, anchors) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- assignment
 
-def assign(gt_boxes, anchors: AnchorSet, grid: BEVGrid) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def assign(gt_boxes: npt.ArrayLike, anchors: AnchorSet,
+           grid: BEVGrid) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Assign each box to one anchor: returns (box_index, anchor_index, row, col) arrays.
 
     Boxes whose centre is outside `grid`, or whose cell has no free anchor left, are absent.
@@ -210,7 +219,7 @@ def assign(gt_boxes, anchors: AnchorSet, grid: BEVGrid) -> tuple[np.ndarray, np.
     ious = rotated_iou_pairs(np.repeat(b[idx], anchors.num, axis=0), shapes).reshape(len(idx), anchors.num)
     taken: set[tuple[int, int, int]] = set()
     out = []
-    for i, iou in zip(idx, ious):
+    for i, iou in zip(idx, ious, strict=True):
         ang = np.abs(wrap_half_pi(b[i, 4] - yaws))
         # IoU decides; the periodic angle distance breaks ties.
         for a_idx in np.lexsort((ang, -np.round(iou, 12))):
@@ -233,20 +242,20 @@ class Targets:
     reg: (B, A, 6, H, W) float offsets, meaningful where pos; pos: (B, A, H, W) bool.
     """
 
-    cls: "object"
-    weight: "object"
-    reg: "object"
-    pos: "object"
+    cls: torch.Tensor
+    weight: torch.Tensor
+    reg: torch.Tensor
+    pos: torch.Tensor
 
     @property
     def num_pos(self) -> int:
         return int(self.pos.sum())
 
-    def to(self, device) -> "Targets":
+    def to(self, device: torch.device | str) -> "Targets":
         return Targets(self.cls.to(device), self.weight.to(device), self.reg.to(device), self.pos.to(device))
 
 
-def overlapping_anchors(box, anchors: AnchorSet, grid: BEVGrid) -> tuple[np.ndarray, ...]:
+def overlapping_anchors(box: npt.ArrayLike, anchors: AnchorSet, grid: BEVGrid) -> tuple[np.ndarray, ...]:
     """(anchor, row, col, iou) of every anchor, at its own cell centre, that overlaps `box` (5,)."""
     box = np.asarray(box, dtype=np.float64).reshape(5)
     reach = 0.5 * (math.hypot(box[2], box[3]) + math.hypot(anchors.length, anchors.width))
@@ -277,8 +286,6 @@ def build_targets(gt_boxes_list: Sequence, anchors: AnchorSet, grid: BEVGrid,
     (YOLO's / ComplexYOLO's ignore threshold). Near-duplicates of the best anchor then need not
     be pushed to zero; NMS at IoU 0.0001 removes them at inference. 1.0 (default) disables it.
     """
-    import torch
-
     bsz, na, h, w = len(gt_boxes_list), anchors.num, grid.rows, grid.cols
     cls = np.zeros((bsz, na, h, w), dtype=np.float32)
     weight = np.ones((bsz, na, h, w), dtype=np.float32)

@@ -22,14 +22,17 @@ import io
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Mapping
+
+import torch
 
 from detector.anchors import AnchorSet
 from detector.config import DetectorConfig
+from detector.net import DetectorNet, build_network
 from store.atomic import atomic_replace
 
 __all__ = ["CHECKPOINT_FORMAT", "CHECKPOINT_VERSION", "save_checkpoint", "load_checkpoint", "slim_checkpoint",
-           "check_compatible", "model_from_checkpoint"]
+           "check_compatible", "model_from_checkpoint", "network_with_weights"]
 
 CHECKPOINT_FORMAT = "radarlabel-radar-detector"
 CHECKPOINT_VERSION = 1
@@ -37,8 +40,6 @@ CHECKPOINT_VERSION = 1
 
 def save_checkpoint(path: str | os.PathLike, ckpt: dict[str, Any]) -> str:
     """Write `ckpt` atomically to `path`; returns the path."""
-    import torch
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     body = {**{k: v for k, v in ckpt.items() if k != "path"}, "format": CHECKPOINT_FORMAT,
@@ -61,8 +62,6 @@ def save_checkpoint(path: str | os.PathLike, ckpt: dict[str, Any]) -> str:
 
 def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict[str, Any]:
     """Read and check a checkpoint; raises FileNotFoundError / ValueError with a one-line reason."""
-    import torch
-
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
@@ -121,16 +120,27 @@ def check_compatible(ckpt: dict[str, Any], *, data_format: str | None = None,
     return cfg
 
 
-def model_from_checkpoint(ckpt: dict[str, Any], device: Any = "cpu"):
-    """(network in eval mode, config, anchors) of a loaded checkpoint."""
-    from detector.net import build_network
+def network_with_weights(config: dict[str, Any], state_dict: Mapping[str, Any],
+                         mismatch: Callable[[str], str]) -> tuple[DetectorNet, DetectorConfig]:
+    """(network, config) that the stored `config` dict describes, with `state_dict` loaded.
 
-    cfg = DetectorConfig.from_dict(ckpt["config"])
-    anchors = AnchorSet.from_dict(ckpt["anchors"])
+    The one place a stored detector (the radar checkpoint, the auto-labeller's LiDAR BEV
+    detector) becomes a network: weights that do not fit raise ValueError(mismatch(reason)),
+    reason being the first line of torch's message, so each caller names its own file.
+    """
+    cfg = DetectorConfig.from_dict(config)
     net = build_network(cfg)
     try:
-        net.load_state_dict(ckpt["model"])
+        net.load_state_dict(state_dict)
     except RuntimeError as exc:
-        raise ValueError(f"{ckpt.get('path', 'checkpoint')}: weights do not fit its config "
-                         f"({str(exc).splitlines()[0]})") from None
+        raise ValueError(mismatch(str(exc).splitlines()[0])) from None
+    return net, cfg
+
+
+def model_from_checkpoint(ckpt: dict[str, Any], device: Any = "cpu") -> tuple[DetectorNet, DetectorConfig, AnchorSet]:
+    """(network in eval mode, config, anchors) of a loaded checkpoint."""
+    anchors = AnchorSet.from_dict(ckpt["anchors"])
+    net, cfg = network_with_weights(
+        ckpt["config"], ckpt["model"],
+        lambda reason: f"{ckpt.get('path', 'checkpoint')}: weights do not fit its config ({reason})")
     return net.to(device).eval(), cfg, anchors

@@ -169,7 +169,7 @@ class DetectorConfig:
     def replace(self, **changes: Any) -> "DetectorConfig":
         return dataclasses.replace(self, **changes)
 
-    def with_anchors(self, anchors) -> "DetectorConfig":
+    def with_anchors(self, anchors: Any) -> "DetectorConfig":
         """Copy with the anchors of a detector.anchors.AnchorSet."""
         return self.replace(anchor_length=float(anchors.length), anchor_width=float(anchors.width),
                             anchor_yaws=tuple(float(y) for y in anchors.yaws))

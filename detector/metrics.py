@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from geometry.boxes import boxes_range_azimuth, rotated_iou, validate_boxes
 
@@ -33,10 +34,15 @@ RANGE_BANDS: tuple[tuple[str, float, float], ...] = (
 EFFECTIVE_MAX_RANGE = 30.0
 EFFECTIVE_MAX_ABS_AZIMUTH = math.radians(60.0)
 
+FrameArrays = Sequence[npt.ArrayLike]
+"""One box array per frame (module docstring): what `gts`, `preds` and `ignore` are."""
+Subset = tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]
+"""(gts, preds, ignore) of a region, one array per frame."""
+
 
 # ----------------------------------------------------------------------------- inputs
 
-def _preds(p, what: str = "predictions") -> np.ndarray:
+def _preds(p: npt.ArrayLike | None, what: str = "predictions") -> np.ndarray:
     if p is None:
         return np.zeros((0, 6))
     arr = np.asarray(p, dtype=np.float64)
@@ -50,7 +56,7 @@ def _preds(p, what: str = "predictions") -> np.ndarray:
     return arr
 
 
-def _boxes(b, what: str) -> np.ndarray:
+def _boxes(b: npt.ArrayLike | None, what: str) -> np.ndarray:
     return np.zeros((0, 5)) if b is None else validate_boxes(b, what)
 
 
@@ -61,9 +67,10 @@ def _check_threshold(t: float) -> float:
     return t
 
 
-def _frames(gts, preds, ignore):
+def _frames(gts: FrameArrays, preds: FrameArrays, ignore: FrameArrays | None):
     if len(gts) != len(preds):
-        raise ValueError(f"need one prediction array per frame: {len(gts)} truth frames, {len(preds)} prediction frames")
+        raise ValueError(f"need one prediction array per frame: {len(gts)} truth frames, "
+                         f"{len(preds)} prediction frames")
     if ignore is not None and len(ignore) != len(gts):
         raise ValueError(f"need one ignore array per frame: {len(gts)} truth frames, {len(ignore)} ignore frames")
     out = []
@@ -122,7 +129,8 @@ def _frame_ious(gt: np.ndarray, pred: np.ndarray, ign: np.ndarray) -> tuple[np.n
     return iou_pg, ign_best
 
 
-def match_frame(gt, pred, iou_threshold: float, ignore=None) -> FrameMatch:
+def match_frame(gt: npt.ArrayLike, pred: npt.ArrayLike, iou_threshold: float,
+                ignore: npt.ArrayLike | None = None) -> FrameMatch:
     """Greedy matching of one frame's predictions to its truth boxes.
 
     Predictions go in descending score (ties: input order). Each takes the highest-IoU truth box
@@ -139,7 +147,8 @@ def match_frame(gt, pred, iou_threshold: float, ignore=None) -> FrameMatch:
     return _greedy(iou_pg, ign_best, p[:, 5], thr)
 
 
-def _match_all(frames, thresholds: Sequence[float]) -> dict[float, list[FrameMatch]]:
+def _match_all(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+               thresholds: Sequence[float]) -> dict[float, list[FrameMatch]]:
     """Match every frame at every threshold, computing each frame's IoUs once."""
     out: dict[float, list[FrameMatch]] = {t: [] for t in thresholds}
     for g, p, ig in frames:
@@ -182,7 +191,8 @@ def _ap(matches: list[FrameMatch]) -> float:
     return float(np.sum(np.diff(np.r_[0.0, recall]) * envelope))
 
 
-def average_precision(gts, preds, iou_threshold: float, ignore=None) -> float:
+def average_precision(gts: FrameArrays, preds: FrameArrays, iou_threshold: float,
+                      ignore: FrameArrays | None = None) -> float:
     """AP at one oriented-IoU threshold: area under the all-point interpolated PR envelope.
 
     Frames are matched with `match_frame`; then all non-ignored predictions of all frames are
@@ -199,15 +209,16 @@ def average_precision(gts, preds, iou_threshold: float, ignore=None) -> float:
     return _ap(_match_all(_frames(gts, preds, ignore), [thr])[thr])
 
 
-def average_precisions(gts, preds, iou_thresholds: Sequence[float] = (0.3, 0.5, 0.7),
-                       ignore=None) -> dict[float, float]:
+def average_precisions(gts: FrameArrays, preds: FrameArrays, iou_thresholds: Sequence[float] = (0.3, 0.5, 0.7),
+                       ignore: FrameArrays | None = None) -> dict[float, float]:
     """`average_precision` at several thresholds, computing each frame's IoUs once."""
     thrs = [_check_threshold(t) for t in iou_thresholds]
     matches = _match_all(_frames(gts, preds, ignore), thrs)
     return {t: _ap(matches[t]) for t in thrs}
 
 
-def precision_recall_curve(gts, preds, iou_threshold: float, ignore=None):
+def precision_recall_curve(gts: FrameArrays, preds: FrameArrays, iou_threshold: float,
+                           ignore: FrameArrays | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(precision, recall, scores) after each distinct score, descending; the points AP integrates."""
     thr = _check_threshold(iou_threshold)
     matches = _match_all(_frames(gts, preds, ignore), [thr])[thr]
@@ -225,7 +236,7 @@ def _pr_summary(matches: list[FrameMatch]) -> dict:
             "tp": tp, "fp": fp, "fn": fn}
 
 
-def _above(preds, score_threshold: float | None):
+def _above(preds: FrameArrays, score_threshold: float | None):
     if score_threshold is None:
         return preds
     out = []
@@ -235,7 +246,7 @@ def _above(preds, score_threshold: float | None):
     return out
 
 
-def precision_recall_iou(gts, preds, iou_threshold: float, ignore=None,
+def precision_recall_iou(gts: FrameArrays, preds: FrameArrays, iou_threshold: float, ignore: FrameArrays | None = None,
                          score_threshold: float | None = None) -> dict:
     """Precision, recall and mean IoU at one operating point: all given predictions (or those
     scoring >= score_threshold), matched as in `match_frame`.
@@ -251,20 +262,21 @@ def precision_recall_iou(gts, preds, iou_threshold: float, ignore=None,
 
 # ----------------------------------------------------------------------------- breakdowns
 
-def range_band_masks(boxes) -> dict[str, np.ndarray]:
+def range_band_masks(boxes: npt.ArrayLike) -> dict[str, np.ndarray]:
     """{band name: (N,) bool}: the band of each box's centre range, lo <= range < hi."""
     rng, _ = boxes_range_azimuth(boxes)
     return {name: (rng >= lo) & (rng < hi) for name, lo, hi in RANGE_BANDS}
 
 
-def in_effective_region(boxes, max_range: float = EFFECTIVE_MAX_RANGE,
+def in_effective_region(boxes: npt.ArrayLike, max_range: float = EFFECTIVE_MAX_RANGE,
                         max_abs_azimuth: float = EFFECTIVE_MAX_ABS_AZIMUTH) -> np.ndarray:
     """(N,) bool: centre range <= max_range and |azimuth| <= max_abs_azimuth (paper's region)."""
     rng, az = boxes_range_azimuth(boxes)
     return (rng <= max_range) & (np.abs(az) <= max_abs_azimuth)
 
 
-def restrict_to_region(gts, preds, ignore, select: Callable[[np.ndarray], np.ndarray]):
+def restrict_to_region(gts: FrameArrays, preds: FrameArrays, ignore: FrameArrays | None,
+                       select: Callable[[np.ndarray], np.ndarray]) -> Subset:
     """Frames restricted to a region given by `select(boxes) -> (N,) bool` on box centres.
 
     Truth: the truth boxes inside. Predictions: those whose centre is inside. Ignore: the
@@ -282,19 +294,20 @@ def restrict_to_region(gts, preds, ignore, select: Callable[[np.ndarray], np.nda
     return out_g, out_p, out_i
 
 
-def range_band_subsets(gts, preds, ignore=None) -> dict[str, tuple[list, list, list]]:
+def range_band_subsets(gts: FrameArrays, preds: FrameArrays, ignore: FrameArrays | None = None) -> dict[str, Subset]:
     """{band name: (gts, preds, ignore)} by `restrict_to_region` for every RANGE_BANDS entry."""
     out = {}
     for name, lo, hi in RANGE_BANDS:
-        def sel(b, lo=lo, hi=hi):
+        def sel(b: np.ndarray, lo: float = lo, hi: float = hi):
             r, _ = boxes_range_azimuth(b)
             return (r >= lo) & (r < hi)
         out[name] = restrict_to_region(gts, preds, ignore, sel)
     return out
 
 
-def effective_region_subset(gts, preds, ignore=None, max_range: float = EFFECTIVE_MAX_RANGE,
-                            max_abs_azimuth: float = EFFECTIVE_MAX_ABS_AZIMUTH):
+def effective_region_subset(gts: FrameArrays, preds: FrameArrays, ignore: FrameArrays | None = None,
+                            max_range: float = EFFECTIVE_MAX_RANGE,
+                            max_abs_azimuth: float = EFFECTIVE_MAX_ABS_AZIMUTH) -> Subset:
     """(gts, preds, ignore) restricted to the paper's effective region by `restrict_to_region`."""
     return restrict_to_region(gts, preds, ignore,
                               lambda b: in_effective_region(b, max_range, max_abs_azimuth))
@@ -305,26 +318,27 @@ def threshold_key(t: float) -> str:
     return f"{float(t):g}"
 
 
-def evaluate_ap(gts, preds, iou_thresholds: Sequence[float] = (0.3, 0.5, 0.7), ignore=None) -> dict:
+def evaluate_ap(gts: FrameArrays, preds: FrameArrays, iou_thresholds: Sequence[float] = (0.3, 0.5, 0.7),
+                ignore: FrameArrays | None = None) -> dict:
     """{"ap": {"0.3": ..}, "per_range": {band: {..}}, "effective_region": {..}}; nan = no truth.
 
     Per-scene breakdowns are the caller's: pass the frames of one scene type.
     """
-    def ap(g, p, i):
+    def ap(g: FrameArrays, p: FrameArrays, i: FrameArrays | None):
         return {threshold_key(t): v for t, v in average_precisions(g, p, iou_thresholds, i).items()}
     return {"ap": ap(gts, preds, ignore),
             "per_range": {k: ap(*v) for k, v in range_band_subsets(gts, preds, ignore).items()},
             "effective_region": ap(*effective_region_subset(gts, preds, ignore))}
 
 
-def evaluate_pr(gts, preds, iou_thresholds: Sequence[float] = (0.3, 0.5, 0.7), ignore=None,
-                score_threshold: float | None = None) -> dict:
+def evaluate_pr(gts: FrameArrays, preds: FrameArrays, iou_thresholds: Sequence[float] = (0.3, 0.5, 0.7),
+                ignore: FrameArrays | None = None, score_threshold: float | None = None) -> dict:
     """{"overall": {"0.3": precision_recall_iou dict, ..}, "per_range": {band: {..}},
     "effective_region": {..}} for the auto-label quality report."""
     thrs = [_check_threshold(t) for t in iou_thresholds]
     preds = _above(preds, score_threshold)
 
-    def pr(g, p, i):
+    def pr(g: FrameArrays, p: FrameArrays, i: FrameArrays | None):
         matches = _match_all(_frames(g, p, i), thrs)
         return {threshold_key(t): _pr_summary(matches[t]) for t in thrs}
     return {"overall": pr(gts, preds, ignore),
