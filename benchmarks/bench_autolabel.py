@@ -23,7 +23,15 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import torch
+
+from autolabel.config import load_autolabel_config
+from autolabel.run import _select_frames, label_frame, load_detectors, run_autolabel
 from benchmarks.common import row
+from db.engine import head_revision, open_db, run_write
+from db.ingest import replace_pending_auto_boxes
+from radarlabel.cli import main
+from sim.simulate import SimOptions, simulate_drive
 
 SEED = 4401
 
@@ -34,10 +42,6 @@ def _cache() -> Path:
 
 def _built(seconds: float) -> tuple[Path, Path]:
     """(db, data) of the benchmark drive, simulated and built once per cache."""
-    from db.engine import head_revision
-    from radarlabel.cli import main
-    from sim.simulate import SimOptions, simulate_drive
-
     root = _cache() / f"s{SEED}-{seconds:g}s-rev{head_revision()}"   # a schema change rebuilds it
     db, data, drive = root / "bench.db", root / "data", root / f"bench-{SEED}"
     if not (root / "READY").is_file():
@@ -54,10 +58,6 @@ def _built(seconds: float) -> tuple[Path, Path]:
 
 def _per_frame(db: Path, cfg, frames, repeats: int) -> tuple[float, dict]:
     """Median seconds per frame (label + DB write) in this process, and median stage timings."""
-    from autolabel.run import label_frame, load_detectors
-    from db.engine import open_db, run_write
-    from db.ingest import replace_pending_auto_boxes
-
     det = load_detectors(cfg)
     engine = open_db(str(db))
     try:
@@ -77,12 +77,6 @@ def _per_frame(db: Path, cfg, frames, repeats: int) -> tuple[float, dict]:
 
 
 def run(quick: bool = False) -> dict:
-    import torch
-
-    from autolabel.config import load_autolabel_config
-    from autolabel.run import _select_frames, run_autolabel
-    from db.engine import open_db
-
     torch.set_num_threads(1)
     seconds = 10.0 if quick else 60.0
     db, _ = _built(seconds)

@@ -2,11 +2,38 @@
 strength per frame, each against a naive baseline measured in the same run."""
 from __future__ import annotations
 
+import json
 import math
 
+import cv2
 import numpy as np
+import open3d as o3d
+import shapely
 
+from autolabel.fusion import fuse_detections
+from autolabel.lidar_geometric import GeometricDetector
+from autolabel.radar_response import radar_response_auc
+from autolabel.tta import run_tta
 from benchmarks.common import median_time, row
+from detector.metrics import precision_recall_iou
+from geometry.boxes import box_polygons, enlarge_boxes, rotated_iou
+from geometry.frames import invert, pose_matrix
+from radar.grid import BEVGrid
+from sim.lidar import LidarConfig, cast_sweep, count_points_per_object
+from sim.world import (
+    BARRIER,
+    CAR,
+    CONCRETE,
+    GUARDRAIL,
+    METAL_POLE,
+    POLE,
+    TRUCK,
+    VEHICLE,
+    WALL,
+    ObjectTable,
+    StaticWorld,
+    cuboids_to_frame,
+)
 
 T_LIDAR_Z = 1.95
 
@@ -14,21 +41,6 @@ T_LIDAR_Z = 1.95
 def _street_world(seed: int):
     """~18 parked / standing vehicles (some vans and trucks) around the ego, a guardrail, a
     3 m wall and poles: a sweep of about 115k points."""
-    from geometry.boxes import rotated_iou
-    from sim.world import (
-        BARRIER,
-        CAR,
-        CONCRETE,
-        GUARDRAIL,
-        METAL_POLE,
-        POLE,
-        TRUCK,
-        VEHICLE,
-        WALL,
-        ObjectTable,
-        StaticWorld,
-    )
-
     rng = np.random.default_rng(seed)
     tab = ObjectTable()
     placed: list[np.ndarray] = []
@@ -41,7 +53,8 @@ def _street_world(seed: int):
             L, W, H = rng.uniform(6, 11), rng.uniform(2.3, 2.6), rng.uniform(2.8, 3.8)
         else:
             L, W, H = rng.uniform(3.8, 5.0), rng.uniform(1.7, 2.0), rng.uniform(1.4, 1.7)
-        yaw = rng.uniform(-math.pi, math.pi) if rng.random() < 0.4 else rng.choice([0, math.pi / 2]) + rng.normal(0, 0.05)
+        yaw = (rng.uniform(-math.pi, math.pi) if rng.random() < 0.4
+               else rng.choice([0, math.pi / 2]) + rng.normal(0, 0.05))
         if placed and rotated_iou(np.array([[x, y, L + 1.2, W + 1.2, yaw]]), np.array(placed)).max() > 0:
             continue
         placed.append(np.array([x, y, L, W, yaw]))
@@ -54,10 +67,6 @@ def _street_world(seed: int):
 
 
 def _sweeps(n: int):
-    from geometry.frames import invert, pose_matrix
-    from sim.lidar import LidarConfig, cast_sweep, count_points_per_object
-    from sim.world import VEHICLE, cuboids_to_frame
-
     T = pose_matrix(1.30, 0.0, T_LIDAR_Z)
     out = []
     for seed in range(n):
@@ -76,9 +85,6 @@ def _sweeps(n: int):
 def _naive_detector(points: np.ndarray) -> np.ndarray:
     """The textbook pipeline: open3d RANSAC on the whole sweep, point-level open3d DBSCAN on
     what is above it, one cv2.minAreaRect per cluster with a size gate; no priors."""
-    import cv2
-    import open3d as o3d
-
     pts = np.asarray(points, dtype=np.float64)[:, :3]
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     o3d.utility.random.seed(0)
@@ -94,21 +100,17 @@ def _naive_detector(points: np.ndarray) -> np.ndarray:
         m = lab == k
         if m.sum() < 10 or not 1.2 <= hb[m].max() <= 4.3:
             continue
-        (cx, cy), (w, l), ang = cv2.minAreaRect(band[m, :2].astype(np.float32))
-        L, W = max(w, l), min(w, l)
+        (cx, cy), (w, ln), ang = cv2.minAreaRect(band[m, :2].astype(np.float32))
+        L, W = max(w, ln), min(w, ln)
         if not (0.9 <= L <= 13.0 and W <= 3.0):
             continue
-        yaw = math.radians(ang) + (0.0 if w >= l else math.pi / 2)
+        yaw = math.radians(ang) + (0.0 if w >= ln else math.pi / 2)
         rows.append([cx, cy, max(L, 0.1), max(W, 0.1), yaw, 1.0])
     return np.asarray(rows, dtype=np.float64).reshape(-1, 6)
 
 
 def _shapely_auc(image_db, grid, boxes, enlarge=1.2, floor_db=-40.0):
     """Baseline strength: a shapely containment test of every pixel centre per box."""
-    import shapely
-
-    from geometry.boxes import box_polygons, enlarge_boxes
-
     norm = np.clip((np.asarray(image_db, dtype=np.float64) - floor_db) / -floor_db, 0, 1).ravel()
     rr, cc = np.meshgrid(np.arange(grid.rows), np.arange(grid.cols), indexing="ij")
     x, y = grid.rc_to_xy(rr.ravel(), cc.ravel())
@@ -120,13 +122,6 @@ def _shapely_auc(image_db, grid, boxes, enlarge=1.2, floor_db=-40.0):
 
 
 def run(quick: bool = False) -> dict:
-    from autolabel.fusion import fuse_detections
-    from autolabel.lidar_geometric import GeometricDetector
-    from autolabel.radar_response import radar_response_auc
-    from autolabel.tta import run_tta
-    from detector.metrics import precision_recall_iou
-    from radar.grid import BEVGrid
-
     reps = 3 if quick else 7
     sweeps = _sweeps(2 if quick else 6)
     det = GeometricDetector()
@@ -205,6 +200,4 @@ def run(quick: bool = False) -> dict:
 
 
 if __name__ == "__main__":
-    import json
-
     print(json.dumps(run(quick=True), indent=1))

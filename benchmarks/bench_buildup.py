@@ -13,9 +13,16 @@ from __future__ import annotations
 
 import os
 import shutil
+import statistics
 import tempfile
 import time
 from pathlib import Path
+
+from autolabel.inputs import open_inputs
+from autolabel.runner import run_build
+from benchmarks.common import median_time, row
+from radar.formats import FORMATS, compute_all, compute_format
+from sim.simulate import SimOptions, simulate_drive
 
 COMMAND = ".venv/bin/python -m benchmarks.run --only bench_buildup --out /tmp/bench_buildup.md"
 
@@ -25,8 +32,6 @@ def _cache() -> Path:
 
 
 def _drive(seconds: float) -> Path:
-    from sim.simulate import SimOptions, simulate_drive
-
     d = _cache() / f"local-{seconds:g}s"
     if not (d / "drive.json").is_file():
         if d.exists():
@@ -46,8 +51,6 @@ def _copies(src: Path, root: Path, n: int) -> list[Path]:
 
 
 def _build(paths: list[Path], root: Path, workers: int) -> tuple[float, int]:
-    from autolabel.runner import run_build
-
     db = root / f"w{workers}.sqlite"
     t0 = time.perf_counter()
     rep = run_build([str(p) for p in paths], str(db), root / f"data{workers}", workers=workers, progress=False,
@@ -58,17 +61,11 @@ def _build(paths: list[Path], root: Path, workers: int) -> tuple[float, int]:
 
 
 def run(quick: bool = False) -> dict:
-
-    from benchmarks.common import median_time, row
-    from radar.formats import FORMATS, compute_all, compute_format
-
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     seconds = 3.0 if quick else 6.0
     src = _drive(seconds)
     n = max(2, os.cpu_count() or 1)
     rows = []
-    import statistics
-
     rounds = 1 if quick else 2
     rate = {1: [], n: []}
     load0 = os.getloadavg()[0]
@@ -87,8 +84,6 @@ def run(quick: bool = False) -> dict:
                     "1 worker, same drives", higher_is_better=True))
     rows.append(row(f"build, 1 worker ({n} drives, whole pipeline)", r1, "frames/s"))
     # Per-frame radar stage: shared intermediate results against four separate formats.
-    from autolabel.inputs import open_inputs
-
     inp = open_inputs(src)
     adc = inp.drive.read_radar(10)
     rep = 3 if quick else 7

@@ -27,13 +27,33 @@ import os
 import random
 import shutil
 import sqlite3
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-from benchmarks.common import interleaved_medians, peak_rss_kb, pg_is_throwaway, row
+import psycopg
+from sqlalchemy import select
+from sqlalchemy.engine import make_url
+from sqlalchemy.orm import Session
+
+from benchmarks.common import (
+    interleaved_medians,
+    peak_rss_kb,
+    pg_create_database,
+    pg_drop_database,
+    pg_is_throwaway,
+    row,
+)
+from db import queries as q
+from db.engine import head_revision, open_db, session_scope
+from db.models import Box, Frame
+from db.queries import CURRENT_REVIEW, FINAL_REVIEW, training_set
+from db.synthetic import fill_synthetic, stats_dict
+from review.export import export_labels
+from review.sampling import sample_subset
 
 N_FRAMES = 102_544
 BOXES_PER_FRAME = 5.0
@@ -52,9 +72,6 @@ def cache_dir() -> Path:
 
 def cached_db() -> tuple[Path, dict]:
     """The filled DB file (building it on first use) and its fill statistics."""
-    from db.engine import head_revision, open_db
-    from db.synthetic import fill_synthetic, stats_dict
-
     d = cache_dir()
     d.mkdir(parents=True, exist_ok=True)
     path = d / f"db_{N_FRAMES}_rev{head_revision()}_fill{FILL_VERSION}.sqlite"
@@ -80,9 +97,6 @@ def cached_db() -> tuple[Path, dict]:
 # ----------------------------------------------------------------------------- PostgreSQL copy
 def _pg_raw_exec(url: str, *sql: str) -> None:
     """Statements outside a transaction (VACUUM, settings) on url's database."""
-    import psycopg
-    from sqlalchemy.engine import make_url
-
     u = make_url(url)
     with psycopg.connect(host=u.host, port=u.port, user=u.username, dbname=u.database, autocommit=True) as conn:
         for s in sql:
@@ -97,13 +111,6 @@ def load_postgres(sqlite_file: Path) -> tuple[str, float]:
     minute, and the time grows faster than the row count), so the rows are COPYed with triggers off
     (session_replication_role = replica) and the counters rebuilt from the data afterwards.
     """
-    import psycopg
-    from sqlalchemy.engine import make_url
-
-    from benchmarks.common import pg_create_database
-    from db import queries as q
-    from db.engine import open_db, session_scope
-
     t0 = time.perf_counter()
     url = pg_create_database("rl_bench_db")
     open_db(url, create=True).dispose()           # the schema, by the migrations
@@ -151,12 +158,6 @@ def _subset_free_copy(backend: str, url: str, tmp: Path) -> str:
         con.commit()
         con.close()
         return str(dst)
-    from sqlalchemy.engine import make_url
-
-    from benchmarks.common import pg_create_database
-    from db import queries as q
-    from db.engine import open_db, session_scope
-
     dst = pg_create_database("rl_bench_sample", template=make_url(url).database)
     engine = open_db(dst)
     try:
@@ -175,8 +176,6 @@ def _drop_copy(backend: str, url: str) -> None:
         for p in (url, url + "-wal", url + "-shm"):
             Path(p).unlink(missing_ok=True)
     else:
-        from benchmarks.common import pg_drop_database
-
         pg_drop_database(url)
 
 
@@ -185,25 +184,14 @@ HOT_CALLS = 300
 
 
 def _child(op: str, db_url: str, out_dir: str | None) -> dict:
-    """Runs in a fresh process, so the peak RSS is this operation's alone."""
-    from sqlalchemy import select
-    from sqlalchemy.orm import Session
-
-    from db import queries as q
-    from db.engine import open_db
-    from db.models import Box, Frame
-    from db.queries import CURRENT_REVIEW, FINAL_REVIEW, training_set
-
+    """Runs in a fresh process, so the peak RSS is this operation's alone (the module's imports,
+    review.export and review.sampling included, are loaded before the baseline is read)."""
     engine = open_db(db_url)
     with Session(engine) as s:  # warm imports and the connection before the baseline RSS
         s.scalar(select(Frame.id).limit(1))
         subset_ids = list(s.scalars(select(Frame.id).where(Frame.in_subset.is_(True)).order_by(Frame.subset_order)
                                     .limit(2000))) if op in ("next_unverified", "next_frame", "frame_boxes") else []
         max_id = s.scalar(select(Frame.id).order_by(Frame.id.desc()).limit(1)) or 1
-    if op in ("export-json", "export-kitti"):
-        import review.export  # noqa: F401 - its imports are not the operation's memory
-    if op == "sample":
-        import review.sampling  # noqa: F401
     rng = random.Random(1)
     rss0 = peak_rss_kb()
     t0 = time.perf_counter()
@@ -243,13 +231,9 @@ def _child(op: str, db_url: str, out_dir: str | None) -> dict:
         elif op == "summary_exact":
             n_frames = q.progress_summary(s, exact=True)["frames"]
         elif op in ("export-json", "export-kitti"):
-            from review.export import export_labels
-
             m = export_labels(engine, "json" if op == "export-json" else "kitti-bev", out_dir)
             n_frames, n_boxes = m["frames"], m["boxes"]
         elif op == "sample":
-            from review.sampling import sample_subset
-
             r = sample_subset(engine, SAMPLE_FRACTION, seed=0)
             n_frames, n_boxes = r.added, r.adjacent_pairs
         else:
@@ -273,24 +257,18 @@ def _run_child(op: str, db_url: str, out_dir: str | None = None) -> dict:
 
 
 # ----------------------------------------------------------------------------- hot queries
-def _hot_fns(engine, rng: random.Random) -> dict:  # noqa: ANN001
+def _hot_fns(engine, rng: random.Random) -> dict:
     """name -> (fast fn, naive fn or None) for the label tool's per-action queries."""
-    from sqlalchemy import select
-    from sqlalchemy.orm import Session
-
-    from db import queries as q
-    from db.models import Box, Frame
-
     with Session(engine) as s:
         subset_ids = list(s.scalars(select(Frame.id).where(Frame.in_subset.is_(True)).order_by(Frame.subset_order)))
         n = s.scalar(select(Frame.id).order_by(Frame.id.desc()).limit(1))
     afters = [None] + [rng.choice(subset_ids) for _ in range(255)]
     all_ids = [rng.randint(1, n) for _ in range(256)]
 
-    def cycler(values):  # noqa: ANN001, ANN202
+    def cycler(values):
         state = {"i": 0}
 
-        def nxt():  # noqa: ANN202
+        def nxt():
             state["i"] += 1
             return values[state["i"] % len(values)]
         return nxt
@@ -383,18 +361,11 @@ def run(quick: bool = False) -> dict:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
         if "postgresql" in backends:
-            from benchmarks.common import pg_drop_database
-
             pg_drop_database(backends["postgresql"])
 
 
 def _measure(quick: bool, path: Path, fill: dict, backends: dict, pg_error: str | None, pg_load_s: float | None,
              tmp: Path, t_start: float) -> dict:
-    from sqlalchemy.orm import Session
-
-    from db import queries as q
-    from db.engine import open_db
-
     names = list(backends)
     # 1. Memory and bulk operations, each in a fresh child process, backends alternating.
     # runs per bulk operation: the PostgreSQL subset draw takes about a minute (see the notes), so
@@ -458,8 +429,6 @@ def _measure(quick: bool, path: Path, fill: dict, backends: dict, pg_error: str 
             eng.dispose()
 
     # 3. Rows.
-    import statistics
-
     ms, mb = 1000.0, 1.0 / 1024.0
     naive_what = "naive: every row fetched into Python, filtered there"
     hot_names = list(_HOT_ORDER)
@@ -522,7 +491,8 @@ def _measure(quick: bool, path: Path, fill: dict, backends: dict, pg_error: str 
              f"Each timed query call opens a fresh session; inputs vary per call (random subset positions / frame "
              f"ids); the fast and naive calls of both backends are interleaved. Issue-3 limit: each label-tool query "
              f"under {LIMIT_MS:.0f} ms: {'met' if not over else 'MISSED for ' + ', '.join(over)}. "
-             f"Bulk operations: median of {bulk_reps['sample']} run(s) of the subset draw and {bulk_reps['export-json']} "
+             f"Bulk operations: median of {bulk_reps['sample']} run(s) of the subset draw and "
+             f"{bulk_reps['export-json']} "
              f"of each export per backend, every run in a fresh child process, the backends alternating; the subset "
              f"is drawn on a copy of the DB whose subset was cleared. " + pg_sample + "Peak RSS growth per "
              f"operation (VmHWM of the child minus its RSS after imports and connecting; the hot queries run "

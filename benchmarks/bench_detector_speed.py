@@ -11,8 +11,14 @@ from __future__ import annotations
 import statistics
 
 import numpy as np
+import torch
 
 from benchmarks.common import median_time, row
+from detector.anchors import AnchorSet, build_targets
+from detector.config import preset
+from detector.decode import decode_outputs
+from detector.loss import detection_loss
+from detector.net import HeadOutput, build_network
 
 
 def _boxes(rng, n: int) -> np.ndarray:
@@ -33,10 +39,6 @@ def _paired(fn_a, fn_b, repeats: int, warmup: int = 1) -> tuple[float, float]:
 
 
 def _inference_step(cfg):
-    import torch
-
-    from detector.net import build_network
-
     net = build_network(cfg).eval()
     x = torch.randn(1, *cfg.input_shape)
 
@@ -47,12 +49,6 @@ def _inference_step(cfg):
 
 
 def _train_step(cfg):
-    import torch
-
-    from detector.anchors import AnchorSet, build_targets
-    from detector.loss import detection_loss
-    from detector.net import build_network
-
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
     net = build_network(cfg).train()
@@ -71,12 +67,6 @@ def _train_step(cfg):
 
 
 def run(quick: bool = False) -> dict:
-    import torch
-
-    from detector.config import preset
-    from detector.decode import decode_outputs
-    from detector.net import HeadOutput
-
     torch.set_num_threads(2)
     rows = []
     inf_reps = 3 if quick else 10

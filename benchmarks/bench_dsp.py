@@ -13,8 +13,18 @@ from __future__ import annotations
 
 import json
 import os
+import statistics
 import subprocess
 import sys
+
+import cv2
+import numpy as np
+
+from benchmarks.common import median_time, row
+from radar.fft import range_fft
+from radar.formats import compute_all, compute_format, grids
+from radar.music import music, music_loop
+from radar.synthetic import demo_scene_adc, point_targets_adc
 
 COMMAND = ".venv/bin/python -m benchmarks.run --only bench_dsp --out /tmp/bench_dsp.md"
 TARGET_MS = 20.0
@@ -24,10 +34,6 @@ TARGET_RATIO = 10.0
 def _alternating(fns: dict, rounds: int, repeats: int) -> dict:
     """Per fn: the median over rounds of median_time(fn, repeats), and (key + "_best") the
     quickest round's median, the fns taking turns so that machine load hits all alike."""
-    import statistics
-
-    from benchmarks.common import median_time
-
     out = {k: [] for k in fns}
     for _ in range(rounds):
         for k, fn in fns.items():
@@ -38,15 +44,7 @@ def _alternating(fns: dict, rounds: int, repeats: int) -> dict:
 
 
 def _worker(quick: bool) -> dict:
-    import cv2
-    import numpy as np
-
     cv2.setNumThreads(1)
-    from radar.fft import range_fft
-    from radar.formats import compute_all, compute_format, grids
-    from radar.music import music, music_loop
-    from radar.synthetic import demo_scene_adc, point_targets_adc
-
     adc = demo_scene_adc(seed=0)
     sparse = point_targets_adc([20.0], [0.3], [1.0], noise_std=0.05, rng=np.random.default_rng(0))
     bev, polar = grids(0.25)
@@ -79,8 +77,6 @@ def _worker(quick: bool) -> dict:
 
 
 def run(quick: bool = False) -> dict:
-    from benchmarks.common import row
-
     env = dict(os.environ)
     for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
         env[k] = "1"

@@ -1,11 +1,14 @@
 """Rotated IoU and soft-NMS speed (geometry.boxes) against shapely baselines in the same run."""
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
+import shapely
 
 from benchmarks.common import median_time, row
+from geometry.boxes import box_polygons, nms_rotated, rotated_iou, soft_nms_rotated
 
 
 def _scene_boxes(rng, n, spread_x=(0.0, 40.0), spread_y=(-40.0, 40.0)):
@@ -23,8 +26,6 @@ def _shapely_iou_loop(pa, pb) -> np.ndarray:
 
 
 def _shapely_iou_vectorised(pa, pb) -> np.ndarray:
-    import shapely
-
     A, B = np.asarray(pa)[:, None], np.asarray(pb)[None, :]
     inter = shapely.area(shapely.intersection(A, B))
     return inter / (shapely.area(A) + shapely.area(B) - inter)
@@ -50,8 +51,6 @@ def _soft_nms_shapely(polys, scores, thr=0.9, sigma=0.5, min_score=1e-3):
 
 
 def run(quick: bool = False) -> dict:
-    from geometry.boxes import box_polygons, nms_rotated, rotated_iou, soft_nms_rotated
-
     rng = np.random.default_rng(0)
     reps = 3 if quick else 7
     rows = []
@@ -100,6 +99,4 @@ def run(quick: bool = False) -> dict:
 
 
 if __name__ == "__main__":
-    import json
-
     print(json.dumps(run(quick=True), indent=1))

@@ -20,32 +20,42 @@ Run alone: .venv/bin/python -m benchmarks.run --only bench_labeltool --out /tmp/
 """
 from __future__ import annotations
 
+import json
 import os
-import socket
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from playwright.sync_api import sync_playwright
+from sqlalchemy import select
+
 from benchmarks.common import row, tests_module
+from db.engine import open_db, session_scope
+from db.models import Frame
+from detector.rerun_serve import CHROMIUM, CHROMIUM_ARGS, free_port
+from labeltool.app import LabelApp
+from labeltool.synthetic import write_fixture
+from store import frame_files
 
 N_POINTS = 100_000
 TARGET_MS = 100.0
-CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run"]
 
 SAMPLER_JS = """
 () => {
   window.__rlSample = () => {
     const gl = document.querySelector('canvas[data-engine]');
-    if (!window.__rlc) { window.__rlc = document.createElement('canvas'); window.__rlc.width = 64; window.__rlc.height = 48; }
+    if (!window.__rlc) {
+      window.__rlc = document.createElement('canvas'); window.__rlc.width = 64; window.__rlc.height = 48;
+    }
     const ctx = window.__rlc.getContext('2d', {willReadFrequently: true});
     ctx.drawImage(gl, 0, 0, gl.width * 0.6, gl.height, 0, 0, 64, 48);   // the map, left of the panel
     return ctx.getImageData(0, 0, 64, 48).data;
   };
-  const diff = (a, b) => { let d = 0; for (let i = 0; i < a.length; i++) d += Math.abs(a[i] - b[i]); return d / a.length; };
+  const diff = (a, b) => {
+    let d = 0; for (let i = 0; i < a.length; i++) d += Math.abs(a[i] - b[i]); return d / a.length;
+  };
   // Resolves with the ms from the next keydown to the first painted frame that is nearer the new
   // frame's capture than the view before the key, and clearly away from that view.
   window.__rlMeasure = (target, timeoutMs) => new Promise(resolve => {
@@ -68,31 +78,16 @@ SAMPLER_JS = """
 """
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _setup(tmp: Path, n_frames: int):
-    from db.engine import open_db
-    from labeltool.app import LabelApp
-    from labeltool.synthetic import write_fixture
-
     fx = write_fixture(tmp / "bench.db", tmp / "data", n_drives=1, n_frames=n_frames, boxes_per_frame=5,
                        n_points=N_POINTS, seed=11)
     engine = open_db(fx.db_url)
-    port = _free_port()
+    port = free_port()
     app = LabelApp(engine, port=port, annotator="bench")
     return fx, engine, app, f"http://127.0.0.1:{port}/"
 
 
 def _marker(engine, frame_index: int) -> str:
-    from sqlalchemy import select
-
-    from db.engine import session_scope
-    from db.models import Frame
-
     with session_scope(engine) as s:
         t = s.scalar(select(Frame.radar_t).where(Frame.index == frame_index))
     return f"t = {t:.2f} s"
@@ -118,7 +113,7 @@ def _server_side(app, engine, url: str, n_frames: int, rounds: int) -> dict:
         target = pos + step
         time.sleep(0.3)                      # let the previous switch's background work finish
         if mode == "cold":
-            frame_data.clear_cache()         # after any prefetch: the files are read in the measured path
+            frame_files.clear_cache()        # after any prefetch: the files are read in the measured path
         t0 = client.trigger("Next frame" if step > 0 else "Previous frame")
         b = client.wait_for_text(markers[target], after=t0, timeout=30)
         out[mode].append(1e3 * (b.t - t0))
@@ -145,12 +140,10 @@ def _server_side(app, engine, url: str, n_frames: int, rounds: int) -> dict:
 
 def _browser(app, url: str, n_frames: int) -> dict:
     """Median ms from the N keydown to the canvas showing the next frame, incremental and naive."""
-    from playwright.sync_api import sync_playwright
-
     res: dict[str, list[float]] = {"incremental": [], "naive": []}
     skipped = 0
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.goto(url)
         page.get_by_text("saved actions: 0").wait_for(timeout=60_000)
@@ -220,7 +213,8 @@ def run(quick: bool = False) -> dict:
              "img-music image (JPEG) and 5 boxes; "
              f"{srv['n']['warm']} warm, {srv['n']['cold']} cold and {srv['n']['naive']} naive switches over "
              f"{n_frames} frames, {web.get('n', {}).get('incremental', 0)} + {web.get('n', {}).get('naive', 0)} "
-             f"browser switches ({web.get('skipped', 0)} not detected). Target: at most {TARGET_MS:.0f} ms on the server "
+             f"browser switches ({web.get('skipped', 0)} not detected). "
+             f"Target: at most {TARGET_MS:.0f} ms on the server "
              f"({'met' if srv['warm'] <= TARGET_MS else 'NOT met'} warm, "
              f"{'met' if srv['cold'] <= TARGET_MS else 'not met'} cold). Server figures are loopback "
              "websocket round trips (command sent -> last update received) from a headless viser client. "
@@ -233,6 +227,4 @@ def run(quick: bool = False) -> dict:
 
 
 if __name__ == "__main__":
-    import json
-
     print(json.dumps(run(quick="--quick" in sys.argv), indent=2))

@@ -28,11 +28,10 @@ Run alone: .venv/bin/python -m benchmarks.run --only bench_labeltool_clients --o
 """
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import os
-import re
 import shutil
-import socket
 import statistics
 import sys
 import tempfile
@@ -41,33 +40,29 @@ import traceback
 from collections import Counter
 from pathlib import Path
 
-from benchmarks.common import percentile, row, tests_module
+from sqlalchemy import func, select
+
+from benchmarks.common import percentile, pg_create_database, pg_drop_database, pg_is_throwaway, row
+from benchmarks.review_client import ACK_TIMEOUT_S, client_main
+from db import queries as q
+from db.engine import open_db, run_write, session_scope
+from db.models import Annotator, AuditLog, Drive, Frame
+from detector.rerun_serve import free_port
+from labeltool.app import LabelApp
+from labeltool.controller import ControllerConfig
+from labeltool.synthetic import write_fixture
 
 N_CLIENTS = 5
 N_POINTS = 100_000
 BOXES_PER_FRAME = 5
 DISTINCT_FRAMES = 24          # frames with their own files; more frames reuse them cyclically
-ACK_TIMEOUT_S = 60.0
-SCRIPT = ("select", "accept", "select", "edit", "accept_all", "verify")
-COMMANDS = {"select": "Select next box", "accept": "Accept box", "accept_all": "Accept all",
-            "verify": "Mark verified", "next_unverified": "Next unverified frame"}
 AUDIT_ACTION = {"accept": "accept_box", "edit": "edit_box", "accept_all": "accept_all", "verify": "mark_frame"}
-SAVED_RE = re.compile(r"saved actions: (\d+)")
-FRAME_RE = re.compile(r"frame (\d+) \u00b7 t = ")
-PENDING_RE = re.compile(r"boxes: [^\n]*?(\d+) pending")
 
 
 # ----------------------------------------------------------------------------- the project
 def make_project(db: str, data_root: Path, n_frames: int) -> None:
     """labeltool.synthetic's project with DISTINCT_FRAMES frames on disk, grown to n_frames frames
     (the extra frames point at the same files and carry the same auto boxes), all in the subset."""
-    from sqlalchemy import select
-
-    from db import queries as q
-    from db.engine import open_db, run_write, session_scope
-    from db.models import Drive
-    from labeltool.synthetic import write_fixture
-
     write_fixture(db, data_root, n_drives=1, n_frames=DISTINCT_FRAMES, boxes_per_frame=BOXES_PER_FRAME,
                   n_points=N_POINTS, seed=11)
     engine = open_db(db)
@@ -86,7 +81,7 @@ def make_project(db: str, data_root: Path, n_frames: int) -> None:
         rows = [dict(templates[i % DISTINCT_FRAMES][0], index=i, radar_t=100.0 + 0.5 * i, lidar_t=100.004 + 0.5 * i)
                 for i in range(DISTINCT_FRAMES, n_frames)]
 
-        def grow(s):  # noqa: ANN001, ANN202
+        def grow(s):
             q.upsert_frames(s, drive_id, rows)
             new = [f for f in q.iter_frames(s, drive_id=drive_id) if f.index >= DISTINCT_FRAMES]
             for f in new:
@@ -101,21 +96,11 @@ def make_project(db: str, data_root: Path, n_frames: int) -> None:
 
 
 # ----------------------------------------------------------------------------- server process
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _server_main(conn, db_url: str) -> None:  # noqa: ANN001
+def _server_main(conn, db_url: str) -> None:
     """The label tool in a process of its own; answers "stats" (saved actions per session) and "stop"."""
     try:
-        from db.engine import open_db
-        from labeltool.app import LabelApp
-        from labeltool.controller import ControllerConfig
-
         engine = open_db(db_url)
-        app = LabelApp(engine, port=_free_port(), annotator="bench", config=ControllerConfig(gold_share=0.0))
+        app = LabelApp(engine, port=free_port(), annotator="bench", config=ControllerConfig(gold_share=0.0))
         conn.send(("ready", app.port))
         while True:
             msg = conn.recv()
@@ -130,166 +115,8 @@ def _server_main(conn, db_url: str) -> None:  # noqa: ANN001
         conn.send(("error", traceback.format_exc()))
 
 
-# ----------------------------------------------------------------------------- one reviewer
-class Reviewer:
-    """A scripted reviewer on a HeadlessClient: sends one action, waits for its acknowledgement."""
 
-    def __init__(self, url: str, name: str) -> None:
-        HeadlessClient = tests_module("wsclient").HeadlessClient
-
-        self.name = name
-        self.c = HeadlessClient(url)
-        self.fields: dict[str, str] = {}      # label of a text / number field -> uuid
-        self.values: dict[str, object] = {}   # uuid -> last value seen or sent
-        self.status_uuid: str | None = None
-        self.status = ""
-        self.events: list[tuple[float, str]] = []   # (arrival, status text), not yet consumed
-        self.saved = 0
-        self.pos = 0                 # position in SCRIPT
-        self.need_frame = False      # the open frame is not ours (read-only) or was refused
-        self.acks: Counter = Counter()        # acknowledged writes per kind (all phases and setup)
-        self.verified_frames: list[int] = []
-        self.lease_races = 0
-        self.refused = 0
-        self.frame: int | None = None
-        t, text = self._wait_status(0.0)
-        self._absorb(text)
-        # our own name: the "Name" field, then "Use this name" (the session reopens its frame)
-        self._set_field("Name", name)
-        t0 = self.c.click("Use this name")
-        _t, text = self._wait_status(t0, lambda s: f"annotator **{name}**" in s)
-        self._absorb(text)
-        while "**Read-only:**" in self.status:   # another client holds this frame: find our own
-            self.lease_races += 1
-            self._act("next_unverified")
-
-    # ------------------------------------------------------------------ wire
-    def _scan(self) -> None:
-        """Fold the batches received since the last call into fields / values / status events
-        (called with the client's condition held, from wait_until)."""
-        for b in self.c.batches:
-            for m in b.messages:
-                kind = m.get("type")
-                if kind in ("GuiTextMessage", "GuiNumberMessage"):
-                    self.fields[m["props"]["label"]] = m["uuid"]
-                    self.values[m["uuid"]] = m.get("value")
-                elif kind == "GuiUpdateMessage":
-                    up = m.get("updates", {})
-                    if "value" in up and m["uuid"] in self.values:
-                        self.values[m["uuid"]] = up["value"]
-                    text = up.get("_markdown")
-                    if isinstance(text, str):
-                        if self.status_uuid is None and "saved actions:" in text:
-                            self.status_uuid = m["uuid"]
-                        if m["uuid"] == self.status_uuid:
-                            self.events.append((b.t, text))
-        # consumed: the reader thread appends under the same condition, and this client never
-        # searches old batches (HeadlessClient.wait_for_text would)
-        self.c.batches.clear()
-
-    def _wait_status(self, after: float, pred=None, timeout: float = ACK_TIMEOUT_S) -> tuple[float, str]:  # noqa: ANN001
-        """The first status update that arrived after `after` (and satisfies pred)."""
-        def find():  # noqa: ANN202
-            self._scan()
-            while self.events:
-                t, text = self.events.pop(0)
-                if t >= after and (pred is None or pred(text)):
-                    return t, text
-            return None
-
-        return self.c.wait_until(find, timeout=timeout)
-
-    def _set_field(self, label: str, value: object) -> float:
-        from viser import _messages as m
-
-        uuid = self.c.wait_until(lambda: (self._scan(), self.fields.get(label))[1], timeout=10.0)
-        self.values[uuid] = value
-        t = time.perf_counter()
-        self.c._send(m.GuiUpdateMessage(uuid=uuid, updates={"value": value}))
-        return t
-
-    def _absorb(self, text: str) -> None:
-        self.status = text
-        m = SAVED_RE.search(text)
-        if m:
-            self.saved = int(m.group(1))
-        f = FRAME_RE.search(text)
-        if f:
-            self.frame = int(f.group(1))
-
-    # ------------------------------------------------------------------ actions
-    def _act(self, kind: str) -> tuple[float, bool]:
-        """Send one action and wait for its acknowledgement; returns (seconds, wrote)."""
-        before, frame_before = self.saved, self.frame
-        if kind == "edit":
-            uuid = self.fields["Length (m)"]
-            cur = float(self.values.get(uuid) or 4.5)
-            t0 = self._set_field("Length (m)", round(cur + 0.25 if cur < 5.5 else cur - 0.25, 2))
-        else:
-            t0 = self.c.trigger(COMMANDS[kind])
-        t1, text = self._wait_status(t0)
-        self._absorb(text)
-        wrote = self.saved == before + 1
-        if wrote:
-            self.acks[kind] += 1
-            if kind == "verify":
-                self.verified_frames.append(frame_before)
-        refused = "**Refused:**" in text or (kind in ("accept", "edit", "verify") and not wrote)
-        if kind in ("verify", "next_unverified"):
-            if "no unverified frame left" in text or "only unverified frame left" in text:
-                raise RuntimeError(f"{self.name}: the project ran out of unverified frames; make it bigger")
-            self.pos = 0
-            self.need_frame = "**Read-only:**" in text
-            self.lease_races += self.need_frame
-        elif refused:
-            self.refused += 1
-            self.need_frame = True
-        else:
-            self.pos += 1
-        return t1 - t0, wrote
-
-    def run(self, seconds: float) -> dict:
-        """Review for `seconds`; per action (kind, ms, wrote)."""
-        out = []
-        races0, refused0 = self.lease_races, self.refused
-        t_start = time.perf_counter()
-        deadline = t_start + seconds
-        while time.perf_counter() < deadline:
-            kind = "next_unverified" if self.need_frame else SCRIPT[self.pos % len(SCRIPT)]
-            dt, wrote = self._act(kind)
-            out.append((kind, 1e3 * dt, wrote))
-        return {"name": self.name, "actions": out, "seconds": time.perf_counter() - t_start,
-                "lease_races": self.lease_races - races0, "refused": self.refused - refused0}
-
-    def totals(self) -> dict:
-        return {"name": self.name, "acks": dict(self.acks), "verified_frames": self.verified_frames,
-                "saved": self.saved}
-
-    def close(self) -> None:
-        self.c.close()
-
-
-def _client_main(conn, url: str, name: str) -> None:  # noqa: ANN001
-    r = None
-    try:
-        r = Reviewer(url, name)
-        conn.send(("ready", None))
-        while True:
-            msg = conn.recv()
-            if msg[0] == "run":
-                conn.send(("done", r.run(msg[1])))
-            elif msg[0] == "totals":
-                conn.send(("totals", r.totals()))
-            elif msg[0] == "stop":
-                break
-    except Exception:  # noqa: BLE001 - reported to the parent, which fails the benchmark with it
-        conn.send(("error", traceback.format_exc()))
-    finally:
-        if r is not None:
-            r.close()
-
-
-def _recv(conn, what: str, timeout: float = 180.0):  # noqa: ANN001, ANN202
+def _recv(conn, what: str, timeout: float = 180.0):
     if not conn.poll(timeout):
         raise TimeoutError(f"bench_labeltool_clients: no answer from the {what} within {timeout:.0f} s")
     msg = conn.recv()
@@ -313,7 +140,7 @@ def _bench_backend(db_url: str, rounds: int, seconds: float) -> dict:
         names = [f"bench-c{i}" for i in range(N_CLIENTS)]
         for name in names:   # one at a time: each takes its own frame before the next connects
             a, b = ctx.Pipe()
-            p = ctx.Process(target=_client_main, args=(b, url, name), daemon=True)
+            p = ctx.Process(target=client_main, args=(b, url, name), daemon=True)
             p.start()
             procs.append(p)
             conns.append(a)
@@ -347,18 +174,14 @@ def _bench_backend(db_url: str, rounds: int, seconds: float) -> dict:
 
 def _check_db(db_url: str, totals: list[dict], saved: dict) -> dict:
     """Every acknowledged write is in the DB: audit rows per annotator and action, verified frames."""
-    from sqlalchemy import func, select
-
-    from db.engine import open_db, session_scope
-    from db.models import Annotator, AuditLog, Frame
-
     engine = open_db(db_url)
     problems = []
     n_acks = n_rows = 0
     try:
         with session_scope(engine) as s:
             audit = Counter({(who, act): n for who, act, n in s.execute(
-                select(Annotator.name, AuditLog.action, func.count()).join(Annotator, Annotator.id == AuditLog.annotator_id)
+                select(Annotator.name, AuditLog.action, func.count())
+                .join(Annotator, Annotator.id == AuditLog.annotator_id)
                 .group_by(Annotator.name, AuditLog.action))})
             for t in totals:
                 want = Counter({AUDIT_ACTION[k]: n for k, n in t["acks"].items()})
@@ -414,8 +237,6 @@ def _summarise(res: dict) -> dict:
 
 # ----------------------------------------------------------------------------- the benchmark
 def run(quick: bool = False) -> dict:
-    from benchmarks.common import pg_create_database, pg_drop_database, pg_is_throwaway
-
     t_start = time.perf_counter()
     rounds, seconds, n_frames = (1, 6.0, 240) if quick else (3, 15.0, 1200)
     load0 = os.getloadavg()[0]
@@ -431,7 +252,7 @@ def run(quick: bool = False) -> dict:
                 db = str(tmp / "review.db") if backend == "sqlite" else pg_create_database("rl_bench_clients")
                 make_project(db, tmp / f"data-{backend}", n_frames)
                 results[backend] = _bench_backend(db, rounds, seconds)
-            except Exception as exc:  # noqa: BLE001 - the other backend's figures still count
+            except Exception as exc:  # the other backend's figures still count
                 if backend == "sqlite":
                     raise
                 errors[backend] = f"{type(exc).__name__}: {exc}"
@@ -497,6 +318,4 @@ def run(quick: bool = False) -> dict:
 
 
 if __name__ == "__main__":
-    import json
-
     print(json.dumps(run(quick="--quick" in sys.argv), indent=2))

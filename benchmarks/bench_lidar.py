@@ -9,6 +9,9 @@ import time
 import numpy as np
 
 from benchmarks.common import median_time, row
+from geometry.frames import pose_matrix
+from sim.lidar import LidarConfig, cast_sweep, cast_sweep_reference, count_points_per_object
+from sim.world import WorldSnapshot
 
 
 class _HighwayWorld:
@@ -43,8 +46,6 @@ class _HighwayWorld:
         self.ego_v = np.array([25.0, 0.0, 0.02])
 
     def snapshot(self, t: float):
-        from sim.world import WorldSnapshot
-
         c = self.cub.copy()
         c[:, :2] += self.vel[:, :2] * t
         c[:, 4] += self.vel[:, 2] * t
@@ -63,7 +64,7 @@ def _per_ray_loop(world, t_ego_lidar, start_azimuth, config, n_rays: int, rng) -
     cols = rng.integers(0, nc, n_rays)
     rings = rng.integers(0, config.n_beams, n_rays)
     t_start = time.perf_counter()
-    for col, ring in zip(cols.tolist(), rings.tolist()):
+    for col, ring in zip(cols.tolist(), rings.tolist(), strict=True):
         tau = col / (nc * config.rate_hz)
         az = start_azimuth + col * 2 * math.pi / nc
         d_l = (math.cos(el[ring]) * math.cos(az), math.cos(el[ring]) * math.sin(az), math.sin(el[ring]))
@@ -73,7 +74,8 @@ def _per_ray_loop(world, t_ego_lidar, start_azimuth, config, n_rays: int, rng) -
         ey = snap.ego_pose[1] + snap.ego_velocity[1] * tau
         eyaw = snap.ego_pose[2] + snap.ego_velocity[2] * tau
         ce, se = math.cos(eyaw), math.sin(eyaw)
-        for (cx, cy, ln, wd, yaw, z0, z1), (vx, vy, w) in zip(snap.cuboids.tolist(), snap.velocities.tolist()):
+        for (cx, cy, ln, wd, yaw, z0, z1), (vx, vy, w) in zip(snap.cuboids.tolist(), snap.velocities.tolist(),
+                                                               strict=True):
             dx, dy = cx + vx * tau - ex, cy + vy * tau - ey
             rx, ry = ce * dx + se * dy - o[0], -se * dx + ce * dy - o[1]
             byaw = yaw + w * tau - eyaw
@@ -96,9 +98,6 @@ def _per_ray_loop(world, t_ego_lidar, start_azimuth, config, n_rays: int, rng) -
 
 
 def run(quick: bool = False) -> dict:
-    from geometry.frames import pose_matrix
-    from sim.lidar import LidarConfig, cast_sweep, cast_sweep_reference, count_points_per_object
-
     world = _HighwayWorld()
     cfg = LidarConfig()
     mount = pose_matrix(1.30, 0.0, 1.95)

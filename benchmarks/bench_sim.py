@@ -9,12 +9,20 @@ from __future__ import annotations
 
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
+import numpy as np
+
 from benchmarks.common import row
+from sim.radar_model import RadarModel, naive_synthesize
+from sim.rig import Rig
+from sim.scenes import build_drive
+from sim.simulate import DRIVE_T0, SimOptions, simulate_drive
 
 SCENES = ("highway", "local", "crossing", "parking-lot", "other", "mixed")
 ONE_CORE = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
@@ -22,16 +30,6 @@ ONE_CORE = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM
 
 
 def _worker(scene: str, seconds: float, naive_frames: int) -> dict:
-    import statistics
-    import time
-
-    import numpy as np
-
-    from sim.radar_model import RadarModel, naive_synthesize
-    from sim.rig import Rig
-    from sim.scenes import build_drive
-    from sim.simulate import DRIVE_T0, SimOptions, simulate_drive
-
     seed = 11
     with tempfile.TemporaryDirectory() as tmp:
         res = simulate_drive(Path(tmp) / "d", SimOptions(seconds=seconds, scene=scene, seed=seed,

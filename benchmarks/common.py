@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import importlib
+import resource
 import statistics
 import sys
 import time
@@ -41,7 +42,7 @@ def interleaved_medians(fns: dict[str, Callable[[], object]], repeats: dict[str,
     the run hits the baseline and the candidate alike. `warmup` discarded calls of each fn first.
     """
     reps = {k: (repeats if isinstance(repeats, int) else repeats[k]) for k in fns}
-    for name, fn in fns.items():
+    for fn in fns.values():
         for _ in range(warmup):
             fn()
     slots = sorted(((i + 0.5) / reps[k], j, k) for j, k in enumerate(fns) for i in range(reps[k]))
@@ -70,8 +71,6 @@ def peak_rss_kb() -> int:
     VmHWM from /proc (Linux) is reset by exec; ru_maxrss is not (a child started by a big parent
     inherits the parent's peak), so getrusage is only the fallback.
     """
-    import resource
-
     try:
         with open("/proc/self/status") as f:
             for line in f:

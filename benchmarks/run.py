@@ -15,6 +15,8 @@ import platform
 import sys
 import traceback
 
+import numpy
+
 import benchmarks
 
 
@@ -34,8 +36,10 @@ def machine() -> str:
             mem = f"{int(f.readline().split()[1]) / 2**20:.0f} GiB RAM"
     except OSError:
         pass
-    import numpy  # noqa: E401
+    # torch only for its version: spawned benchmark workers re-run this module's top level
+    # (multiprocessing's spawn imports the parent's __main__), and most of them need no torch
     import torch
+
     return (f"{cpu}, {os.cpu_count()} logical cores, {mem}; Python {platform.python_version()}, "
             f"numpy {numpy.__version__}, torch {torch.__version__}; {platform.platform()}")
 
@@ -67,7 +71,7 @@ def main() -> int:
         print(f"bench: {name}", file=sys.stderr, flush=True)
         try:
             res = importlib.import_module(f"benchmarks.{name}").run(quick=args.quick)
-        except Exception:  # a broken benchmark is reported, the others still run
+        except Exception:  # noqa: BLE001 - a broken benchmark is reported, the others still run
             failed += 1
             lines += [f"## {name}", "", "FAILED:", "```", traceback.format_exc(), "```", ""]
             continue

@@ -16,7 +16,10 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import msgspec
+import viser
 import zstandard
+from viser import _messages
+from websockets.sync.client import connect
 
 
 @dataclass
@@ -35,9 +38,6 @@ class HeadlessClient:
     buttons: dict[str, str] = field(default_factory=dict)    # label -> uuid
 
     def __post_init__(self) -> None:
-        import viser
-        from websockets.sync.client import connect
-
         self._cond = threading.Condition()
         self._ws = connect(self.url.replace("http://", "ws://"), subprotocols=[f"viser-v{viser.__version__}"],
                            max_size=None, open_timeout=10)
@@ -52,28 +52,22 @@ class HeadlessClient:
         self._ws.send(msgspec.msgpack.encode(message.as_serializable_dict()))
 
     def send_camera(self, width: int = 1280, height: int = 800) -> None:
-        from viser import _messages as m
-
-        self._send(m.ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(20.0, 0.0, 70.0), fov=0.7,
-                                         near=1.0, far=1000.0, image_height=height, image_width=width,
-                                         look_at=(20.0, 0.0, 0.0), up_direction=(1.0, 0.0, 0.0)))
+        self._send(_messages.ViewerCameraMessage(
+            wxyz=(1.0, 0.0, 0.0, 0.0), position=(20.0, 0.0, 70.0), fov=0.7, near=1.0, far=1000.0,
+            image_height=height, image_width=width, look_at=(20.0, 0.0, 0.0), up_direction=(1.0, 0.0, 0.0)))
 
     def trigger(self, label: str) -> float:
         """Fire the command (hotkey) with this label; returns the send time (perf_counter)."""
-        from viser import _messages as m
-
         uuid = self.wait_until(lambda: self.commands.get(label), timeout=10.0)
         t = time.perf_counter()
-        self._send(m.CommandTriggerMessage(uuid=uuid))
+        self._send(_messages.CommandTriggerMessage(uuid=uuid))
         return t
 
     def click(self, label: str) -> float:
         """Click the button with this label; returns the send time."""
-        from viser import _messages as m
-
         uuid = self.wait_until(lambda: self.buttons.get(label), timeout=10.0)
         t = time.perf_counter()
-        self._send(m.GuiUpdateMessage(uuid=uuid, updates={"value": True}))
+        self._send(_messages.GuiUpdateMessage(uuid=uuid, updates={"value": True}))
         return t
 
     # ------------------------------------------------------------------ receiving
