@@ -22,36 +22,49 @@ effective_region_subset (truth outside a region becomes an ignore box of that re
 
 Calibration. Predictions matched to a truth box at IoU >= `calibration_iou` (0.3) with a
 covariance: the share of truth centres inside the predicted 1-sigma and 2-sigma position
-ellipses (squared Mahalanobis distance <= 1, <= 4; detector.decode.mahalanobis2) against
+ellipses (squared Mahalanobis distance <= 1, <= 4; detector.uncertainty.mahalanobis2) against
 (a) the share the loss-implied density expects, averaged over the same predictions
-(detector.decode.implied_position_share, the primary reference: it is the distribution the
+(detector.uncertainty.implied_position_share, the primary reference: it is the distribution the
 network was trained under), and (b) a 2D Gaussian's 39.35 % / 86.47 %
-(detector.decode.GAUSSIAN_2D_SHARE). The same for length, width and yaw errors within 1 and 2
-sigma against detector.decode.implied_share_1d of the raw sigma (w_o for length, h_o for width,
+(detector.uncertainty.GAUSSIAN_2D_SHARE). The same for length, width and yaw errors within 1 and 2
+sigma against detector.uncertainty.implied_share_1d of the raw sigma (w_o for length, h_o for width,
 sin for yaw; an approximation where normalisation swapped length and width) and the Gaussian
 68.27 % / 95.45 %.
 """
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from db.engine import open_db, session_scope
+from db.eval_truth import iter_truth, truth_and_ignore
+from db.models import SPLITS, Drive, TruthBox
+from db.queries import training_set
 from db.runs import PREDICTION_COLUMNS, covered_frames, get_run, run_predictions
-from detector.metrics import average_precisions, effective_region_subset, match_frame, range_band_subsets, threshold_key
+from detector.config import DetectorConfig
+from detector.metrics import (
+    FrameArrays,
+    average_precisions,
+    effective_region_subset,
+    match_frame,
+    range_band_subsets,
+    threshold_key,
+)
+from detector.uncertainty import GAUSSIAN_2D_SHARE, implied_position_share, implied_share_1d, mahalanobis2
+from geometry.angles import wrap_half_pi
+from sim.truth import open_truth
 
 __all__ = ["evaluate", "calibration_report", "IOU_THRESHOLDS", "frame_scene_lookup", "reference_boxes"]
 
 IOU_THRESHOLDS = (0.3, 0.5, 0.7)
 
 
-def frame_scene_lookup(session: Session):
+def frame_scene_lookup(session: Session) -> Callable[[int, float], str | None]:
     """scene_of(drive_id, radar_t) from the simulator's truth of the drive's recording, or None."""
-    from db.models import Drive
-
     cache: dict[int, Any] = {}
     src = dict(session.execute(select(Drive.id, Drive.source_path)).all())
 
@@ -61,8 +74,6 @@ def frame_scene_lookup(session: Session):
             path = src.get(drive_id)
             if path:
                 try:
-                    from sim.truth import open_truth
-
                     cache[drive_id] = open_truth(path)
                 except (FileNotFoundError, ValueError, OSError):
                     cache[drive_id] = None
@@ -75,18 +86,16 @@ def _empty(n: int, k: int = 5) -> list[np.ndarray]:
     return [np.zeros((0, k)) for _ in range(n)]
 
 
-def _ap_dict(gts, preds, ignore, thresholds) -> dict[str, float]:
+def _ap_dict(gts: FrameArrays, preds: FrameArrays, ignore: FrameArrays | None,
+             thresholds: Sequence[float]) -> dict[str, float]:
     return {threshold_key(t): v for t, v in average_precisions(gts, preds, thresholds, ignore).items()}
 
 
 def calibration_report(gts: list[np.ndarray], preds: list[np.ndarray], beta: float,
                        iou: float = 0.3) -> dict[str, Any]:
     """Coverage of the predicted uncertainty (module docstring). preds rows use PREDICTION_COLUMNS."""
-    from detector.decode import GAUSSIAN_2D_SHARE, implied_position_share, implied_share_1d, mahalanobis2
-    from geometry.angles import wrap_half_pi
-
     centre, pc, unc, raw, box_t, box_p = [], [], [], [], [], []
-    for g, p in zip(gts, preds):
+    for g, p in zip(gts, preds, strict=True):
         if len(p) == 0 or len(g) == 0:
             continue
         m = match_frame(g, p[:, :6], iou)
@@ -135,10 +144,6 @@ def reference_boxes(s: Session, frames: Sequence, truth: bool, what: str = "sele
     ignore boxes). truth=False: the final labels of verified frames (no ignore boxes); frames
     that are not verified are left out. The one place both eval and score calibration get it.
     """
-    from db.eval_truth import iter_truth, truth_and_ignore
-    from db.models import TruthBox
-    from db.queries import training_set
-
     ids = [f.id for f in frames]
     gts: dict[int, np.ndarray] = {}
     ign: dict[int, np.ndarray] = {}
@@ -163,10 +168,6 @@ def reference_boxes(s: Session, frames: Sequence, truth: bool, what: str = "sele
 def evaluate(db: str, run: str | int | None = None, split: str | None = None, truth: bool = False, *,
              iou_thresholds: Sequence[float] = IOU_THRESHOLDS, calibration_iou: float = 0.3) -> dict[str, Any]:
     """The eval report of one model run (module docstring); values are in [0, 1] or None."""
-    from db.engine import open_db, session_scope
-    from db.models import SPLITS
-    from detector.config import DetectorConfig
-
     if split is not None and split not in SPLITS:
         raise ValueError(f"split {split!r} is not one of {', '.join(SPLITS)}")
     engine = open_db(db)

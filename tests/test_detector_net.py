@@ -19,18 +19,18 @@ from detector.anchors import (
     periodic_kmeans,
 )
 from detector.config import PRESETS, DetectorConfig, paper_angle_to_yaw, preset
-from detector.decode import (
+from detector.decode import decode_outputs
+from detector.loss import detection_loss, focal_loss
+from detector.net import HeadOutput, build_network
+from detector.polar_layer import PolarToBEV
+from detector.uncertainty import (
     GAUSSIAN_2D_SHARE,
     box_uncertainty,
-    decode_outputs,
     implied_position_share,
     implied_share_1d,
     implied_variance,
     mahalanobis2,
 )
-from detector.loss import detection_loss, focal_loss
-from detector.net import HeadOutput, build_network
-from detector.polar_layer import PolarToBEV
 from geometry.angles import wrap_half_pi
 from geometry.boxes import normalize_boxes, rotated_iou
 from radar.grid import BEVGrid, PolarGrid, polar_lookup
@@ -212,7 +212,8 @@ def test_best_anchor_assignment_and_targets():
     assert list(bi) == [0, 1, 2]
     assert list(ai) == [1, 2, 0]
     r, c = grid.xy_to_rc(gt[:3, 0], gt[:3, 1])
-    np.testing.assert_array_equal(ri, np.floor(r + 0.5)); np.testing.assert_array_equal(ci, np.floor(c + 0.5))
+    np.testing.assert_array_equal(ri, np.floor(r + 0.5))
+    np.testing.assert_array_equal(ci, np.floor(c + 0.5))
     assert rotated_iou(gt[:1], anchors.boxes_at(20.3, 5.2))[0].argmax() == 1
     t = build_targets([gt, np.zeros((0, 5))], anchors, grid, ignore_list=[None, np.array([[10.2, 0.1, 4, 2, 0]])])
     assert t.cls.shape == t.weight.shape == t.pos.shape == (2, 3, 40, 80) and t.reg.shape == (2, 3, 6, 40, 80)
@@ -270,7 +271,8 @@ def test_variance_loss_and_its_ablation():
     assert literal["reg"].item() == pytest.approx(eq1, rel=1e-5)
     weighted = detection_loss(out, t, cfg)
     assert weighted["nll"].item() == pytest.approx(eq1, rel=1e-5)
-    assert weighted["reg"].item() == pytest.approx(100 * ((sl1 * torch.exp(-s) + s) * torch.exp(s)).sum().item() / 3, rel=1e-5)
+    assert weighted["reg"].item() == pytest.approx(
+        100 * ((sl1 * torch.exp(-s) + s) * torch.exp(s)).sum().item() / 3, rel=1e-5)
     assert weighted["obj"].item() == pytest.approx(plain["obj"].item())
     # at log sigma = 0 all three coincide; Eq. 1 is minimal in s at sigma = SL1
     zero = HeadOutput(out.obj, out.reg, torch.zeros_like(out.log_sigma))
@@ -347,7 +349,8 @@ def test_decode_outputs_threshold_nms_and_normalisation():
     grid = cfg.head_grid()
     a, h, w = cfg.num_anchors, *grid.shape
     obj = torch.full((1, a, h, w), -10.0)
-    reg = torch.zeros((1, a, 6, h, w)); reg[:, :, 4] = 1.0
+    reg = torch.zeros((1, a, 6, h, w))
+    reg[:, :, 4] = 1.0
     log_sigma = torch.full((1, a, 6, h, w), math.log(0.05))
     obj[0, 1, 20, 40] = 3.0   # a strong box
     obj[0, 1, 20, 41] = 2.0   # overlapping neighbour: suppressed
@@ -376,9 +379,9 @@ def _rect_image(grid: BEVGrid, boxes: np.ndarray, rng) -> np.ndarray:
     """A BEV image with bright filled rectangles (the boxes) on weak noise."""
     img = rng.normal(0, 0.05, grid.shape).astype(np.float32)
     for b in boxes:
-        cx, cy, l, w, yaw = b
+        cx, cy, length, w, yaw = b
         ca, sa = math.cos(yaw), math.sin(yaw)
-        pts = np.array([[cx + ca * dl * l / 2 - sa * dw * w / 2, cy + sa * dl * l / 2 + ca * dw * w / 2]
+        pts = np.array([[cx + ca * dl * length / 2 - sa * dw * w / 2, cy + sa * dl * length / 2 + ca * dw * w / 2]
                         for dl, dw in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
         r, c = grid.xy_to_rc(pts[:, 0], pts[:, 1])
         cv2.fillPoly(img, [np.round(np.stack([c, r], 1) * 16).astype(np.int32)], 1.0, shift=4)
@@ -415,7 +418,7 @@ def test_tiny_network_overfits_rectangles():
     net.eval()
     with torch.no_grad():
         dets = decode_outputs(net(x), cfg)
-    for g, d in zip(gts, dets):
+    for g, d in zip(gts, dets, strict=True):
         assert len(d) == len(g)
         iou = rotated_iou(normalize_boxes(g), d.boxes)
         assert (iou.max(axis=1) > 0.5).all()
