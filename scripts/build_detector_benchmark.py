@@ -15,43 +15,25 @@ Re-running skips drives already in the DB with the same number of frames.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
+from sqlalchemy import func, select
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from db import queries as q
+from db.engine import open_db, run_write, session_scope
+from db.eval_truth import replace_truth_boxes
+from db.models import Drive, Frame
+from radar.formats import compute_all, compute_format
+from sim.truth import open_truth
+from store.data_folder import frame_relpath, npy_bytes, radar_array, write_atomic
+from store.drive import open_drive
 
 FORMATS = ("data-fft", "data-music", "img-fft", "img-music")
 
 
-def _write_npy(path: Path, arr: np.ndarray) -> str:
-    import io
-    import os
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    buf = io.BytesIO()
-    np.save(buf, arr)
-    data = buf.getvalue()
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-    return hashlib.sha256(data).hexdigest()
-
-
 def build(db: str, data: Path, drives: list[Path], rate_hz: float, formats: tuple[str, ...]) -> None:
-    from sqlalchemy import func, select
-
-    from db import queries as q
-    from db.engine import open_db, run_write, session_scope
-    from db.eval_truth import replace_truth_boxes
-    from db.models import Drive, Frame
-    from radar.formats import compute_all, compute_format
-    from sim.truth import open_truth
-    from store.drive import open_drive
-
     engine = open_db(db, create=True)
     try:
         for path in drives:
@@ -75,10 +57,9 @@ def build(db: str, data: Path, drives: list[Path], rate_hz: float, formats: tupl
                 row = {"index": index, "radar_t": float(t[i])}
                 for fmt in formats:
                     kind = fmt.replace("-", "_")
-                    rel = f"frames/{index:06d}/{kind}.npy"
-                    dtype = np.float16 if fmt.startswith("data") else np.float32
+                    rel = frame_relpath(index, kind)
                     row[f"{kind}_path"] = rel
-                    row[f"{kind}_sha256"] = _write_npy(ddir / rel, np.asarray(imgs[fmt].image, dtype=dtype))
+                    row[f"{kind}_sha256"] = write_atomic(ddir / rel, npy_bytes(radar_array(kind, imgs[fmt].image)))
                 rows.append(row)
                 tr = truth.radar_frame(i)
                 truths.append([{"object_id": int(tr["id"][k]), "cx": float(b[0]), "cy": float(b[1]),
@@ -87,13 +68,13 @@ def build(db: str, data: Path, drives: list[Path], rate_hz: float, formats: tupl
                                 "category": {1: "car", 2: "van", 3: "truck"}.get(int(tr["cls"][k]), "car")}
                                for k, b in enumerate(tr["radar_box"])])
 
-            def work(s, name=name, ddir=ddir, rows=rows, truths=truths, drive=drive, path=path):  # noqa: ANN001, ANN202
+            def work(s, name=name, ddir=ddir, rows=rows, truths=truths, drive=drive, path=path):
                 d = q.upsert_drive(s, name, rig_id=drive.rig_id, source_path=str(path.resolve()), data_dir=str(ddir),
                                    build_state="built", meta={"builder": "scripts/build_detector_benchmark.py",
                                                               "rate_hz": rate_hz, "formats": list(formats)})
                 q.upsert_frames(s, d.id, rows)
                 ids = [f.id for f in q.iter_frames(s, drive_id=d.id)]
-                for fid, tr in zip(ids, truths):
+                for fid, tr in zip(ids, truths, strict=False):  # a drive built before with more frames keeps them
                     replace_truth_boxes(s, fid, tr)
                 return len(ids)
 

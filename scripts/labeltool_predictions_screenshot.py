@@ -20,18 +20,16 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "scripts"))
+from labeltool_screenshot import ROOT, make_project, photograph  # scripts/, this script's folder
+from sqlalchemy import select
+
+from db.engine import session_scope
+from db.models import Frame
+from detector.predict import predict
+from labeltool.controller import Controller
 
 
-def pick_frame(engine, run_id: int) -> int:  # noqa: ANN001
-    from sqlalchemy import select
-
-    from db.engine import session_scope
-    from db.models import Frame
-    from labeltool.controller import Controller
-
+def pick_frame(engine, run_id: int) -> int:
     c = Controller(engine)
     s = c.session("screenshot")
     best = None
@@ -59,10 +57,6 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "docs" / "img" / "labeltool-predictions.png"))
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
-    from labeltool_screenshot import make_project, photograph
-
-    from detector.predict import predict
-
     work = Path(args.work)
     engine, db = make_project(work, Path(args.drive) if args.drive else None, args.seed)
     res = predict(str(db), args.model, run_name="screenshot-run", threads=1, device="cpu", progress=False,
@@ -70,7 +64,7 @@ def main() -> int:
     print(f"predictions: {res['predictions']} on {res['frames']} frames", file=sys.stderr)
     fid = pick_frame(engine, res["run_id"])
 
-    def act(page, app) -> None:  # noqa: ANN001
+    def act(page, app) -> None:
         ui = next(iter(app.clients.values()))
         ui._do(lambda: ui.session.open_frame(fid))
         time.sleep(2)
@@ -84,7 +78,6 @@ def main() -> int:
         time.sleep(4)
 
     photograph(engine, args.out, act)
-    print(args.out)
     return 0
 
 

@@ -12,29 +12,32 @@ scripts/labeltool_predictions_screenshot.py reuses the project and the photograp
 from __future__ import annotations
 
 import argparse
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from playwright.sync_api import sync_playwright
+
+from autolabel.buildup import build_drive
+from autolabel.lidar_geometric import detect_vehicles
+from autolabel.radar_response import radar_response_auc
+from db import queries as q
+from db.engine import open_db, run_write, session_scope
+from detector.rerun_serve import CHROMIUM, CHROMIUM_ARGS, free_port
+from geometry.boxes import transform_boxes
+from geometry.frames import apply, invert
+from labeltool.app import LabelApp
+from labeltool.controller import Controller
+from radar.grid import BEVGrid
+from review.sampling import sample_subset
+from store.frame_files import load_image, load_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 
-def autolabel_geometric(engine) -> int:  # noqa: ANN001
-    from autolabel.lidar_geometric import detect_vehicles
-    from autolabel.radar_response import radar_response_auc
-    from db import queries as q
-    from db.engine import run_write, session_scope
-    from geometry.boxes import transform_boxes
-    from geometry.frames import apply, invert
-    from labeltool.controller import Controller
-    from radar.grid import BEVGrid
-    from store.frame_files import load_image, load_sweep
-
+def autolabel_geometric(engine) -> int:
     c = Controller(engine)
     s = c.session("screenshot")
     n = 0
@@ -56,19 +59,15 @@ def autolabel_geometric(engine) -> int:  # noqa: ANN001
         rows = [{"cx": b[0], "cy": b[1], "length": b[2], "width": b[3], "yaw": b[4], "score": float(sc),
                  "auc": float(a), "provenance": {"detectors": ["geometric"], "variants": {"geometric": 8, "bev": 0},
                                                  "fused_score": float(sc) / 2}}
-                for b, sc, a in zip(boxes, score, auc)]
+                for b, sc, a in zip(boxes, score, auc, strict=True)]
         run_write(engine, q.replace_pending_auto_boxes, v.id, rows)
         n += len(rows)
     return n
 
 
-def make_project(work: Path, drive: Path | None = None, seed: int = 1):  # noqa: ANN201
+def make_project(work: Path, drive: Path | None = None, seed: int = 1):
     """(engine, db path) of the screenshot project: a 6 s local drive (simulated unless `drive`
     already holds one), built, with geometric auto boxes and a 50 % subset."""
-    from autolabel.buildup import build_drive
-    from db.engine import open_db
-    from review.sampling import sample_subset
-
     drive = drive or work / "drive"
     if not (drive / "drive.json").exists():
         subprocess.run([str(Path(sys.executable).with_name("radarlabel")), "simulate", "--out", str(drive),
@@ -83,22 +82,15 @@ def make_project(work: Path, drive: Path | None = None, seed: int = 1):  # noqa:
     return engine, db
 
 
-def photograph(engine, out: str, act) -> None:  # noqa: ANN001
+def photograph(engine, out: str, act) -> None:
     """Serve the label tool in this process, open it in Debian's headless chromium, run
-    act(page, app) (the scene-specific keys and clicks), then save the page to `out`."""
-    from playwright.sync_api import sync_playwright
-
-    from labeltool.app import LabelApp
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    act(page, app) (the scene-specific keys and clicks), then save the page to `out` and print
+    its path."""
+    port = free_port()
     app = LabelApp(engine, port=port, annotator="ana")
     try:
         with sync_playwright() as p:
-            b = p.chromium.launch(executable_path="/usr/bin/chromium",
-                                  args=["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                                        "--disable-component-update", "--disable-sync", "--no-first-run"])
+            b = p.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
             page = b.new_page(viewport={"width": 1600, "height": 1000})
             page.goto(f"http://127.0.0.1:{port}/")
             page.get_by_text("saved actions: 0").wait_for(timeout=60_000)
@@ -112,6 +104,7 @@ def photograph(engine, out: str, act) -> None:  # noqa: ANN001
     finally:
         app.stop()
         engine.dispose()
+    print(out)
 
 
 def main() -> int:
@@ -122,14 +115,13 @@ def main() -> int:
     args = ap.parse_args()
     engine, _ = make_project(Path(args.work), seed=args.seed)
 
-    def act(page, app) -> None:  # noqa: ANN001
+    def act(page, app) -> None:
         time.sleep(2)
         page.keyboard.press("y")                       # accept the nearest box
         page.get_by_text("saved actions: 1").wait_for(timeout=20_000)
         time.sleep(3)
 
     photograph(engine, args.out, act)
-    print(args.out)
     return 0
 
 
