@@ -28,14 +28,24 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
+import torch
+import torch.distributed as dist
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader
+from torch.utils.data.distributed import DistributedSampler
+from tqdm import tqdm
 
-from detector.anchors import AnchorSet, compute_anchors, default_anchors
+from db.engine import open_db
+from detector.anchors import AnchorSet, Targets, build_targets, compute_anchors, default_anchors, overlapping_anchors
 from detector.checkpoint import check_compatible, load_checkpoint, save_checkpoint, slim_checkpoint
 from detector.config import DetectorConfig, preset
-from detector.dataset import AugmentConfig, RadarFrameDataset, collate, collect_records, records_boxes
+from detector.dataset import AugmentConfig, FrameRecord, RadarFrameDataset, collate, collect_records, records_boxes
+from detector.loss import detection_loss
+from detector.net import build_network
+from radar.grid import BEVGrid
 from store.atomic import atomic_replace
 
 __all__ = ["TrainOptions", "train", "MIN_ANCHOR_BOXES", "anchors_for", "parse_overrides", "make_config",
@@ -112,14 +122,10 @@ def anchors_for(boxes: np.ndarray, k: int = 3, seed: int = 0) -> tuple[AnchorSet
                                f"fewer than {MIN_ANCHOR_BOXES}")
 
 
-def mean_loss(net, records, cfg: DetectorConfig, anchors: AnchorSet, batch_size: int = 4) -> dict[str, float]:
+def mean_loss(net: torch.nn.Module, records: Sequence[FrameRecord], cfg: DetectorConfig, anchors: AnchorSet,
+              batch_size: int = 4) -> dict[str, float]:
     """Mean loss parts over `records` (no augmentation, no gradient; BatchNorm on batch statistics,
     as in training, without touching its running averages)."""
-    import torch
-
-    from detector.anchors import build_targets
-    from detector.loss import detection_loss
-
     ds = RadarFrameDataset(records, cfg, None)
     saved = {k: v.clone() for k, v in net.state_dict().items()}
     net.train()
@@ -137,7 +143,8 @@ def mean_loss(net, records, cfg: DetectorConfig, anchors: AnchorSet, batch_size:
     return {k: v / max(n, 1) for k, v in sums.items()}
 
 
-def soften_negatives(targets, boxes_list, anchors: AnchorSet, grid, power: float):
+def soften_negatives(targets: Targets, boxes_list: Sequence[np.ndarray], anchors: AnchorSet, grid: BEVGrid,
+                     power: float) -> Targets:
     """Down-weight the objectness loss of negative anchors that overlap a ground-truth box.
 
     Each box keeps its single positive anchor (detector.anchors.assign). Every other anchor whose
@@ -148,10 +155,6 @@ def soften_negatives(targets, boxes_list, anchors: AnchorSet, grid, power: float
     the share of positives among its look-alikes (about 0.2 measured) instead of above the 0.5
     inference threshold. Anchors that do not overlap a box keep weight 1.
     """
-    import torch
-
-    from detector.anchors import overlapping_anchors
-
     if power <= 0:
         return targets
     w = targets.weight.numpy().copy()
@@ -180,21 +183,17 @@ class _BatchList:
 
 
 def _epoch_batches(n: int, bs: int, epoch: int, seed: int, world: int, rank: int) -> list[list[int]]:
-    from torch.utils.data.distributed import DistributedSampler
-
-    sampler = DistributedSampler(range(n), num_replicas=world, rank=rank, shuffle=True, seed=seed, drop_last=True)
+    # DistributedSampler needs only len() of what it samples: the indices 0..n-1 stand in for the dataset
+    sampler: DistributedSampler = DistributedSampler(range(n), num_replicas=world, rank=rank,  # type: ignore[arg-type]
+                                                     shuffle=True, seed=seed, drop_last=True)
     sampler.set_epoch(epoch)
     idx = list(sampler)
     return [idx[i:i + bs] for i in range(0, len(idx) - bs + 1, bs)]
 
 
-def _dist_setup(device: str | None):
-    import torch
-
+def _dist_setup(device: str | None) -> tuple[int, int, torch.device]:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world > 1:
-        import torch.distributed as dist
-
         backend = "nccl" if torch.cuda.is_available() else "gloo"
         if not dist.is_initialized():
             dist.init_process_group(backend=backend)
@@ -215,50 +214,250 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+# ----------------------------------------------------------------------------- the steps of `train`
+
+
+def _remove_partial_saves(out: Path) -> None:
+    """Partial files of a writer killed mid-save (never read as checkpoints)."""
+    if out.is_dir():
+        for tmp in out.glob(".tmp-*.pt"):
+            tmp.unlink(missing_ok=True)
+
+
+def _checkpoint_to_resume(opts: TrainOptions, cfg: DetectorConfig, out: Path
+                          ) -> tuple[dict[str, Any] | None, DetectorConfig]:
+    """(checkpoint or None, config to train with): refuses an existing checkpoint without
+    --resume, and a resume with other labels, soft negatives, ignore IoU or config."""
+    ckpt_path = out / CHECKPOINT_NAME
+    if not ckpt_path.exists():
+        if opts.resume:
+            _log(f"train: no checkpoint in {out} yet; starting from scratch")
+        return None, cfg
+    if not opts.resume:
+        raise ValueError(f"{out} already holds a checkpoint; pass --resume to continue it or choose another --out")
+    ckpt = load_checkpoint(ckpt_path)
+    ck_cfg = check_compatible(ckpt, data_format=cfg.data_format, config=cfg, where=f"(resuming into {out})")
+    prev = ckpt.get("train", {}).get("options", {})
+    if prev.get("labels") not in (None, opts.labels):
+        raise ValueError(f"{ckpt_path} was trained with --labels {prev.get('labels')}, not {opts.labels}")
+    for key, flag, default in (("soft_negatives", "--soft-negatives", 0.0), ("ignore_iou", "--ignore-iou", 1.0)):
+        if float(prev.get(key, default)) != float(getattr(opts, key)):
+            raise ValueError(f"{ckpt_path} was trained with {flag} {prev.get(key, default)}, "
+                             f"not {getattr(opts, key)}")
+    return ckpt, ck_cfg.replace(iterations=cfg.iterations)
+
+
+def _training_records(opts: TrainOptions, cfg: DetectorConfig) -> list[FrameRecord]:
+    engine = open_db(opts.db)
+    try:
+        return collect_records(engine, cfg.data_format, opts.labels, "train", db_url=opts.db)
+    finally:
+        engine.dispose()
+
+
+def _epoch_dataset(records: list[FrameRecord], cfg: DetectorConfig, opts: TrainOptions,
+                   world: int) -> RadarFrameDataset:
+    """The augmented dataset; fewer frames than one batch (of every rank) are repeated."""
+    aug = AugmentConfig(phase=opts.phase_augment) if opts.augment else AugmentConfig(
+        jitter=False, flip=False, phase=opts.phase_augment)
+    dataset_records = list(records)
+    need = cfg.batch_size * world
+    if len(dataset_records) < need:
+        dataset_records = dataset_records * math.ceil(need / len(dataset_records))
+    return RadarFrameDataset(dataset_records, cfg, aug, seed=cfg.seed)
+
+
+@dataclass
+class _Run:
+    """One training run: its network and optimiser, and what the loop advances and saves."""
+
+    opts: TrainOptions
+    cfg: DetectorConfig
+    anchors: AnchorSet
+    anchors_from: str
+    records: list[FrameRecord]
+    out: Path
+    world: int
+    rank: int
+    device: torch.device
+    net: torch.nn.Module            # the network (SyncBatchNorm-converted under DDP on CUDA)
+    model: torch.nn.Module          # net, or its DistributedDataParallel wrapper
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.CosineAnnealingWarmRestarts
+    it: int = 0
+    history: list[dict[str, float]] = field(default_factory=list)
+    elapsed_before: float = 0.0     # seconds trained before this process (from the checkpoint)
+    t0: float = 0.0                 # time.monotonic() when this process's loop started
+
+    @property
+    def ckpt_path(self) -> Path:
+        return self.out / CHECKPOINT_NAME
+
+    @property
+    def model_path(self) -> Path:
+        return self.out / MODEL_NAME
+
+    @property
+    def log_path(self) -> Path:
+        return self.out / LOG_NAME
+
+    @property
+    def train_drives(self) -> list[str]:
+        return sorted({r.drive for r in self.records})
+
+    def seconds(self) -> float:
+        """Training seconds so far, over every process of this run."""
+        return self.elapsed_before + time.monotonic() - self.t0
+
+    def snapshot(self, seconds: float) -> dict[str, Any]:
+        options = {k: v for k, v in asdict(self.opts).items() if k not in ("db", "progress")}
+        return {"config": self.cfg.to_dict(), "anchors": self.anchors.to_dict(), "data_format": self.cfg.data_format,
+                "model": {k: v.detach().cpu() for k, v in self.net.state_dict().items()},
+                "optimizer": self.opt.state_dict(), "scheduler": self.sched.state_dict(), "iteration": self.it,
+                "rng": torch.get_rng_state(),
+                "train": {"options": options, "history": self.history, "seconds": seconds,
+                          "frames": len(self.records), "boxes": int(len(records_boxes(self.records))),
+                          "drives": self.train_drives, "anchors_from": self.anchors_from}}
+
+    def save(self) -> None:
+        """checkpoint.pt and its slim copy model.pt (rank 0 only)."""
+        if self.rank == 0:
+            body = self.snapshot(self.seconds())
+            save_checkpoint(self.ckpt_path, body)
+            save_checkpoint(self.model_path, slim_checkpoint(body))
+
+
+def _build_run(opts: TrainOptions, cfg: DetectorConfig, anchors: AnchorSet, how: str, records: list[FrameRecord],
+               out: Path, world: int, rank: int, device: torch.device) -> _Run:
+    """The network (seeded; DistributedDataParallel with WORLD_SIZE > 1), Adam and the schedule."""
+    torch.manual_seed(cfg.seed)
+    net = build_network(cfg).to(device)
+    model: torch.nn.Module = net
+    if world > 1:
+        if device.type == "cuda":  # SyncBatchNorm is GPU-only; Gloo on CPU keeps per-rank BatchNorm
+            net = torch.nn.SyncBatchNorm.convert_sync_batchnorm(net).to(device)
+        model = DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(opt, T_0=cfg.cosine_period)
+    return _Run(opts, cfg, anchors, how, records, out, world, rank, device, net, model, opt, sched)
+
+
+def _restore(run: _Run, ckpt: dict[str, Any]) -> None:
+    """Model, optimiser, scheduler, iteration, history and RNG state of the checkpoint; the log is
+    rewritten to the checkpoint's history."""
+    run.net.load_state_dict(ckpt["model"])
+    if "optimizer" not in ckpt or "scheduler" not in ckpt:
+        raise ValueError(f"{run.ckpt_path} is a slim (prediction-only) checkpoint; it cannot be resumed")
+    run.opt.load_state_dict(ckpt["optimizer"])
+    run.sched.load_state_dict(ckpt["scheduler"])
+    run.it = int(ckpt.get("iteration", 0))
+    run.history = list(ckpt.get("train", {}).get("history", []))
+    run.elapsed_before = float(ckpt.get("train", {}).get("seconds", 0.0))
+    if "rng" in ckpt:
+        torch.set_rng_state(ckpt["rng"])
+    if run.rank == 0 and run.log_path.exists():
+        # Rows logged after the checkpoint are trained again now: the log becomes the
+        # checkpoint's history (every row up to its iteration), so each iteration is logged once
+        # and a line a kill cut short is gone.
+        tmp = run.out / f".tmp-{LOG_NAME}"
+        with atomic_replace(tmp, run.log_path):
+            with open(tmp, "w") as f:
+                f.writelines(json.dumps(row) + "\n" for row in run.history)
+
+
+def _step(run: _Run, x: torch.Tensor, boxes: list[np.ndarray], head_grid: BEVGrid) -> dict[str, torch.Tensor]:
+    """One optimiser step on a batch; returns the loss parts."""
+    opts = run.opts
+    targets = soften_negatives(build_targets(boxes, run.anchors, head_grid, ignore_iou=opts.ignore_iou), boxes,
+                               run.anchors, head_grid, opts.soft_negatives).to(run.device)
+    parts = detection_loss(run.model(x.to(run.device, non_blocking=True)), targets, run.cfg)
+    loss = parts["total"]
+    if not torch.isfinite(loss):
+        raise RuntimeError(f"the loss became {loss.item()} at iteration {run.it}; lower the learning rate "
+                           "or check the inputs")
+    run.opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if opts.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(run.net.parameters(), opts.grad_clip)
+    run.opt.step()
+    run.sched.step()
+    run.it += 1
+    return parts
+
+
+def _log_row(run: _Run, sums: dict[str, float], n_sum: int, bar: tqdm) -> None:
+    """One history row of the mean losses since the last one (and a line of train_log.jsonl)."""
+    row = {"iteration": run.it, **{k: v / n_sum for k, v in sums.items()},
+           "lr": float(run.opt.param_groups[0]["lr"]), "seconds": run.seconds()}
+    run.history.append(row)
+    bar.set_postfix(loss=f"{row['total']:.3f}", obj=f"{row['obj']:.3f}", reg=f"{row['reg']:.2f}")
+    if run.rank == 0:
+        with open(run.log_path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+
+
+def _train_loop(run: _Run, dataset: RadarFrameDataset, n_batches: int, bar: tqdm) -> tuple[str, int]:
+    """Iterate to cfg.iterations (or the time limit), logging and saving on schedule; returns
+    (how it stopped, the iteration last saved)."""
+    cfg, opts = run.cfg, run.opts
+    head_grid = cfg.head_grid()
+    sums: dict[str, float] = {}
+    n_sum = 0
+    stopped = "done"
+    last_saved = run.it
+    while run.it < cfg.iterations:
+        epoch, skip = divmod(run.it, n_batches)
+        dataset.set_epoch(epoch)
+        batches = _epoch_batches(len(dataset), cfg.batch_size, epoch, cfg.seed, run.world, run.rank)[skip:]
+        loader = DataLoader(dataset, batch_sampler=_BatchList(batches), collate_fn=collate,
+                            num_workers=opts.workers)
+        for x, boxes, _ids in loader:
+            parts = _step(run, x, boxes, head_grid)
+            for k in ("total", "obj", "reg", "nll", "sl1"):
+                sums[k] = sums.get(k, 0.0) + float(parts[k].detach())
+            sums["num_pos"] = sums.get("num_pos", 0.0) + float(parts["num_pos"])
+            n_sum += 1
+            bar.update(1)
+            if run.it % max(1, opts.log_every) == 0 or run.it == cfg.iterations:
+                _log_row(run, sums, n_sum, bar)
+                sums, n_sum = {}, 0
+            if run.it % max(1, opts.checkpoint_every) == 0:
+                run.save()
+                last_saved = run.it
+            if opts.max_seconds is not None and time.monotonic() - run.t0 > opts.max_seconds:
+                stopped = "time limit"
+                break
+            if run.it >= cfg.iterations:
+                break
+        if stopped != "done":
+            break
+    return stopped, last_saved
+
+
+def _summary(run: _Run, ckpt: dict[str, Any] | None, stopped: str, ran: float) -> dict[str, Any]:
+    opts, cfg = run.opts, run.cfg
+    done = run.it - int(ckpt.get("iteration", 0) if ckpt else 0)
+    last = run.history[-1] if run.history else {}
+    return {"out": str(run.out), "checkpoint": str(run.ckpt_path), "model": str(run.model_path),
+            "iterations": run.it, "target_iterations": cfg.iterations, "stopped": stopped,
+            "iterations_this_run": done, "seconds_this_run": ran, "it_per_s": done / ran if ran > 0 else None,
+            "frames": len(run.records), "boxes": int(len(records_boxes(run.records))), "labels": opts.labels,
+            "data_format": cfg.data_format, "use_variance": cfg.use_variance, "augment": opts.augment,
+            "phase_augment": opts.phase_augment, "anchors": run.anchors.to_dict(), "anchors_from": run.anchors_from,
+            "final_loss": last, "train_drives": run.train_drives, "device": str(run.device), "world_size": run.world}
+
+
 def train(opts: TrainOptions) -> dict[str, Any]:
     """Train (or resume) and return a summary dict; see the module docstring."""
-    import torch
-    from tqdm import tqdm
-
-    from db.engine import open_db
-    from detector.anchors import build_targets
-    from detector.loss import detection_loss
-    from detector.net import build_network
-
     if opts.threads:
         torch.set_num_threads(int(opts.threads))
     world, rank, device = _dist_setup(opts.device)
     out = Path(opts.out)
-    ckpt_path, model_path, log_path = out / CHECKPOINT_NAME, out / MODEL_NAME, out / LOG_NAME
     cfg = make_config(opts.config, opts.data_format, opts.use_variance, opts.iterations, opts.overrides)
-    aug = AugmentConfig(phase=opts.phase_augment) if opts.augment else AugmentConfig(
-        jitter=False, flip=False, phase=opts.phase_augment)
-
-    if rank == 0 and out.is_dir():  # partial files of a writer killed mid-save (never read as checkpoints)
-        for tmp in out.glob(".tmp-*.pt"):
-            tmp.unlink(missing_ok=True)
-    ckpt = None
-    if ckpt_path.exists():
-        if not opts.resume:
-            raise ValueError(f"{out} already holds a checkpoint; pass --resume to continue it or choose another --out")
-        ckpt = load_checkpoint(ckpt_path)
-        ck_cfg = check_compatible(ckpt, data_format=cfg.data_format, config=cfg, where=f"(resuming into {out})")
-        prev = ckpt.get("train", {}).get("options", {})
-        if prev.get("labels") not in (None, opts.labels):
-            raise ValueError(f"{ckpt_path} was trained with --labels {prev.get('labels')}, not {opts.labels}")
-        for key, flag, default in (("soft_negatives", "--soft-negatives", 0.0), ("ignore_iou", "--ignore-iou", 1.0)):
-            if float(prev.get(key, default)) != float(getattr(opts, key)):
-                raise ValueError(f"{ckpt_path} was trained with {flag} {prev.get(key, default)}, "
-                                 f"not {getattr(opts, key)}")
-        cfg = ck_cfg.replace(iterations=cfg.iterations)
-    elif opts.resume:
-        _log(f"train: no checkpoint in {out} yet; starting from scratch")
-
-    engine = open_db(opts.db)
-    try:
-        records = collect_records(engine, cfg.data_format, opts.labels, "train", db_url=opts.db)
-    finally:
-        engine.dispose()
+    if rank == 0:
+        _remove_partial_saves(out)
+    ckpt, cfg = _checkpoint_to_resume(opts, cfg, out)
+    records = _training_records(opts, cfg)
     if ckpt is None:
         anchors, how = anchors_for(records_boxes(records), k=3, seed=cfg.seed)
         cfg = cfg.with_anchors(anchors)
@@ -268,140 +467,26 @@ def train(opts: TrainOptions) -> dict[str, Any]:
         _log(f"train: {len(records)} frames, {len(records_boxes(records))} boxes ({opts.labels} labels), "
              f"{cfg.data_format}, anchors {how}: {anchors.length:.2f} x {anchors.width:.2f} m, yaws "
              f"{', '.join(f'{math.degrees(y):.0f}' for y in anchors.yaws)} deg; device {device}, world {world}")
-
-    dataset_records = list(records)
-    need = cfg.batch_size * world
-    if len(dataset_records) < need:  # fewer frames than one batch: repeat them
-        dataset_records = dataset_records * math.ceil(need / len(dataset_records))
-    dataset = RadarFrameDataset(dataset_records, cfg, aug, seed=cfg.seed)
+    dataset = _epoch_dataset(records, cfg, opts, world)
     n_batches = len(_epoch_batches(len(dataset), cfg.batch_size, 0, cfg.seed, world, rank))
-
-    torch.manual_seed(cfg.seed)
-    net = build_network(cfg).to(device)
-    model = net
-    if world > 1:
-        from torch.nn.parallel import DistributedDataParallel
-
-        if device.type == "cuda":  # SyncBatchNorm is GPU-only; Gloo on CPU keeps per-rank BatchNorm
-            net = torch.nn.SyncBatchNorm.convert_sync_batchnorm(net).to(device)
-        model = DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(opt, T_0=cfg.cosine_period)
-    it = 0
-    history: list[dict[str, float]] = []
-    elapsed_before = 0.0
+    run = _build_run(opts, cfg, anchors, how, records, out, world, rank, device)
     if ckpt is not None:
-        net.load_state_dict(ckpt["model"])
-        if "optimizer" not in ckpt or "scheduler" not in ckpt:
-            raise ValueError(f"{ckpt_path} is a slim (prediction-only) checkpoint; it cannot be resumed")
-        opt.load_state_dict(ckpt["optimizer"])
-        sched.load_state_dict(ckpt["scheduler"])
-        it = int(ckpt.get("iteration", 0))
-        history = list(ckpt.get("train", {}).get("history", []))
-        elapsed_before = float(ckpt.get("train", {}).get("seconds", 0.0))
-        if "rng" in ckpt:
-            torch.set_rng_state(ckpt["rng"])
-        if rank == 0 and log_path.exists():
-            # Rows logged after the checkpoint are trained again now: the log becomes the
-            # checkpoint's history (every row up to its iteration), so each iteration is logged once
-            # and a line a kill cut short is gone.
-            tmp = out / f".tmp-{LOG_NAME}"
-            with atomic_replace(tmp, log_path):
-                with open(tmp, "w") as f:
-                    f.writelines(json.dumps(row) + "\n" for row in history)
-    train_drives = sorted({r.drive for r in records})
-    options = {k: v for k, v in asdict(opts).items() if k not in ("db", "progress")}
-
-    def snapshot(seconds: float) -> dict[str, Any]:
-        return {"config": cfg.to_dict(), "anchors": anchors.to_dict(), "data_format": cfg.data_format,
-                "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
-                "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "iteration": it,
-                "rng": torch.get_rng_state(),
-                "train": {"options": options, "history": history, "seconds": seconds, "frames": len(records),
-                          "boxes": int(len(records_boxes(records))), "drives": train_drives,
-                          "anchors_from": how}}
-
-    def save(seconds: float) -> None:
-        if rank == 0:
-            body = snapshot(seconds)
-            save_checkpoint(ckpt_path, body)
-            save_checkpoint(model_path, slim_checkpoint(body))
-
+        _restore(run, ckpt)
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
-    head_grid = cfg.head_grid()
-    t0 = time.monotonic()
-    sums: dict[str, float] = {}
-    n_sum = 0
-    bar = tqdm(total=cfg.iterations, initial=it, desc="train", file=sys.stderr, dynamic_ncols=True,
+    run.t0 = time.monotonic()
+    bar = tqdm(total=cfg.iterations, initial=run.it, desc="train", file=sys.stderr, dynamic_ncols=True,
                disable=not opts.progress or rank != 0, unit="it")
-    model.train()
-    stopped = "done"
-    last_saved = it
+    run.model.train()
     try:
-        while it < cfg.iterations:
-            epoch, skip = divmod(it, n_batches)
-            dataset.set_epoch(epoch)
-            batches = _epoch_batches(len(dataset), cfg.batch_size, epoch, cfg.seed, world, rank)[skip:]
-            loader = torch.utils.data.DataLoader(dataset, batch_sampler=_BatchList(batches), collate_fn=collate,
-                                                 num_workers=opts.workers)
-            for x, boxes, _ids in loader:
-                targets = soften_negatives(build_targets(boxes, anchors, head_grid, ignore_iou=opts.ignore_iou), boxes,
-                                           anchors, head_grid, opts.soft_negatives).to(device)
-                parts = detection_loss(model(x.to(device, non_blocking=True)), targets, cfg)
-                loss = parts["total"]
-                if not torch.isfinite(loss):
-                    raise RuntimeError(f"the loss became {loss.item()} at iteration {it}; lower the learning rate "
-                                       "or check the inputs")
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                if opts.grad_clip > 0:
-                    torch.nn.utils.clip_grad_norm_(net.parameters(), opts.grad_clip)
-                opt.step()
-                sched.step()
-                it += 1
-                for k in ("total", "obj", "reg", "nll", "sl1"):
-                    sums[k] = sums.get(k, 0.0) + float(parts[k].detach())
-                sums["num_pos"] = sums.get("num_pos", 0.0) + float(parts["num_pos"])
-                n_sum += 1
-                bar.update(1)
-                if it % max(1, opts.log_every) == 0 or it == cfg.iterations:
-                    row = {"iteration": it, **{k: v / n_sum for k, v in sums.items()},
-                           "lr": float(opt.param_groups[0]["lr"]), "seconds": elapsed_before + time.monotonic() - t0}
-                    history.append(row)
-                    bar.set_postfix(loss=f"{row['total']:.3f}", obj=f"{row['obj']:.3f}", reg=f"{row['reg']:.2f}")
-                    if rank == 0:
-                        with open(log_path, "a") as f:
-                            f.write(json.dumps(row) + "\n")
-                    sums, n_sum = {}, 0
-                if it % max(1, opts.checkpoint_every) == 0:
-                    save(elapsed_before + time.monotonic() - t0)
-                    last_saved = it
-                if opts.max_seconds is not None and time.monotonic() - t0 > opts.max_seconds:
-                    stopped = "time limit"
-                    break
-                if it >= cfg.iterations:
-                    break
-            if stopped != "done":
-                break
+        stopped, last_saved = _train_loop(run, dataset, n_batches, bar)
     except KeyboardInterrupt:  # Ctrl-C: keep what was learned, then stop
         bar.close()
-        save(elapsed_before + time.monotonic() - t0)
+        run.save()
         raise
     bar.close()
-    if it != last_saved or not ckpt_path.exists():
-        save(elapsed_before + time.monotonic() - t0)
+    if run.it != last_saved or not run.ckpt_path.exists():
+        run.save()
     if world > 1:
-        import torch.distributed as dist
-
         dist.barrier()
-    ran = time.monotonic() - t0
-    done = it - int(ckpt.get("iteration", 0) if ckpt else 0)
-    last = history[-1] if history else {}
-    return {"out": str(out), "checkpoint": str(ckpt_path), "model": str(model_path), "iterations": it,
-            "target_iterations": cfg.iterations, "stopped": stopped, "iterations_this_run": done,
-            "seconds_this_run": ran, "it_per_s": done / ran if ran > 0 else None, "frames": len(records),
-            "boxes": int(len(records_boxes(records))), "labels": opts.labels, "data_format": cfg.data_format,
-            "use_variance": cfg.use_variance, "augment": opts.augment, "phase_augment": opts.phase_augment,
-            "anchors": anchors.to_dict(), "anchors_from": how, "final_loss": last, "train_drives": train_drives,
-            "device": str(device), "world_size": world}
+    return _summary(run, ckpt, stopped, time.monotonic() - run.t0)
