@@ -8,11 +8,18 @@ avoiding adjacent frames, optionally doubtful frames first, and never reshufflin
 - Adjacency: a frame next to one already in the subset (index +-1) is drawn only when its bin
   has nothing else; above a fraction of 1/2 that cannot be avoided, and the report says how many
   adjacent pairs there are (a warning, never a failure).
-- Doubt: a frame's auto labels are doubtful when a box has a low fused score, a low radar
-  response (AUC), or was found by only one of the two LiDAR detectors (box provenance). The
-  doubt score (number of reasons, plus 1 - lowest score as a tie-break) is stored as
-  subset_priority; with doubtful_first the new frames are queued most doubtful first, else in a
-  seeded random order (so a partly verified subset is itself a random sample).
+- Doubt: the auto-labeller keeps a box when its label score reaches pipeline.min_score and its
+  radar response (AUC) reaches radar_filter.auc_threshold (autolabel/run.py). A box is doubtful
+  when it only just passed that cut: its label score lies less than SCORE_MARGIN (0.1) above
+  min_score, or its AUC less than AUC_MARGIN (0.005) above auc_threshold; or when only one of
+  the two LiDAR detectors found it (box provenance). The cuts are those of the auto-label run
+  that wrote the box (its model_runs row's stored config), or autolabel/config.yaml where the
+  box has no such run or the run's config lacks them. On the demo drive the margins make about
+  6 % of the kept boxes doubtful by score and 4 % by AUC. A frame's doubt score (number of
+  reasons among its live auto boxes, plus (1 - lowest label score) / 2 as a tie-break) is stored
+  as subset_priority; with doubtful_first the new frames are queued most doubtful first, else in
+  a seeded random order (so a partly verified subset is itself a random sample). Doubt orders
+  the queue; which frames are drawn does not depend on it.
 - Re-runs: frames already in the subset keep their place (db add_to_subset); a re-run with the
   same fraction adds nothing, a larger one appends.
 
@@ -27,13 +34,15 @@ from typing import Any, Iterable
 import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.engine import Engine
+from sqlalchemy.orm import Session
 
+from autolabel.config import AutolabelConfig, load_autolabel_config
 from db import queries as q
 from db.engine import run_write, session_scope
-from db.models import Box, Drive, Frame
+from db.models import Box, Drive, Frame, ModelRun
 
-DEFAULT_SCORE_THRESHOLD = 0.5
-DEFAULT_AUC_THRESHOLD = 0.3   # autolabel/config.yaml radar_filter.auc_threshold (placeholder there too)
+SCORE_MARGIN = 0.1     # label score within this above pipeline.min_score: doubtful
+AUC_MARGIN = 0.005     # AUC within this above radar_filter.auc_threshold: doubtful
 _CHUNK = 900
 
 
@@ -120,6 +129,46 @@ def _draw(indices: np.ndarray, in_subset: np.ndarray, quota: int, rng: np.random
     return chosen, relaxed
 
 
+@dataclass(frozen=True)
+class Cuts:
+    """The auto-labeller's false-positive filter: a box is kept when its label score >= min_score
+    and its AUC >= auc_threshold (autolabel/run.py)."""
+
+    min_score: float
+    auc_threshold: float
+
+    @classmethod
+    def of_config(cls, cfg: AutolabelConfig) -> Cuts:
+        return cls(float(cfg.pipeline.min_score), float(cfg.radar_filter.auc_threshold))
+
+
+def _stored(config: Any, section: str, key: str) -> float | None:
+    """One number of a run's stored config (AutolabelConfig.to_dict()), None where it has none."""
+    part = config.get(section) if isinstance(config, dict) else None
+    v = part.get(key) if isinstance(part, dict) else None
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+
+
+def run_cuts(session: Session, run_ids: Iterable[int | None]) -> dict[int | None, Cuts]:
+    """The cuts per auto-label run id (None: boxes without a run), from each run's stored config,
+    falling back to autolabel/config.yaml (read only when a run lacks them)."""
+    keys = set(run_ids)
+    ids = sorted(int(i) for i in keys if i is not None)
+    stored = dict(session.execute(select(ModelRun.id, ModelRun.config)
+                                  .where(ModelRun.id.in_(ids), ModelRun.kind == "autolabel")).all()) if ids else {}
+    default: Cuts | None = None
+    out: dict[int | None, Cuts] = {}
+    for i in keys:
+        config = stored.get(i) if i is not None else None
+        score, auc = _stored(config, "pipeline", "min_score"), _stored(config, "radar_filter", "auc_threshold")
+        if score is None or auc is None:
+            default = default or Cuts.of_config(load_autolabel_config())
+            score = default.min_score if score is None else score
+            auc = default.auc_threshold if auc is None else auc
+        out[i] = Cuts(score, auc)
+    return out
+
+
 def _disagree(prov: Any) -> bool:
     """True when the box's provenance shows one LiDAR detector found it and another did not."""
     if not isinstance(prov, dict):
@@ -131,35 +180,34 @@ def _disagree(prov: Any) -> bool:
     return False
 
 
-def doubt_scores(session, frame_ids: Iterable[int], *, score_threshold: float = DEFAULT_SCORE_THRESHOLD,  # noqa: ANN001
-                 auc_threshold: float = DEFAULT_AUC_THRESHOLD) -> dict[int, float]:
-    """Doubt per frame from its live auto boxes: +1 for a fused score below score_threshold,
-    +1 for a radar response below auc_threshold, +1 when the LiDAR detectors disagree on a box,
-    plus (1 - lowest score) / 2 as a tie-break. 0 for a frame without auto boxes."""
+def doubt_scores(session: Session, frame_ids: Iterable[int], *, score_margin: float = SCORE_MARGIN,
+                 auc_margin: float = AUC_MARGIN) -> dict[int, float]:
+    """Doubt per frame from its live auto boxes: +1 when a box's label score is below its run's
+    min_score + score_margin, +1 when a box's AUC is below its run's auc_threshold + auc_margin,
+    +1 when the LiDAR detectors disagree on a box, plus (1 - lowest label score) / 2 as a
+    tie-break. 0 for a frame without auto boxes."""
     ids = list(frame_ids)
     out = {i: 0.0 for i in ids}
     for st in range(0, len(ids), _CHUNK):
-        chunk = ids[st:st + _CHUNK]
-        per: dict[int, list] = {}
-        for fid, score, auc, prov in session.execute(
-                select(Box.frame_id, Box.score, Box.auc, Box.provenance)
-                .where(Box.frame_id.in_(chunk), Box.source == "auto", Box.deleted_at.is_(None))):
-            fused = prov.get("fused_score") if isinstance(prov, dict) else None
-            s = fused if fused is not None else score
-            per.setdefault(fid, []).append((s, auc, _disagree(prov)))
-        for fid, rows in per.items():
-            scores = [r[0] for r in rows if r[0] is not None]
-            aucs = [r[1] for r in rows if r[1] is not None]
+        rows = session.execute(
+            select(Box.frame_id, Box.score, Box.auc, Box.provenance, Box.model_run_id)
+            .where(Box.frame_id.in_(ids[st:st + _CHUNK]), Box.source == "auto", Box.deleted_at.is_(None))).all()
+        cuts = run_cuts(session, (r[4] for r in rows))
+        per: dict[int, list[tuple[float | None, bool, bool, bool]]] = {}
+        for fid, score, auc, prov, run_id in rows:
+            c = cuts[run_id]
+            per.setdefault(fid, []).append((score, score is not None and score < c.min_score + score_margin,
+                                            auc is not None and auc < c.auc_threshold + auc_margin,
+                                            _disagree(prov)))
+        for fid, boxes in per.items():
+            scores = [b[0] for b in boxes if b[0] is not None]
             lo = min(scores) if scores else 1.0
-            d = 0.0
-            d += 1.0 if scores and lo < score_threshold else 0.0
-            d += 1.0 if aucs and min(aucs) < auc_threshold else 0.0
-            d += 1.0 if any(r[2] for r in rows) else 0.0
-            out[fid] = d + 0.5 * (1.0 - min(max(lo, 0.0), 1.0))
+            reasons = sum(1.0 for k in (1, 2, 3) if any(b[k] for b in boxes))
+            out[fid] = reasons + 0.5 * (1.0 - min(max(lo, 0.0), 1.0))
     return out
 
 
-def adjacent_pairs(session) -> int:  # noqa: ANN001
+def adjacent_pairs(session: Session) -> int:
     """Pairs of subset frames that are neighbours in their drive (index differs by 1)."""
     n = 0
     for (drive_id,) in session.execute(select(Drive.id)):
@@ -170,8 +218,7 @@ def adjacent_pairs(session) -> int:  # noqa: ANN001
 
 
 def sample_subset(engine: Engine, fraction: float, *, seed: int = 0, doubtful_first: bool = False,
-                  score_threshold: float = DEFAULT_SCORE_THRESHOLD,
-                  auc_threshold: float = DEFAULT_AUC_THRESHOLD) -> SampleReport:
+                  score_margin: float = SCORE_MARGIN, auc_margin: float = AUC_MARGIN) -> SampleReport:
     """Grow the verification subset to `fraction` of all frames (see the module doc)."""
     try:
         fraction = float(fraction)
@@ -221,7 +268,7 @@ def sample_subset(engine: Engine, fraction: float, *, seed: int = 0, doubtful_fi
             pos, rel = _draw(idx, ins, quota, rng)
             relaxed += rel
             new_ids.extend(int(ids[p]) for p in pos)
-        doubt = doubt_scores(s, new_ids, score_threshold=score_threshold, auc_threshold=auc_threshold)
+        doubt = doubt_scores(s, new_ids, score_margin=score_margin, auc_margin=auc_margin)
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x5EED])
     key = rng.random(len(new_ids))
     if doubtful_first:

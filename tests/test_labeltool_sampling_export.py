@@ -10,15 +10,17 @@ import socket
 import numpy as np
 import pytest
 from db_fixtures import add_drive, auto_box
-from labeltool_fixtures import *  # noqa: F401,F403
+from labeltool_fixtures import *  # noqa: F403  (the project fixture)
+from labeltool_fixtures import make_controller
 from sqlalchemy import select
 
+from autolabel.config import load_autolabel_config
 from db import queries as q
 from db.engine import open_db, run_write, session_scope
 from db.models import Frame
 from radarlabel.cli import main
 from review.export import kitti_line, parse_kitti_line
-from review.sampling import sample_subset
+from review.sampling import AUC_MARGIN, SCORE_MARGIN, Cuts, sample_subset
 
 
 @pytest.fixture(scope="session")
@@ -40,7 +42,7 @@ def many(many_template, tmp_path):
     eng.dispose()
 
 
-def subset(eng):  # noqa: ANN001, ANN201
+def subset(eng):
     with session_scope(eng) as s:
         return [(f.id, f.drive_id, f.index) for f in s.scalars(select(Frame).where(Frame.in_subset.is_(True))
                                                                 .order_by(Frame.subset_order))]
@@ -59,7 +61,7 @@ def test_sample_is_stratified_over_drives_and_time_without_adjacent_frames(many)
         n = 40 if len(idx) == 10 else 20
         s = sorted(idx)
         assert all(k * n // len(s) <= i < (k + 1) * n // len(s) for k, i in enumerate(s))
-        assert all(b - a > 1 for a, b in zip(s, s[1:]))
+        assert all(b - a > 1 for a, b in zip(s, s[1:], strict=False))
 
 
 def test_rerun_never_reshuffles_and_larger_fraction_appends(many):
@@ -98,15 +100,16 @@ def test_large_fraction_relaxes_adjacency_with_a_warning(many):
 def test_doubtful_frames_come_first(many):
     eng, ids = many
     doubtful = {ids["a"][6]: "score", ids["b"][20]: "auc", ids["c"][11]: "disagree"}
+    cuts = Cuts.of_config(load_autolabel_config())   # boxes without a run: autolabel/config.yaml's cuts
 
-    def plant(s):  # noqa: ANN001, ANN202
+    def plant(s):
         for fid, why in doubtful.items():
             b = auto_box(provenance={"detectors": ["geometric", "bev"], "variants": {"geometric": 8, "bev": 8},
                                      "fused_score": 0.9})
-            if why == "score":
-                b["provenance"]["fused_score"] = 0.2
+            if why == "score":     # a label score just above the auto-labeller's cut
+                b["score"] = cuts.min_score + 0.5 * SCORE_MARGIN
             elif why == "auc":
-                b["auc"] = 0.05
+                b["auc"] = cuts.auc_threshold + 0.5 * AUC_MARGIN
             else:
                 b["provenance"]["variants"]["bev"] = 0
             q.replace_pending_auto_boxes(s, fid, [b])
@@ -130,7 +133,8 @@ def test_sample_cli(many, tmp_path, capsys):
     assert "fraction" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("box", [(12.3, -4.5, 4.6, 1.9, -0.7), (30.0, 10.0, 5.2, 2.0, 1.5), (5.0, 0.0, 3.9, 1.7, -1.5707)])
+@pytest.mark.parametrize("box", [(12.3, -4.5, 4.6, 1.9, -0.7), (30.0, 10.0, 5.2, 2.0, 1.5),
+                                 (5.0, 0.0, 3.9, 1.7, -1.5707)])
 def test_kitti_line_round_trip(box):
     line = kitti_line(*box, z=0.25, height=1.5, bev_box=(1, 2, 3, 4))
     back = parse_kitti_line(line)
