@@ -21,12 +21,18 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Callable
 
 import numpy as np
+import viser
 
+from db import queries as q
+from db.engine import session_scope
 from db.models import SCENES
 from labeltool import panels
-from labeltool.controller import Controller, ControllerConfig, Result, ReviewSession
+from labeltool.controller import Controller, ControllerConfig, ReviewSession
 from labeltool.prediction_panel import PredictionPanel
 from labeltool.view import SceneView, lut, top_down_camera
+from labeltool.views import Result
+from radar.formats import RadarImage
+from review.fit import points_in_box
 from store.frame_files import IMAGE_FORMATS, FrameDataError, load_image, load_sweep
 
 log = logging.getLogger(__name__)
@@ -60,7 +66,19 @@ class ClientUI:
 
     # ------------------------------------------------------------------ GUI
     def _build_gui(self) -> None:
+        """The side panel top to bottom, then the hotkeys and the clicks on the scene."""
         g = self.client.gui
+        self._build_status(g)
+        self._build_box_folder(g)
+        self._build_frame_folder(g)
+        self._build_view_folder(g)
+        self.predictions = PredictionPanel(g, self.session, self.view, self.app.controller, do=self._do,
+                                           submit=self.app.submit)   # the "Predictions" and "Review queue" folders
+        self._build_side_folders(g)
+        self._bind_hotkeys(g)
+        self._bind_clicks()
+
+    def _build_status(self, g: Any) -> None:
         self.status = g.add_markdown("Loading ...")
         self.error_panel = g.add_markdown("", visible=False)
         b = g.add_button("Accept all", color="green", hint="Accept every pending box of this frame (G)")
@@ -68,6 +86,7 @@ class ClientUI:
         b = g.add_button("Mark verified", color="blue", hint="Every box decided: finish this frame (V)")
         b.on_click(lambda e: self._do(lambda: self.session.mark("verified")))
 
+    def _build_box_folder(self, g: Any) -> None:
         with g.add_folder("Box"):
             self.box_info = g.add_markdown(panels.box_text(None))
             self.f_cx = g.add_number("X (m)", 0.0, step=0.05)
@@ -75,7 +94,8 @@ class ClientUI:
             self.f_length = g.add_number("Length (m)", 4.5, step=0.05)
             self.f_width = g.add_number("Width (m)", 1.8, step=0.05)
             self.f_yaw = g.add_number("Yaw (deg)", 0.0, step=0.5)
-            for key, h in zip(FIELD_KEYS, (self.f_cx, self.f_cy, self.f_length, self.f_width, self.f_yaw)):
+            for key, h in zip(FIELD_KEYS, (self.f_cx, self.f_cy, self.f_length, self.f_width, self.f_yaw),
+                              strict=True):
                 h.on_update(self._field_cb(key, h))
             grp = g.add_button_group("Verdict", ("Accept", "Reject", "Delete"))
             grp.on_click(lambda e: self._do({"Accept": self.session.accept, "Reject": self.session.reject,
@@ -86,6 +106,7 @@ class ClientUI:
                                              hint="Or Shift+click on the ground (I toggles)")
             self.add_toggle.on_update(lambda e: setattr(self, "add_mode", self.add_toggle.value))
 
+    def _build_frame_folder(self, g: Any) -> None:
         with g.add_folder("Frame"):
             grp = g.add_button_group("Go to", ("Previous", "Next", "Next unverified"))
             grp.on_click(lambda e: self._do({"Previous": lambda: self.session.step_frame(-1),
@@ -102,67 +123,79 @@ class ClientUI:
             self.scene_n = g.add_number("Also the next N frames", 0, min=0, max=10000, step=1)
             g.add_button("Apply scene").on_click(lambda e: self._do(lambda: self._scene(self.scene_pick.value)))
 
+    def _build_view_folder(self, g: Any) -> None:
         with g.add_folder("View"):
             self.fmt_pick = g.add_dropdown("Radar format", IMAGE_FORMATS, initial_value=self.fmt)
             self.fmt_pick.on_update(lambda e: self._set_format(self.fmt_pick.value) if e.client else None)
             self.contrast = g.add_slider("Dynamic range (dB)", 6.0, 80.0, 1.0, self.dynamic_range_db,
                                          hint="Colour scale from the image's 99.9th percentile down by this much")
             self.contrast.on_update(lambda e: self._set_contrast(self.contrast.value) if e.client else None)
-            self.t_lidar = g.add_checkbox("LiDAR sweep", True)
-            self.t_lidar.on_update(lambda e: self._layers(lidar=self.t_lidar.value))
-            self.t_ground = g.add_checkbox("LiDAR ground returns", False)
-            self.t_ground.on_update(lambda e: self._layers(ground=self.t_ground.value))
-            self.t_3d = g.add_checkbox("LiDAR at true height", False)
-            self.t_3d.on_update(lambda e: self._layers(points_3d=self.t_3d.value))
-            self.t_rings = g.add_checkbox("Range rings / azimuth lines", True)
-            self.t_rings.on_update(lambda e: self._layers(rings=self.t_rings.value))
-            self.t_region = g.add_checkbox("Effective region (30 m, +-60 deg)", True)
-            self.t_region.on_update(lambda e: self._layers(region=self.t_region.value))
+            self.t_lidar = self._layer_checkbox(g, "LiDAR sweep", True, "lidar")
+            self.t_ground = self._layer_checkbox(g, "LiDAR ground returns", False, "ground")
+            self.t_3d = self._layer_checkbox(g, "LiDAR at true height", False, "points_3d")
+            self.t_rings = self._layer_checkbox(g, "Range rings / azimuth lines", True, "rings")
+            self.t_region = self._layer_checkbox(g, "Effective region (30 m, +-60 deg)", True, "region")
             g.add_button("Reset top-down camera").on_click(lambda e: top_down_camera(self.client.camera))
 
-        self.predictions = PredictionPanel(self)   # the "Predictions" and "Review queue" folders
+    def _layer_checkbox(self, g: Any, label: str, initial: bool, layer: str) -> Any:
+        """A checkbox that shows or hides one layer of the scene."""
+        box = g.add_checkbox(label, initial)
+        box.on_update(lambda e: self._layers(**{layer: box.value}))
+        return box
 
+    def _build_side_folders(self, g: Any) -> None:
         with g.add_folder("Annotator", expand_by_default=False):
             self.name = g.add_text("Name", self.session.annotator)
-            g.add_button("Use this name").on_click(lambda e: self._do(lambda: self.session.set_annotator(self.name.value)))
-
+            g.add_button("Use this name").on_click(
+                lambda e: self._do(lambda: self.session.set_annotator(self.name.value)))
         with g.add_folder("Progress", expand_by_default=False):
             self.progress = g.add_markdown("...")
             g.add_button("Refresh progress").on_click(lambda e: self.app.submit(self._refresh_progress, True))
-
         with g.add_folder("Hotkeys", expand_by_default=False):
             g.add_markdown(panels.hotkey_table())
 
+    def _hotkey_actions(self) -> dict[str, Callable[[], Any]]:
+        """panels.HOTKEYS action name -> what it does."""
+        s = self.session
         actions: dict[str, Callable[[], Any]] = {
-            "next_frame": lambda: self._do(lambda: self.session.step_frame(1)),
-            "prev_frame": lambda: self._do(lambda: self.session.step_frame(-1)),
-            "next_unverified": lambda: self._do(self.session.next_unverified),
-            "next_box": lambda: self._do(lambda: self.session.select_step(1)),
-            "prev_box": lambda: self._do(lambda: self.session.select_step(-1)),
-            "accept": lambda: self._do(self.session.accept, advance=True),
-            "reject": lambda: self._do(self.session.reject, advance=True),
-            "accept_all": lambda: self._do(self.session.accept_all),
-            "verify": lambda: self._do(lambda: self.session.mark("verified")),
+            "next_frame": lambda: self._do(lambda: s.step_frame(1)),
+            "prev_frame": lambda: self._do(lambda: s.step_frame(-1)),
+            "next_unverified": lambda: self._do(s.next_unverified),
+            "next_box": lambda: self._do(lambda: s.select_step(1)),
+            "prev_box": lambda: self._do(lambda: s.select_step(-1)),
+            "accept": lambda: self._do(s.accept, advance=True),
+            "reject": lambda: self._do(s.reject, advance=True),
+            "accept_all": lambda: self._do(s.accept_all),
+            "verify": lambda: self._do(lambda: s.mark("verified")),
             "skip": lambda: self._do(self._skip),
             "flag": lambda: self._do(self._flag),
-            "rotate": lambda: self._do(self.session.rotate90),
+            "rotate": lambda: self._do(s.rotate90),
             "fit": lambda: self._do(self._fit),
-            "delete": lambda: self._do(self.session.delete, advance=True),
+            "delete": lambda: self._do(s.delete, advance=True),
             "add_mode": self._toggle_add,
-            "copy_prev": lambda: self._do(self.session.copy_previous),
-            "undo": lambda: self._do(self.session.undo),
-            "redo": lambda: self._do(self.session.redo),
-            "reload": lambda: self._do(self.session.reload),
+            "copy_prev": lambda: self._do(s.copy_previous),
+            "undo": lambda: self._do(s.undo),
+            "redo": lambda: self._do(s.redo),
+            "reload": lambda: self._do(s.reload),
             "format": lambda: self._set_format("img-fft" if self.fmt == "img-music" else "img-music"),
             "lidar": lambda: self._toggle_checkbox(self.t_lidar, "lidar"),
             "camera": lambda: top_down_camera(self.client.camera),
             **self.predictions.actions(),
         }
-        for s in SCENES:
-            actions[f"scene_{s}"] = lambda s=s: self._do(lambda: self._scene(s))
+        for scene in SCENES:
+            actions[f"scene_{scene}"] = self._scene_action(scene)
+        return actions
+
+    def _scene_action(self, scene: str) -> Callable[[], None]:
+        return lambda: self._do(lambda: self._scene(scene))
+
+    def _bind_hotkeys(self, g: Any) -> None:
+        actions = self._hotkey_actions()
         for hk in panels.HOTKEYS:
             cmd = g.add_command(hk.label, hotkey=hk.key, modifier=hk.modifier)
             cmd.on_trigger(lambda e, fn=actions[hk.action]: self._guard(fn))
+
+    def _bind_clicks(self) -> None:
         scene = self.client.scene
         scene.on_click()(lambda e: self._guard(lambda: self._click(e, add=self.add_mode)))
         scene.on_click(modifier="shift")(lambda e: self._guard(lambda: self._click(e, add=True)))
@@ -312,7 +345,7 @@ class ClientUI:
         if b is None or b.review != "pending":
             self.session.select_first_pending()
 
-    def _load_image(self):  # noqa: ANN202 - RadarImage | None
+    def _load_image(self) -> RadarImage | None:
         f = self.session.frame
         self._errors = [e for e in self._errors if not e.startswith("image")]
         if f is None:
@@ -386,11 +419,9 @@ class ClientUI:
         s = self.session
         b = s.selected_box
         n = None
-        if b is not None and self._points is not None and s._ground_cache is not None:
-            from review.fit import points_in_box
-
-            if s._ground_cache[0] == (s.frame.id if s.frame else None):
-                n = points_in_box(self._points, s._ground_cache[1], b.params)
+        ground = s.cached_ground()
+        if b is not None and self._points is not None and ground is not None:
+            n = points_in_box(self._points, ground, b.params)
         self.box_info.content = panels.box_text(b, n)
         if b is not None:
             for h, v in ((self.f_cx, b.cx), (self.f_cy, b.cy), (self.f_length, b.length), (self.f_width, b.width),
@@ -436,8 +467,6 @@ class LabelApp:
 
     def __init__(self, engine: Any, *, host: str = "127.0.0.1", port: int = 8080, annotator: str = "annotator",
                  config: ControllerConfig | None = None, verbose: bool = False) -> None:
-        import viser
-
         self.annotator = annotator
         self.controller = Controller(engine, config)
         for name in ("inferno", "turbo"):  # build the colour tables before the first client waits
@@ -478,7 +507,7 @@ class LabelApp:
         def run() -> None:
             try:
                 fn(*args)
-            except Exception:  # noqa: BLE001 - background work is best effort
+            except Exception:  # background work is best effort (logged)
                 log.debug("background task failed", exc_info=True)
         try:
             self._pool.submit(run)
@@ -487,16 +516,13 @@ class LabelApp:
 
     def prefetch(self, session: ReviewSession, fmt: str) -> None:
         """Read and checksum the files of the frames this client will most likely open next."""
-        from db import queries as q
-        from db.engine import session_scope
-
         f = session.frame
         if f is None:
             return
         with session_scope(self.controller.engine) as s:
             nxt = [q.next_frame(s, f.id, subset_only=f.in_subset),
                    q.next_unverified_frame(s, after_frame_id=f.id, annotator=session.annotator)]
-            views = [session._frame_view(s, x) for x in nxt if x is not None]
+            views = [session.frame_view(s, x) for x in nxt if x is not None]
         for v in views:
             try:
                 load_image(v.files, fmt)

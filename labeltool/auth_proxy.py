@@ -13,9 +13,9 @@ HTTP request and websocket upgrade must carry the access token, either
 A request without a token gets 401, one with a wrong token 403, and each refusal is reported
 (client address, method, path, reason) through `on_refused`. Tokens are compared with
 hmac.compare_digest. A websocket upgrade whose Origin header names another host than the one
-it was sent to (Host, or X-Forwarded-Host from a reverse proxy) is refused too (a page on another site cannot ride on the cookie). Only GET is
-accepted, and a path with a `..` segment (also percent-encoded or with backslashes) is
-answered 404 here, before viser (which refuses it as well) sees it.
+it was sent to (Host, or X-Forwarded-Host from a reverse proxy) is refused too (a page on another
+site cannot ride on the cookie). Only GET is accepted, and a path with a `..` segment (also
+percent-encoded or with backslashes) is answered 404 here, before viser (which refuses it as well) sees it.
 
 Once a request is let through, the connection is piped byte for byte to viser: HTTP responses and
 websocket frames pass unchanged, so the proxy works with any viser client. It runs an asyncio
@@ -183,7 +183,8 @@ class AuthProxy:
             via_query = self._authorise(method, url, headers)
         except _Refused as r:
             self.refused += 1
-            shown = "".join(c if c.isprintable() else "?" for c in f"{method[:16]} {url.path[:200]}")  # no log injection
+            # no log injection
+            shown = "".join(c if c.isprintable() else "?" for c in f"{method[:16]} {url.path[:200]}")
             self._on_refused(f"auth: refused {shown} from {client}: {r.reason} ({r.status})")
             await _respond(writer, r.status, r.body)
             return
@@ -222,6 +223,7 @@ class AuthProxy:
             raise _Refused(401, "no access token", "radarlabel: this label tool needs an access token; open the "
                            "URL that `radarlabel serve --public` printed (it ends in ?token=...)\n")
         given = query[0] if query else cookie_val
+        assert given is not None   # refused above when neither came
         if not hmac.compare_digest(given.encode("utf-8", "replace"), self._token):
             raise _Refused(403, "wrong access token", "radarlabel: wrong access token\n")
         origin = headers.get("origin")

@@ -94,9 +94,7 @@ def frame_text(session: Any) -> str:
     if f is None:
         return "**No frame open.**"
     tags = [f"**{f.drive_name}** · frame {f.index} · t = {f.radar_t:.2f} s"]
-    state = f.verification
-    if session.gold is not None:
-        state = "GOLD re-review (blind)"
+    state = session.mode.title or f.verification   # a gold review shows as such
     counts = session.counts()
     boxes = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no boxes"
     lines = [" ".join(tags),
@@ -132,7 +130,8 @@ def progress_text(p: dict[str, Any]) -> str:
              f"{_f(rate['frames_per_hour'], '.1f')} frames/h of active time ({rate['verified_total']} in all)", "",
              "**Corrections of the auto labels**", "",
              "| | |", "|---|---|",
-             f"| mean position change | {_f(c['mean_position_change_m'], '.2f', ' m')} ({c['n_corrections']} corrected) |",
+             f"| mean position change | {_f(c['mean_position_change_m'], '.2f', ' m')} "
+             f"({c['n_corrections']} corrected) |",
              f"| mean yaw change | {_f(c['mean_yaw_change_deg'], '.1f', ' deg')} |",
              f"| rejected | {_f(_pct(c['share_rejected']), '.1f', ' %')} of {c['reviewed_auto']} reviewed |",
              f"| corrected | {_f(_pct(c['share_corrected']), '.1f', ' %')} |",

@@ -140,13 +140,13 @@ def write_fixture(db_path: str | os.PathLike, data_root: str | os.PathLike, *, n
                 row["sweep_path"], row["sweep_sha256"], row["sweep_n_points"] = rel, sha, len(pts)
                 rows.append(row)
 
-            def build(s, name=name, ddir=ddir, rows=rows, per_frame_boxes=per_frame_boxes):  # noqa: ANN001, ANN202
+            def build(s, name=name, ddir=ddir, rows=rows, per_frame_boxes=per_frame_boxes):  # noqa: ANN001
                 drive = q.upsert_drive(s, name, rig_id="synthetic", data_dir=str(ddir), calib_x=1.2, calib_y=-0.8,
                                        calib_yaw=0.0, build_state="built",
                                        meta={"options": {"resolution_m": resolution}, "synthetic": True})
                 q.upsert_frames(s, drive.id, rows)
                 ids = [f.id for f in q.iter_frames(s, drive_id=drive.id)]
-                for fid, boxes in zip(ids, per_frame_boxes):
+                for fid, boxes in zip(ids, per_frame_boxes, strict=True):
                     q.replace_pending_auto_boxes(s, fid, [
                         {"cx": b[0], "cy": b[1], "length": b[2], "width": b[3], "yaw": b[4],
                          "score": float(0.9 - 0.25 * k), "auc": float(0.7 - 0.2 * k), "z": GROUND_Z + 0.8,

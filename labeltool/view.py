@@ -16,9 +16,12 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
+import matplotlib
 import numpy as np
+import viser.transforms as tf
 
 from geometry.boxes import box_corners
+from geometry.uncertainty_shapes import covariance_ellipse
 
 # Review state -> outline colour (RGB 0..255).
 STATE_COLORS = {
@@ -50,9 +53,7 @@ CAMERA_FOV_RAD = math.radians(40.0)
 
 
 def _lut(name: str) -> np.ndarray:
-    """A 256 x 3 uint8 colour table from matplotlib (imported once, lazily)."""
-    import matplotlib
-
+    """A 256 x 3 uint8 colour table from matplotlib."""
     cmap = matplotlib.colormaps[name]
     return (np.asarray(cmap(np.linspace(0.0, 1.0, 256)))[:, :3] * 255.0 + 0.5).astype(np.uint8)
 
@@ -105,10 +106,9 @@ def _image_wxyz() -> tuple[float, float, float, float]:
     """viser draws an image with columns along its local +x and rows along local +y (row 0 at -y).
     The BEV grid has row 0 at the far edge (+x) and column 0 at the left (+y), so local x maps to
     world -y, local y to world -x and local z to world -z (a proper rotation)."""
-    import viser.transforms as tf
-
     r = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-    return tuple(float(v) for v in tf.SO3.from_matrix(r).wxyz)
+    w, x, y, z = (float(v) for v in tf.SO3.from_matrix(r).wxyz)
+    return (w, x, y, z)
 
 
 def image_placement(x_m: np.ndarray, y_m: np.ndarray) -> ImagePlacement:
@@ -196,12 +196,10 @@ def _stack(parts: list[tuple[np.ndarray, tuple[int, int, int]]]) -> tuple[np.nda
 
 
 def prediction_drawing(layer: Any, selected_id: int | None = None, n_ellipse: int = 64) -> PredictionDrawing:
-    """Segments of a labeltool.controller.PredictionLayer: each prediction's dashed outline and its
+    """Segments of a labeltool.views.PredictionLayer: each prediction's dashed outline and its
     1-sigma (solid) and 2-sigma (dashed) position ellipses from the stored covariance
     (geometry.uncertainty_shapes.covariance_ellipse), coloured TP / FP; a dashed ring around each
     FN label. A prediction whose covariance is missing or invalid is drawn without ellipses."""
-    from geometry.uncertainty_shapes import covariance_ellipse
-
     outlines, ellipses, selected = [], [], []
     for it in layer.items:
         p = it.pred
@@ -244,7 +242,10 @@ def ring_segments(max_range: float = 56.6) -> np.ndarray:
 def region_segments(r: float = EFFECTIVE_RANGE_M, az_deg: float = EFFECTIVE_AZIMUTH_DEG) -> np.ndarray:
     """The paper's effective region: within 30 m and +-60 deg of boresight."""
     a = math.radians(az_deg)
-    edge = lambda t: np.array([[[0, 0, Z_RINGS], [r * math.cos(t), r * math.sin(t), Z_RINGS]]])  # noqa: E731
+
+    def edge(t: float) -> np.ndarray:
+        return np.array([[[0, 0, Z_RINGS], [r * math.cos(t), r * math.sin(t), Z_RINGS]]])
+
     return np.concatenate([_arc(r, -a, a, 60), edge(a), edge(-a)]).astype(np.float32)
 
 
@@ -296,13 +297,14 @@ class SceneView:
         self.layers = Layers()
         self.point_size = point_size
         self.on_drag_end = on_drag_end
-        self._image = None
-        self._points = None
-        self._boxes = None
-        self._controls = None
-        self._outline = None
-        self._rings = None
-        self._region = None
+        # viser scene handles, made by build()
+        self._image: Any = None
+        self._points: Any = None
+        self._boxes: Any = None
+        self._controls: Any = None
+        self._outline: Any = None
+        self._rings: Any = None
+        self._region: Any = None
         self._pred_nodes: dict[str, Any] = {}
         self._pred_state: tuple[Any, int | None] | None = None
         self._placement: ImagePlacement | None = None
@@ -347,7 +349,7 @@ class SceneView:
         self._pred_state = None
 
         @self._controls.on_update
-        def _(event) -> None:  # noqa: ANN001
+        def _(event: Any) -> None:
             if event.phase != "end" or event.client is None or self.on_drag_end is None:
                 return
             t = event.target
@@ -359,6 +361,7 @@ class SceneView:
         if image_db is None:
             self._image.visible = False
             return
+        assert x_m is not None and y_m is not None, "an image comes with its row and column centres"
         pl = image_placement(x_m, y_m)
         if pl != self._placement:
             self._image.position, self._image.wxyz = pl.position, pl.wxyz
@@ -438,7 +441,9 @@ class SceneView:
             self.set_predictions(*self._pred_state)
 
     # ------------------------------------------------------------------ baseline
-    def redraw_naive(self, image_db, x_m, y_m, xyz, boxes, selected, dynamic_range_db: float = 30.0) -> None:  # noqa: ANN001
+    def redraw_naive(self, image_db: np.ndarray | None, x_m: np.ndarray | None, y_m: np.ndarray | None,
+                     xyz: np.ndarray | None, boxes: Sequence[Any], selected: Any | None,
+                     dynamic_range_db: float = 30.0) -> None:
         """Rebuild every node from scratch (the benchmark's baseline)."""
         pred_state = self._pred_state
         self.scene.reset()

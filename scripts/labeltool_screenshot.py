@@ -43,7 +43,7 @@ def autolabel_geometric(engine) -> int:
     n = 0
     with session_scope(engine) as db:
         frames = list(q.iter_frames(db))
-        views = [s._frame_view(db, f) for f in frames]
+        views = [s.frame_view(db, f) for f in frames]
         metas = {f.id: (db.get(q.Drive, f.drive_id).meta or {}) for f in frames}
     for v in views:
         T = np.asarray(metas[v.id]["T_radar_lidar"], dtype=np.float64)

@@ -61,10 +61,10 @@ class Clock:
         self.t = self.t + timedelta(seconds=seconds)
 
 
-def engine_of(db):  # noqa: ANN001, ANN201
+def engine_of(db):
     return open_db(db)
 
 
-def make_controller(db, clock=None, **cfg) -> Controller:  # noqa: ANN001
+def make_controller(db, clock=None, **cfg) -> Controller:
     cfg.setdefault("gold_share", 0.0)
     return Controller(open_db(db), ControllerConfig(**cfg), clock=clock or Clock())

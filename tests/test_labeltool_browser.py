@@ -19,7 +19,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
-from labeltool_fixtures import *  # noqa: F401,F403
+from labeltool_fixtures import *  # noqa: F403
 from sqlalchemy import func, select
 
 from db import queries as q
@@ -39,7 +39,7 @@ def free_port() -> int:
 
 
 @contextmanager
-def served(db, annotator: str = "ana"):  # noqa: ANN001
+def served(db, annotator: str = "ana"):
     port = free_port()
     env = dict(os.environ, OMP_NUM_THREADS="1")
     proc = subprocess.Popen([RADARLABEL, "serve", "--db", str(db), "--port", str(port), "--annotator", annotator],
@@ -64,7 +64,7 @@ def browser():
         b.close()
 
 
-def open_page(browser, url):  # noqa: ANN001, ANN201
+def open_page(browser, url):
     page = browser.new_page(viewport={"width": 960, "height": 640})
     page.goto(url)
     page.get_by_role("button", name="Accept all", exact=True).wait_for(timeout=30_000)
@@ -73,7 +73,7 @@ def open_page(browser, url):  # noqa: ANN001, ANN201
     return page
 
 
-def until(fn, timeout: float = 15.0):  # noqa: ANN001, ANN201
+def until(fn, timeout: float = 15.0):
     t0 = time.monotonic()
     while True:
         v = fn()
@@ -84,17 +84,17 @@ def until(fn, timeout: float = 15.0):  # noqa: ANN001, ANN201
         time.sleep(0.1)
 
 
-def frame_boxes(eng, fid):  # noqa: ANN001, ANN201
+def frame_boxes(eng, fid):
     with session_scope(eng) as s:
         return q.frame_with_boxes(s, fid).boxes
 
 
-def frame_state(eng, fid):  # noqa: ANN001, ANN201
+def frame_state(eng, fid):
     with session_scope(eng) as s:   # a new read transaction each time: it sees the latest commit
         return s.get(Frame, fid).verification
 
 
-def first_frame(eng):  # noqa: ANN001, ANN201
+def first_frame(eng):
     with session_scope(eng) as s:
         return q.next_unverified_frame(s).id
 
@@ -201,7 +201,7 @@ def test_adopt_a_prediction_with_the_hotkeys(browser, project):
     eng = open_db(project)
     fid = first_frame(eng)
 
-    def predict(s):  # noqa: ANN001, ANN202
+    def predict(s):
         run = q.upsert_model_run(s, "net-browser", kind="radar_detector")
         q.replace_predictions(s, run.id, fid, [
             dict(cx=33.0, cy=20.0, length=4.4, width=1.9, yaw=0.2, score=0.8, var_x=0.2, cov_xy=0.05, var_y=0.3),

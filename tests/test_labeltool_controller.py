@@ -7,7 +7,8 @@ import math
 
 import numpy as np
 import pytest
-from labeltool_fixtures import *  # noqa: F401,F403
+from labeltool_fixtures import *  # noqa: F403 - the fixtures
+from labeltool_fixtures import Clock, make_controller
 from sqlalchemy import func, select
 
 from db import queries as q
@@ -18,17 +19,17 @@ from review import queries as lq
 from store.frame_files import FrameDataError, FrameFiles, clear_cache, load_image, load_sweep
 
 
-def row(c, bid):  # noqa: ANN001, ANN201
+def row(c, bid):
     with session_scope(c.engine) as s:
         return s.get(Box, bid)
 
 
-def live(c, frame_id):  # noqa: ANN001, ANN201
+def live(c, frame_id):
     with session_scope(c.engine) as s:
         return q.frame_with_boxes(s, frame_id).boxes
 
 
-def audit_count(c, name=None):  # noqa: ANN001, ANN201
+def audit_count(c, name=None):
     with session_scope(c.engine) as s:
         stmt = select(func.count()).select_from(AuditLog)
         if name is not None:
@@ -43,7 +44,7 @@ def ctl(project):
     c.engine.dispose()
 
 
-def opened(c, name="ana"):  # noqa: ANN001, ANN201
+def opened(c, name="ana"):
     s = c.session(name)
     r = s.open_first()
     assert r.ok and r.frame_changed, r

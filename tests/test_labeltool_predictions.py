@@ -9,7 +9,8 @@ import math
 import numpy as np
 import pytest
 from db_fixtures import db_url  # noqa: F401
-from labeltool_fixtures import *  # noqa: F401,F403
+from labeltool_fixtures import *  # noqa: F403 - the fixtures
+from labeltool_fixtures import make_controller
 from sqlalchemy import MetaData, select
 
 from db import queries as q
@@ -23,7 +24,7 @@ from review import queries as lq
 COV = {"var_x": 0.09, "cov_xy": 0.05, "var_y": 0.16}   # an oblique ellipse (correlated x, y)
 
 
-def pred_row(params, score: float, **extra):  # noqa: ANN001, ANN201
+def pred_row(params, score: float, **extra):
     cx, cy, length, width, yaw = params
     row = dict(cx=cx, cy=cy, length=length, width=width, yaw=yaw, score=score, sigma_length=0.3,
                sigma_width=0.1, sigma_yaw=0.05)
@@ -32,9 +33,9 @@ def pred_row(params, score: float, **extra):  # noqa: ANN001, ANN201
     return row
 
 
-def add_run(engine, name: str, per_frame: dict[int, list[dict]], frame_ids=None) -> int:  # noqa: ANN001
+def add_run(engine, name: str, per_frame: dict[int, list[dict]], frame_ids=None) -> int:
     """A radar-detector run with the given predictions; frame_ids: its coverage (None: no coverage)."""
-    def write(s):  # noqa: ANN001, ANN202
+    def write(s):
         metrics = {"coverage": {"split": None, "frame_ids": list(frame_ids)}} if frame_ids is not None else None
         run = q.upsert_model_run(s, name, kind="radar_detector", metrics=metrics)
         for fid, rows in per_frame.items():
@@ -43,12 +44,12 @@ def add_run(engine, name: str, per_frame: dict[int, list[dict]], frame_ids=None)
     return run_write(engine, write)
 
 
-def labels_of(engine, fid):  # noqa: ANN001, ANN201
+def labels_of(engine, fid):
     with session_scope(engine) as s:
         return [b for b in q.frame_with_boxes(s, fid).boxes if b.review != "rejected"]
 
 
-def preds_of(engine, fid, run_id):  # noqa: ANN001, ANN201
+def preds_of(engine, fid, run_id):
     with session_scope(engine) as s:
         return lq.frame_predictions(s, fid, run_id)
 
@@ -259,7 +260,7 @@ def test_review_queue_order_and_limit(ctl):
     exact = lambda fid: [b.params for b in L[fid]]  # noqa: E731
     far = [(35.0, 30.0 - 4.0 * k, 4.5, 1.8, 0.0) for k in range(6)]
 
-    def rows(params, var):  # noqa: ANN001, ANN202
+    def rows(params, var):
         return [pred_row(p, 0.9 - 0.01 * i, var_x=var, var_y=var, cov_xy=0.0) for i, p in enumerate(params)]
 
     per_frame = {ids[0]: rows(exact(ids[0]), 0.2),                       # agrees: left out
