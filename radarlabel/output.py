@@ -43,3 +43,13 @@ def emit_json(obj: dict) -> None:
 def log(msg: str) -> None:
     """A human-readable log line; always stderr so stdout stays machine-readable."""
     print(msg, file=sys.stderr, flush=True)
+
+
+def emit_report(rep: Any, as_json: bool) -> bool:
+    """Log a report's warnings on stderr and, with --json, print its as_dict(); True when printed
+    (the command is then done)."""
+    for w in rep.warnings:
+        log(f"warning: {w}")
+    if as_json:
+        emit_json(rep.as_dict())
+    return as_json

@@ -10,9 +10,12 @@ import sys
 import numpy as np
 import pytest
 
-from radar.formats import grids
+from db.models import SCENES, SPLITS
+from radar.formats import FORMATS, grids
 from radar.synthetic import point_targets_adc
 from radarlabel.cli import main
+from radarlabel.options import ExportFormat, Format, Scene, Split
+from review.export import FORMATS as EXPORT_FORMATS
 from store.radar_images import load_radar_image
 
 R, AZ = 18.0, math.radians(-20.0)
@@ -119,3 +122,20 @@ def test_console_script(adc_file, tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert fail.returncode != 0
     assert len(fail.stderr.strip().splitlines()) == 1 and "empty" in fail.stderr
+
+
+def test_cli_choices_are_the_models_lists():
+    """radarlabel.options writes the choices out (importing db.models would slow --help down); they
+    must stay the lists of db.models, radar.formats and review.export."""
+    assert [s.value for s in Split] == list(SPLITS)
+    assert [s.value for s in Scene] == [*SCENES, "mixed"]
+    assert [f.value for f in Format] == list(FORMATS)
+    assert [f.value for f in ExportFormat] == list(EXPORT_FORMATS)
+
+
+def test_help_does_not_import_the_heavy_modules():
+    """Command modules defer their work's imports (radarlabel.lazy), so --help stays fast."""
+    code = ("import sys; from radarlabel.cli import main; main(['--help']); "
+            "print(sorted(m for m in ('numpy', 'torch', 'sqlalchemy', 'scipy', 'rerun', 'viser') if m in sys.modules))")
+    got = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert got.stdout.strip().splitlines()[-1] == "[]", got.stdout + got.stderr

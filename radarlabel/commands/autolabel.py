@@ -8,28 +8,30 @@ from typing import List, Optional
 import typer
 
 from radarlabel.app import app
+from radarlabel.lazy import lazy_import
+from radarlabel.options import DB_HELP, DB_OPTION, JSON_OPTION
 
-DB_HELP = "SQLAlchemy URL (sqlite:///x.db, postgresql://...) or a path to a SQLite file."
+autolabel_run = lazy_import("autolabel.run")
+quality = lazy_import("autolabel.quality")
+output = lazy_import("radarlabel.output")
+
 CONFIG_HELP = "Auto-labelling config (default: the committed autolabel/config.yaml)."
 
 
 @app.command("autolabel")
-def autolabel(db_url: str = typer.Option(..., "--db", help=DB_HELP),
+def autolabel(db_url: str = DB_OPTION,
               workers: int = typer.Option(1, "--workers", min=1, help="Worker processes (1: in this process)."),
               drive: Optional[List[str]] = typer.Option(None, "--drive", help="Only this drive (by name); repeat "
                                                         "for several."),
               config: Optional[Path] = typer.Option(None, "--config", help=CONFIG_HELP),
               batch: int = typer.Option(6, "--batch", min=1, help="Frames per worker task (one DB transaction)."),
-              as_json: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
+              as_json: bool = JSON_OPTION) -> None:
     """Auto-label the built frames: geometric + learned BEV LiDAR detectors, 8-way TTA, soft-NMS
     fusion at 0.9, radar-response filter; replaces only pending auto boxes (never a reviewed one)."""
-    from autolabel.run import run_autolabel
-    from radarlabel.output import emit_json, log
-
-    rep = run_autolabel(db_url, workers=workers, config_path=config, drives=drive, batch=batch, progress=True,
-                        log_fn=log)
+    rep = autolabel_run.run_autolabel(db_url, workers=workers, config_path=config, drives=drive, batch=batch,
+                                      progress=True, log_fn=output.log)
     if as_json:
-        emit_json(rep)
+        output.emit_json(rep)
         return
     typer.echo(f"{rep['labelled']} of {rep['frames']} frames labelled by {rep['model_run']} with {rep['workers']} "
                f"worker(s) in {rep['wall_s']:.1f} s ({rep['frames_per_s']:.2f} frames/s): {rep['added']} auto boxes "
@@ -38,19 +40,16 @@ def autolabel(db_url: str = typer.Option(..., "--db", help=DB_HELP),
 
 
 @app.command("autolabel-report")
-def autolabel_report(db_url: str = typer.Option(..., "--db", help=DB_HELP),
+def autolabel_report(db_url: str = DB_OPTION,
                      drive: Optional[List[str]] = typer.Option(None, "--drive", help="Only this drive (by name)."),
-                     as_json: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
+                     as_json: bool = JSON_OPTION) -> None:
     """Quality of the auto labels against simulator truth (evaluation only): precision, recall and
     mean IoU at IoU 0.3/0.5/0.7 overall, per scene type, per range band and per pipeline stage."""
-    from autolabel.quality import format_report, quality_report
-    from radarlabel.output import emit_json
-
-    rep = quality_report(db_url, drives=drive)
+    rep = quality.quality_report(db_url, drives=drive)
     if as_json:
-        emit_json(rep)
+        output.emit_json(rep)
         return
-    typer.echo(format_report(rep))
+    typer.echo(quality.format_report(rep))
 
 
 @app.command("autolabel-threshold")
@@ -59,19 +58,16 @@ def autolabel_threshold(db_url: str = typer.Option(..., "--db", help=DB_HELP + "
                         write: bool = typer.Option(False, "--write", help="Write the chosen threshold(s) into "
                                                    "the config file."),
                         config: Optional[Path] = typer.Option(None, "--config", help=CONFIG_HELP),
-                        as_json: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
+                        as_json: bool = JSON_OPTION) -> None:
     """Pick the radar-response (AUC) threshold, and the minimum fused score, by the F1 maximum
     against truth on held-out drives (evaluation only); optionally commit them to the config."""
-    from autolabel.quality import choose_thresholds, write_thresholds
-    from radarlabel.output import emit_json
-
-    rep = choose_thresholds(db_url, config_path=config)
+    rep = quality.choose_thresholds(db_url, config_path=config)
     if write:
-        rep["written_to"] = str(write_thresholds(rep, config, command=" ".join(
+        rep["written_to"] = str(quality.write_thresholds(rep, config, command=" ".join(
             ["radarlabel autolabel-threshold", "--db", str(db_url), "--write"]
             + (["--config", str(config)] if config else []))))
     if as_json:
-        emit_json(rep)
+        output.emit_json(rep)
         return
     b = rep["best"]
     typer.echo(f"{rep['radar_format']} AUC threshold {b['auc_threshold']:.5f}, min label score {b['min_score']:.4f}, "

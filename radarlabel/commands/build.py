@@ -3,39 +3,46 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import List, Optional
+from typing import TYPE_CHECKING, List, Optional
 
 import typer
 
 from radarlabel.app import app
+from radarlabel.database import in_session
+from radarlabel.lazy import lazy_import
+from radarlabel.options import DB_OPTION, JSON_OPTION
 
-DB_HELP = "SQLAlchemy URL (sqlite:///x.db, postgresql://...) or a path to a SQLite file."
+if TYPE_CHECKING:
+    from sqlalchemy.orm import Session
+
+buildup = lazy_import("autolabel.buildup")
+runner = lazy_import("autolabel.runner")
+sync = lazy_import("autolabel.sync")
+db_engine = lazy_import("db.engine")
+models = lazy_import("db.models")
+sqlalchemy = lazy_import("sqlalchemy")
+output = lazy_import("radarlabel.output")
 
 
 def recorded_data_root(db_url: str) -> str | None:
     """The data folder an earlier build recorded in the DB (drives.meta['data_root'])."""
-    from sqlalchemy import select
-
-    from db.engine import normalize_url, open_db, session_scope, sqlite_path
-    from db.models import Drive
-
-    p = sqlite_path(normalize_url(db_url))
+    p = db_engine.sqlite_path(db_engine.normalize_url(db_url))
     if p is not None and not p.exists():
         return None
-    engine = open_db(db_url)
-    try:
-        with session_scope(engine) as s:
-            for meta in s.scalars(select(Drive.meta).order_by(Drive.id.desc())):
-                if isinstance(meta, dict) and meta.get("data_root"):
-                    return str(meta["data_root"])
-    finally:
-        engine.dispose()
+    return in_session(db_url, _newest_data_root)
+
+
+def _newest_data_root(s: Session) -> str | None:
+    Drive = models.Drive
+    for meta in s.scalars(sqlalchemy.select(Drive.meta).order_by(Drive.id.desc())):
+        if isinstance(meta, dict) and meta.get("data_root"):
+            return str(meta["data_root"])
     return None
 
 
 @app.command("build")
 def build(drives: List[Path] = typer.Argument(..., help="Drive folders (docs/drive-format.md)."),
-          db_url: str = typer.Option(..., "--db", help=DB_HELP),
+          db_url: str = DB_OPTION,
           data: Optional[Path] = typer.Option(None, "--data", help="Data folder for the arrays (default: the one "
                                               "this DB recorded at its last build)."),
           workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Worker processes (default: one "
@@ -46,16 +53,11 @@ def build(drives: List[Path] = typer.Argument(..., help="Drive folders (docs/dri
           sync_window_ms: float = typer.Option(150.0, "--sync-window-ms", help="Clock-offset search window, +-ms."),
           truth: bool = typer.Option(True, "--truth/--no-truth", help="Import simulator truth of simulated drives "
                                      "into the truth table (evaluation only; never used to build)."),
-          as_json: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
+          as_json: bool = JSON_OPTION) -> None:
     """Build drives into the DB: reflector calibration, LiDAR re-packing, automatic clock sync,
     pairing and 2 Hz downsampling, the four radar formats and the sweep in the radar frame per
     frame (docs/buildup.md). Idempotent and resumable; damaged frames are skipped and reported;
     a drive that cannot be built is reported and the others go on. Exit code 1 if any failed."""
-    from autolabel.buildup import BuildOptions
-    from autolabel.runner import run_build
-    from autolabel.sync import SyncConfig
-    from radarlabel.output import emit_json, log
-
     if data is None:
         root = recorded_data_root(db_url)
         if root is None:
@@ -63,13 +65,13 @@ def build(drives: List[Path] = typer.Argument(..., help="Drive folders (docs/dri
         data = Path(root)
     if not (sync_window_ms > 0 and sync_window_ms <= 1000):
         raise ValueError(f"--sync-window-ms must be in (0, 1000], got {sync_window_ms}")
-    options = BuildOptions(rate_hz=rate_hz, resolution_m=resolution,
-                           sync=SyncConfig(window_s=sync_window_ms / 1000.0))
+    options = buildup.BuildOptions(rate_hz=rate_hz, resolution_m=resolution,
+                                   sync=sync.SyncConfig(window_s=sync_window_ms / 1000.0))
     n = workers if workers is not None else max(1, min(len(drives), os.cpu_count() or 1))
-    report = run_build([str(d) for d in drives], db_url, data, options, workers=n, import_truth=truth,
-                       progress=True, log=log)
+    report = runner.run_build([str(d) for d in drives], db_url, data, options, workers=n, import_truth=truth,
+                              progress=True, log=output.log)
     if as_json:
-        emit_json(report)
+        output.emit_json(report)
     else:
         typer.echo(f"{report['built']} drive(s) built, {report['failed']} failed; {report['frames']} frames "
                    f"({report['frames_built']} written) in {report['wall_s']:.1f} s; data in {report['data']}")

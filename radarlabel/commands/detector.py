@@ -10,15 +10,18 @@ from typing import List, Optional
 import typer
 
 from radarlabel.app import app
+from radarlabel.database import with_engine
+from radarlabel.lazy import lazy_import
+from radarlabel.options import DB_OPTION, JSON_OPTION, Format, Labels, Split
 
-DB_HELP = "SQLAlchemy URL (sqlite:///x.db, postgresql://...) or a path to a SQLite file."
-JSON_HELP = "Print one JSON object."
-
-
-class Labels(str, Enum):
-    verified = "verified"
-    auto = "auto"
-    both = "both"
+dataset = lazy_import("detector.dataset")
+evaluate = lazy_import("detector.evaluate")
+predict = lazy_import("detector.predict")
+score_calibration = lazy_import("detector.score_calibration")
+splits = lazy_import("detector.splits")
+training = lazy_import("detector.train")
+oracle = lazy_import("review.oracle")
+output = lazy_import("radarlabel.output")
 
 
 class ConfigName(str, Enum):
@@ -26,25 +29,12 @@ class ConfigName(str, Enum):
     paper = "paper"
 
 
-class Format(str, Enum):
-    data_fft = "data-fft"
-    data_music = "data-music"
-    img_fft = "img-fft"
-    img_music = "img-music"
-
-
-class Split(str, Enum):
-    train = "train"
-    val = "val"
-    test = "test"
-
-
-def _pct(v) -> str:  # noqa: ANN001
+def _pct(v: float | None) -> str:
     return "  n/a " if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100 * v:6.2f}"
 
 
 @app.command("split")
-def split_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
+def split_cmd(db_url: str = DB_OPTION,
               make: bool = typer.Option(True, "--make/--show", help="Assign drives that have no split yet "
                                         "(default), or only show the current splits."),
               test: List[str] = typer.Option([], "--test", help="Drive name (glob) to put in the test split; "
@@ -54,24 +44,14 @@ def split_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
                                               "repeatable."),
               seed: int = typer.Option(0, "--seed", help="Seed of the drive order for automatic assignment."),
               reset: bool = typer.Option(False, "--reset", help="Reassign every drive (a test drive may move!)."),
-              as_json: bool = typer.Option(False, "--json", help=JSON_HELP)) -> None:
+              as_json: bool = JSON_OPTION) -> None:
     """Make or show the train/val/test split, by drive: every frame of a drive is in one split.
     Drives without a split go, in a seeded order, to the split furthest below 70/15/15 % of the
     frames; drives already split keep theirs."""
-    from db.engine import open_db
-    from detector.splits import make_splits, show_splits
-    from radarlabel.output import emit_json, log
-
-    engine = open_db(db_url)
-    try:
-        rep = (make_splits(engine, seed=seed, test=test, val=val, train=train, reset=reset) if make
-               else show_splits(engine))
-    finally:
-        engine.dispose()
-    for w in rep.warnings:
-        log(f"warning: {w}")
-    if as_json:
-        emit_json(rep.as_dict())
+    rep = with_engine(db_url, lambda engine: (
+        splits.make_splits(engine, seed=seed, test=test, val=val, train=train, reset=reset) if make
+        else splits.show_splits(engine)))
+    if output.emit_report(rep, as_json):
         return
     for s, d in rep.splits.items():
         names = [n for n, v in rep.drives.items() if v["split"].split("+")[0] == s]
@@ -81,31 +61,22 @@ def split_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
 
 
 @app.command("anchors")
-def anchors_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
+def anchors_cmd(db_url: str = DB_OPTION,
                 labels: Labels = typer.Option(Labels.both, "--labels", help="Which labels of the train split."),
                 k: int = typer.Option(3, "--k", help="Number of anchor orientations."),
-                as_json: bool = typer.Option(False, "--json", help=JSON_HELP)) -> None:
+                as_json: bool = JSON_OPTION) -> None:
     """Anchors from the training split: the mean box size and k-means centres of the yaws (periodic
     distance). Falls back to a 4.6 x 1.9 m car at the paper's 30/115/136 deg (-60/+25/+46 deg yaw
     here) when the split has fewer than 20 boxes."""
-    from db.engine import open_db
-    from detector.dataset import training_boxes
-    from detector.train import anchors_for
-    from radarlabel.output import emit_json
-
     if k < 1:
         raise ValueError(f"--k must be at least 1, got {k}")
-    engine = open_db(db_url)
-    try:
-        boxes = training_boxes(engine, labels.value, "train")
-    finally:
-        engine.dispose()
+    boxes = with_engine(db_url, lambda engine: dataset.training_boxes(engine, labels.value, "train"))
     note = None if len(boxes) else f"the train split holds no {labels.value} labels (run `radarlabel split` first?)"
-    anchors, how = anchors_for(boxes, k=k)
+    anchors, how = training.anchors_for(boxes, k=k)
     out = {**anchors.to_dict(), "yaws_deg": [math.degrees(y) for y in anchors.yaws], "boxes": int(len(boxes)),
            "from": how, "note": note}
     if as_json:
-        emit_json(out)
+        output.emit_json(out)
         return
     typer.echo(f"anchors ({how}): {anchors.length:.3f} x {anchors.width:.3f} m, yaws "
                f"{', '.join(f'{d:.1f}' for d in out['yaws_deg'])} deg")
@@ -114,7 +85,7 @@ def anchors_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
 
 
 @app.command("train")
-def train_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
+def train_cmd(db_url: str = DB_OPTION,
               config: ConfigName = typer.Option(ConfigName.cpu_small, "--config", help="Detector preset."),
               out: str = typer.Option(..., "--out", help="Folder for checkpoint.pt, model.pt, train_log.jsonl."),
               labels: Labels = typer.Option(Labels.verified, "--labels", help="verified: human-verified frames' "
@@ -131,7 +102,8 @@ def train_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
               override: List[str] = typer.Option([], "--set", help="Config override KEY=VALUE, e.g. "
                                                  "base_channels=16 or nll_weighting=none; repeatable."),
               soft_negatives: float = typer.Option(0.0, "--soft-negatives", help="P > 0: negative anchors "
-                                                   "overlapping a box get objectness weight (1 - IoU)^P (docs/training.md)."),
+                                                   "overlapping a box get objectness weight (1 - IoU)^P "
+                                                   "(docs/training.md)."),
               ignore_iou: float = typer.Option(1.0, "--ignore-iou", help="Negative anchors overlapping a box "
                                                "with IoU > this are ignored in the objectness loss (1: none)."),
               checkpoint_every: int = typer.Option(500, "--checkpoint-every", help="Iterations between checkpoints."),
@@ -141,25 +113,21 @@ def train_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
               workers: int = typer.Option(0, "--workers", help="DataLoader worker processes."),
               device: Optional[str] = typer.Option(None, "--device", help="cpu, cuda, cuda:1 ... (default: CUDA "
                                                    "when present)."),
-              as_json: bool = typer.Option(False, "--json", help=JSON_HELP)) -> None:
+              as_json: bool = JSON_OPTION) -> None:
     """Train the radar detector on the DB's labels (train split). Progress bar with loss and ETA on
     stderr; checkpoints in OUT; multi-GPU with `torchrun --nproc_per_node=N -m radarlabel train ...`."""
-    from detector.train import TrainOptions, parse_overrides, train
-    from radarlabel.output import emit_json
-
     if iterations is not None and iterations < 1:
         raise ValueError(f"--iterations must be positive, got {iterations}")
-    res = train(TrainOptions(db=db_url, out=out, config=config.value, labels=labels.value,
-                             data_format=fmt.value if fmt else None, use_variance=not no_variance,
-                             augment=not no_augment, phase_augment=phase_augment, iterations=iterations,
-                             resume=resume, overrides=parse_overrides(override), workers=workers,
-                             checkpoint_every=checkpoint_every, threads=threads, device=device,
-                             soft_negatives=soft_negatives, ignore_iou=ignore_iou,
-                             max_seconds=None if max_minutes is None else 60.0 * max_minutes))
+    res = training.train(training.TrainOptions(
+        db=db_url, out=out, config=config.value, labels=labels.value, data_format=fmt.value if fmt else None,
+        use_variance=not no_variance, augment=not no_augment, phase_augment=phase_augment, iterations=iterations,
+        resume=resume, overrides=training.parse_overrides(override), workers=workers,
+        checkpoint_every=checkpoint_every, threads=threads, device=device, soft_negatives=soft_negatives,
+        ignore_iou=ignore_iou, max_seconds=None if max_minutes is None else 60.0 * max_minutes))
     if int(os.environ.get("RANK", "0")) != 0:  # torchrun: rank 0 reports
         return
     if as_json:
-        emit_json(res)
+        output.emit_json(res)
         return
     fl = res["final_loss"]
     typer.echo(f"{res['stopped']}: {res['iterations']}/{res['target_iterations']} iterations "
@@ -168,7 +136,7 @@ def train_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
 
 
 @app.command("predict")
-def predict_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
+def predict_cmd(db_url: str = DB_OPTION,
                 model: str = typer.Option(..., "--model", help="Checkpoint (model.pt or checkpoint.pt)."),
                 split: Optional[Split] = typer.Option(None, "--split", help="Only this split (default: every frame)."),
                 name: Optional[str] = typer.Option(None, "--name", help="Model run name (default: from the "
@@ -177,41 +145,37 @@ def predict_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
                 score_threshold: Optional[float] = typer.Option(None, "--score-threshold", help="Keep boxes scoring "
                                                                 "at least this (default: the config's 0.5)."),
                 threads: Optional[int] = typer.Option(None, "--threads", help="torch CPU threads."),
-                device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda (default: CUDA when present)."),
-                as_json: bool = typer.Option(False, "--json", help=JSON_HELP)) -> None:
+                device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda (default: CUDA when "
+                                                     "present)."),
+                as_json: bool = JSON_OPTION) -> None:
     """Run the detector on DB frames and store the boxes, with their six raw sigmas and the derived
     uncertainty, as a new model run (score >= 0.5, rotated NMS at IoU 0.0001)."""
-    from detector.predict import predict
-    from radarlabel.output import emit_json
-
     if batch < 1:
         raise ValueError(f"--batch must be positive, got {batch}")
-    res = predict(db_url, model, split.value if split else None, run_name=name, batch_size=batch,
-                  threads=threads, device=device, score_threshold=score_threshold)
+    res = predict.predict(db_url, model, split.value if split else None, run_name=name, batch_size=batch,
+                          threads=threads, device=device, score_threshold=score_threshold)
     if as_json:
-        emit_json(res)
+        output.emit_json(res)
         return
     typer.echo(f"model run {res['run']} (id {res['run_id']}): {res['predictions']} boxes on {res['frames']} "
                f"frames, {res['ms_per_frame']:.1f} ms/frame")
 
 
 @app.command("calibrate-scores")
-def calibrate_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
+def calibrate_cmd(db_url: str = DB_OPTION,
                   model: str = typer.Option(..., "--model", help="Checkpoint to calibrate (rewritten in place)."),
                   split: Split = typer.Option(Split.val, "--split", help="Held-out split to fit on (not test)."),
                   truth: bool = typer.Option(False, "--truth", help="Fit against the simulator truth instead of "
                                              "the verified labels."),
                   iou: float = typer.Option(0.5, "--iou", help="IoU at which a detection counts as right."),
                   threads: Optional[int] = typer.Option(None, "--threads", help="torch CPU threads."),
-                  as_json: bool = typer.Option(False, "--json", help=JSON_HELP)) -> None:
+                  as_json: bool = JSON_OPTION) -> None:
     """Fit the score calibration sigmoid(a logit(p) + b) on a held-out split and store it in the
     checkpoint, so that the 0.5 threshold means "as likely right as not" (docs/training.md)."""
-    from detector.score_calibration import calibrate_checkpoint
-    from radarlabel.output import emit_json
-
-    res = calibrate_checkpoint(db_url, model, split=split.value, truth=truth, iou=iou, threads=threads)
+    res = score_calibration.calibrate_checkpoint(db_url, model, split=split.value, truth=truth, iou=iou,
+                                                 threads=threads)
     if as_json:
-        emit_json(res)
+        output.emit_json(res)
         return
     k = res["kept_at_threshold"]
     typer.echo(f"{res['checkpoint']}: a={res['a']:.3f} b={res['b']:.3f} from {res['detections']} detections "
@@ -224,15 +188,12 @@ def calibrate_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
 def detect_cmd(adc: str = typer.Argument(..., help="Raw ADC frame: .npy, complex (1024, 32)."),
                model: str = typer.Option(..., "--model", help="Checkpoint."),
                threads: Optional[int] = typer.Option(None, "--threads", help="torch CPU threads."),
-               as_json: bool = typer.Option(False, "--json", help=JSON_HELP)) -> None:
+               as_json: bool = JSON_OPTION) -> None:
     """One raw radar frame end to end (DSP into the checkpoint's format, network, decoding): boxes with
     their uncertainty in the radar frame."""
-    from detector.predict import detect
-    from radarlabel.output import emit_json
-
-    res = detect(adc, model, threads=threads)
+    res = predict.detect(adc, model, threads=threads)
     if as_json:
-        emit_json(res)
+        output.emit_json(res)
         return
     typer.echo(f"{len(res['boxes'])} boxes ({res['data_format']}, DSP {res['dsp_ms']:.1f} ms, network "
                f"{res['network_ms']:.1f} ms)")
@@ -248,21 +209,18 @@ def detect_cmd(adc: str = typer.Argument(..., help="Raw ADC frame: .npy, complex
 
 
 @app.command("eval")
-def eval_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
+def eval_cmd(db_url: str = DB_OPTION,
              run: Optional[str] = typer.Option(None, "--run", help="Model run name or id (default: the newest)."),
              split: Optional[Split] = typer.Option(None, "--split", help="Only this split (default: every frame "
                                                    "the run covers)."),
              truth: bool = typer.Option(False, "--truth", help="Score against the simulator's truth (radar-visible "
                                         "vehicles in the BEV grid; others ignored) instead of verified labels."),
-             as_json: bool = typer.Option(False, "--json", help=JSON_HELP)) -> None:
+             as_json: bool = JSON_OPTION) -> None:
     """AP at oriented IoU 0.3 / 0.5 / 0.7 (all-point interpolated), per scene, per range band and in
     the effective region (<= 30 m, +-60 deg), and the calibration of the predicted uncertainty."""
-    from detector.evaluate import evaluate
-    from radarlabel.output import emit_json
-
-    rep = evaluate(db_url, run, split.value if split else None, truth)
+    rep = evaluate.evaluate(db_url, run, split.value if split else None, truth)
     if as_json:
-        emit_json(rep)
+        output.emit_json(rep)
         return
     typer.echo(f"model run {rep['run']['name']} on {rep['frames']} frames vs {rep['truth']}: "
                f"{rep['truth_boxes']} truth boxes, {rep['predictions']} predictions")
@@ -283,7 +241,7 @@ def eval_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
 
 
 @app.command("oracle-review")
-def oracle_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
+def oracle_cmd(db_url: str = DB_OPTION,
                annotator: str = typer.Option("oracle", "--annotator", help="Name the actions are recorded under."),
                fraction: Optional[float] = typer.Option(None, "--fraction", help="Grow the verification subset to "
                                                         "this share first (default: 0.25 when there is no subset)."),
@@ -291,21 +249,15 @@ def oracle_cmd(db_url: str = typer.Option(..., "--db", help=DB_HELP),
                accept_iou: float = typer.Option(0.95, "--accept-iou", help="An auto box this close (IoU) to the truth "
                                                 "is accepted as it is; others are edited to the truth."),
                limit: Optional[int] = typer.Option(None, "--limit", help="Review at most this many frames."),
-               as_json: bool = typer.Option(False, "--json", help=JSON_HELP)) -> None:
+               as_json: bool = JSON_OPTION) -> None:
     """Play a reviewer that corrects the subset's auto labels to the simulator's truth through the
     label tool's DB actions (accept / edit / reject / add / scene / mark verified), so every
     correction lands in the audit log like a person's."""
-    from radarlabel.output import emit_json, log
-    from review.oracle import oracle_review
-
     if not 0.0 < accept_iou <= 1.0:
         raise ValueError(f"--accept-iou must be in (0, 1], got {accept_iou}")
-    rep = oracle_review(db_url, annotator=annotator, fraction=fraction, seed=seed, accept_iou=accept_iou,
-                        limit=limit)
-    for w in rep.warnings:
-        log(f"warning: {w}")
-    if as_json:
-        emit_json(rep.as_dict())
+    rep = oracle.oracle_review(db_url, annotator=annotator, fraction=fraction, seed=seed, accept_iou=accept_iou,
+                               limit=limit)
+    if output.emit_report(rep, as_json):
         return
     typer.echo(f"{rep.annotator} verified {rep.reviewed} of {rep.subset_frames} subset frames: {rep.accepted} "
                f"accepted, {rep.edited} edited, {rep.rejected} rejected, {rep.added} added, {rep.scenes_set} "

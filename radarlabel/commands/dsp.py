@@ -1,19 +1,19 @@
 """`radarlabel dsp`: one raw ADC frame (.npy) into one of the paper's four radar formats (.npz)."""
 from __future__ import annotations
 
-from enum import Enum
 from pathlib import Path
 
 import typer
 
 from radarlabel.app import app
+from radarlabel.lazy import lazy_import
+from radarlabel.options import JSON_OPTION, Format
 
-
-class Format(str, Enum):
-    data_fft = "data-fft"
-    data_music = "data-music"
-    img_fft = "img-fft"
-    img_music = "img-music"
+formats = lazy_import("radar.formats")
+rig = lazy_import("radar.rig")
+radar_validate = lazy_import("radar.validate")
+radar_images = lazy_import("store.radar_images")
+output = lazy_import("radarlabel.output")
 
 
 @app.command("dsp")
@@ -27,20 +27,14 @@ def dsp(adc: Path = typer.Argument(..., help="ADC frame: .npy, complex (1024 sam
                                               "rig's channel index grows to the right (radar/rig.py)."),
         conjugate: bool = typer.Option(False, "--conjugate", help="Rig adaptation: conjugate the I/Q "
                                        "samples (radar/rig.py)."),
-        as_json: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
+        as_json: bool = JSON_OPTION) -> None:
     """Range FFT and azimuth DFT or MUSIC, optionally resampled onto the BEV grid (docs/radar-dsp.md)."""
-    from radar.formats import compute_format
-    from radar.rig import adapt_adc
-    from radar.validate import load_adc
-    from radarlabel.output import emit_json
-    from store.radar_images import save_radar_image
-
-    frame = adapt_adc(load_adc(adc), reverse_channels=reverse_channels, conjugate=conjugate)
-    img = compute_format(frame, fmt.value, resolution=resolution)
-    save_radar_image(out, img)
+    frame = rig.adapt_adc(radar_validate.load_adc(adc), reverse_channels=reverse_channels, conjugate=conjugate)
+    img = formats.compute_format(frame, fmt.value, resolution=resolution)
+    radar_images.save_radar_image(out, img)
     peak = img.peak()
     if as_json:
-        emit_json({"format": img.format, "shape": list(img.image.shape), "out": str(out), "peak": peak})
+        output.emit_json({"format": img.format, "shape": list(img.image.shape), "out": str(out), "peak": peak})
         return
     where = (f"range {peak['range_m']:.2f} m, azimuth {peak['azimuth_deg']:.1f} deg" if img.polar
              else f"x {peak['x_m']:.2f} m, y {peak['y_m']:.2f} m")

@@ -6,6 +6,13 @@ from pathlib import Path
 import typer
 
 from radarlabel.app import app
+from radarlabel.lazy import lazy_import
+from radarlabel.options import JSON_OPTION
+
+formats = lazy_import("radar.formats")
+figures = lazy_import("radarlabel.figures")
+store_drive = lazy_import("store.drive")
+output = lazy_import("radarlabel.output")
 
 
 @app.command("render-frame")
@@ -14,23 +21,18 @@ def render_frame(
     out: Path = typer.Option(..., "--out", help="PNG to write."),
     frame: int = typer.Option(-1, "--frame", help="Radar frame index; -1 means the middle frame."),
     resolution: float = typer.Option(0.25, "--resolution", help="BEV resolution in m/px."),
-    json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
+    json_out: bool = JSON_OPTION,
 ) -> None:
     """Compute data-fft, img-fft, data-music and img-music of one radar frame and draw them side by side."""
-    from radar.formats import compute_all
-    from radarlabel.figures import four_formats_png
-    from radarlabel.output import emit_json, log
-    from store.drive import open_drive
-
-    drive = open_drive(drive_dir)
+    drive = store_drive.open_drive(drive_dir)
     n = drive.n_radar_frames
     i = n // 2 if frame < 0 else frame
     if not 0 <= i < n:
         raise ValueError(f"--frame {frame} is out of range: the drive has {n} radar frames")
-    images = compute_all(drive.read_radar(i), resolution)
+    images = formats.compute_all(drive.read_radar(i), resolution)
     t = float(drive.radar_timestamps()[i])
-    path = four_formats_png(images, out, title=f"{Path(drive_dir).name}: radar frame {i} (t = {t:.2f} s)")
+    path = figures.four_formats_png(images, out, title=f"{Path(drive_dir).name}: radar frame {i} (t = {t:.2f} s)")
     if json_out:
-        emit_json({"drive": str(drive_dir), "frame": i, "t": t, "out": str(path)})
+        output.emit_json({"drive": str(drive_dir), "frame": i, "t": t, "out": str(path)})
     else:
-        log(f"wrote {path}")
+        output.log(f"wrote {path}")

@@ -11,14 +11,23 @@ import ipaddress
 import os
 import secrets
 import socket
-from typing import Optional
+from contextlib import ExitStack
+from typing import Any, Optional
 
 import typer
 
 from radarlabel.app import app
+from radarlabel.database import opened_db
+from radarlabel.lazy import lazy_import
+from radarlabel.options import DB_OPTION
+from radarlabel.stopping import stop_on_signals
 
-DB_HELP = "SQLAlchemy URL (sqlite:///x.db, postgresql://...) or a path to a SQLite file."
-
+db_engine = lazy_import("db.engine")
+validation = lazy_import("db.validation")
+labeltool_app = lazy_import("labeltool.app")
+auth_proxy = lazy_import("labeltool.auth_proxy")
+controller = lazy_import("labeltool.controller")
+output = lazy_import("radarlabel.output")
 
 TOKEN_ENV = "RADARLABEL_TOKEN"
 
@@ -52,7 +61,7 @@ def check_port_free(host: str, port: int) -> None:
 
 
 @app.command("serve")
-def serve(db_url: str = typer.Option(..., "--db", help=DB_HELP),
+def serve(db_url: str = DB_OPTION,
           host: str = typer.Option("127.0.0.1", "--host", help="Interface to bind. The default is loopback only; "
                                    "any other interface needs --public (viser itself has no login)."),
           port: int = typer.Option(8080, "--port", help="TCP port; the command fails if it is taken."),
@@ -74,15 +83,22 @@ def serve(db_url: str = typer.Option(..., "--db", help=DB_HELP),
     """Start the label tool: verify the subset's auto labels box by box in the browser.
 
     Every action is saved at once; stop with Ctrl-C (docs/labeltool.md, docs/security.md)."""
-    import signal
-    import threading
+    token = _check_options(host, public, token, lease_s, gold_share)
+    name = validation.annotator_name(annotator or getpass.getuser() or "annotator")
+    config = controller.ControllerConfig(lease_ttl_s=lease_s, gold_share=gold_share)
+    with opened_db(db_url) as engine:
+        check_port_free(host, port)
+        with stop_on_signals() as stop, ExitStack() as servers:
+            _start(servers, engine, host, port, name, verbose, config, token)
+            typer.echo(f"label tool: {_url(host, port, token)}  (database "
+                       f"{db_engine.describe(engine)}, annotator {name}; Ctrl-C stops)")
+            while not stop.wait(0.5):
+                pass
+            output.log("stopping the label tool ...")
 
-    from db.engine import describe, open_db
-    from labeltool.app import LabelApp
-    from labeltool.auth_proxy import AuthProxy, check_token
-    from labeltool.controller import ControllerConfig
-    from radarlabel.output import log
 
+def _check_options(host: str, public: bool, token: str | None, lease_s: float, gold_share: float) -> str | None:
+    """Refuse options that do not go together; the access token --public serves with (None without)."""
     if not _is_loopback(host) and not public:
         raise ValueError(f"--host {host} is not a loopback address: serving beyond this machine needs --public, "
                          "which makes every client present an access token (docs/security.md)")
@@ -92,50 +108,42 @@ def serve(db_url: str = typer.Option(..., "--db", help=DB_HELP),
         source = "--token" if token is not None else f"${TOKEN_ENV}" if os.environ.get(TOKEN_ENV) else None
         token = token if token is not None else os.environ.get(TOKEN_ENV) or secrets.token_urlsafe(24)
         try:
-            check_token(token)
+            auth_proxy.check_token(token)
         except ValueError as exc:
             raise ValueError(f"{source}: {exc}") from None
     if not (1.0 <= lease_s <= 24 * 3600):
         raise ValueError(f"--lease-s must be in 1..86400, got {lease_s}")
     if not (0.0 <= gold_share <= 1.0):
         raise ValueError(f"--gold-share must be in 0..1, got {gold_share}")
-    name = annotator or getpass.getuser() or "annotator"
-    from db.validation import annotator_name
+    return token
 
-    name = annotator_name(name)
-    engine = open_db(db_url)
-    check_port_free(host, port)
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    label_app = proxy = None
-    try:
-        config = ControllerConfig(lease_ttl_s=lease_s, gold_share=gold_share)
-        if public:  # viser on an internal loopback port, the token check on host:port
-            label_app = LabelApp(engine, host="127.0.0.1", port=0, annotator=name, verbose=verbose, config=config)
-            proxy = AuthProxy(host=host, port=port, backend_port=label_app.port, token=token, on_refused=log)
-            proxy.start()
-        else:
-            label_app = LabelApp(engine, host=host, port=port, annotator=name, verbose=verbose, config=config)
-            if label_app.port != port:  # lost a race for the port after our check
-                raise OSError(f"port {port} on {host} was taken while the server started; pick another with --port")
-        shown = host
-        if public and host in ("0.0.0.0", "::", ""):
-            shown = socket.gethostname()
-        shown = f"[{shown}]" if ":" in shown else shown
-        if public:
-            log(f"serving on {host} port {port} behind an access token (viser itself on 127.0.0.1:{label_app.port}); "
-                "the traffic is not encrypted: on an untrusted network put an HTTPS reverse proxy in front "
-                "(docs/security.md)")
-        url = f"http://{shown}:{port}/" + (f"?token={token}" if public else "")
-        typer.echo(f"label tool: {url}  (database {describe(engine)}, annotator {name}; Ctrl-C stops)")
-        while not stop.wait(0.5):
-            pass
-        log("stopping the label tool ...")
-    finally:
-        if proxy is not None:
-            proxy.stop()
-        if label_app is not None:
-            label_app.stop()
-        engine.dispose()
-        for sig, h in previous.items():
-            signal.signal(sig, h)
+
+def _start(servers: ExitStack, engine: Any, host: str, port: int, name: str, verbose: bool, config: Any,
+           token: str | None) -> None:
+    """Start the label app and, with a token, the proxy that checks it; `servers` stops them (proxy
+    first) when the command ends or a start fails."""
+    if token is None:
+        label_app = labeltool_app.LabelApp(engine, host=host, port=port, annotator=name, verbose=verbose,
+                                           config=config)
+        servers.callback(label_app.stop)
+        if label_app.port != port:  # lost a race for the port after our check
+            raise OSError(f"port {port} on {host} was taken while the server started; pick another with --port")
+        return
+    # viser on an internal loopback port, the token check on host:port
+    label_app = labeltool_app.LabelApp(engine, host="127.0.0.1", port=0, annotator=name, verbose=verbose,
+                                       config=config)
+    servers.callback(label_app.stop)
+    proxy = auth_proxy.AuthProxy(host=host, port=port, backend_port=label_app.port, token=token,
+                                 on_refused=output.log)
+    servers.callback(proxy.stop)
+    proxy.start()
+    output.log(f"serving on {host} port {port} behind an access token (viser itself on 127.0.0.1:{label_app.port}); "
+               "the traffic is not encrypted: on an untrusted network put an HTTPS reverse proxy in front "
+               "(docs/security.md)")
+
+
+def _url(host: str, port: int, token: str | None) -> str:
+    """The address to open: the machine's name for a wildcard host behind the token check."""
+    shown = socket.gethostname() if token is not None and host in ("0.0.0.0", "::", "") else host
+    shown = f"[{shown}]" if ":" in shown else shown
+    return f"http://{shown}:{port}/" + (f"?token={token}" if token is not None else "")

@@ -2,22 +2,17 @@
 from __future__ import annotations
 
 import math
-from enum import Enum
 from pathlib import Path
 from typing import Optional
 
 import typer
 
 from radarlabel.app import app
+from radarlabel.lazy import lazy_import
+from radarlabel.options import JSON_OPTION, Scene
 
-
-class Scene(str, Enum):
-    highway = "highway"
-    local = "local"
-    crossing = "crossing"
-    parking_lot = "parking-lot"
-    other = "other"
-    mixed = "mixed"
+sim_simulate = lazy_import("sim.simulate")
+output = lazy_import("radarlabel.output")
 
 
 @app.command("simulate")
@@ -35,19 +30,17 @@ def simulate(out: Path = typer.Option(..., "--out", help="Drive folder to write 
              calib_seconds: float = typer.Option(2.5, "--calib-seconds", help="Length of the calibration "
                                                  "sequence."),
              overwrite: bool = typer.Option(False, "--overwrite", help="Replace a drive already in --out."),
-             as_json: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
+             as_json: bool = JSON_OPTION) -> None:
     """Simulate a drive: FMCW radar ADC at 50 Hz, a 64-beam LiDAR at 10 Hz on its own clock, a
     calibration sequence with corner reflectors, and the truth (docs/sim.md, docs/drive-format.md)."""
-    from radarlabel.output import emit_json
-    from sim.simulate import SimOptions, simulate_drive
-
     if not (calib_seconds >= 0.2 and math.isfinite(calib_seconds)):
         raise ValueError(f"--calib-seconds must be at least 0.2, got {calib_seconds}")
-    res = simulate_drive(out, SimOptions(seconds=seconds, scene=scene.value, seed=seed, rig_id=rig,
-                                         lidar_start_azimuth=math.radians(lidar_start_deg),
-                                         calib_seconds=calib_seconds, overwrite=overwrite, progress=True))
+    options = sim_simulate.SimOptions(seconds=seconds, scene=scene.value, seed=seed, rig_id=rig,
+                                      lidar_start_azimuth=math.radians(lidar_start_deg),
+                                      calib_seconds=calib_seconds, overwrite=overwrite, progress=True)
+    res = sim_simulate.simulate_drive(out, options)
     if as_json:
-        emit_json(res)
+        output.emit_json(res)
         return
     typer.echo(f"wrote {res['drive']}: {res['scene']} drive of {res['seconds']:g} s ({res['radar_frames']} radar "
                f"frames, {res['lidar_sweeps']} LiDAR sweeps) + calibration, rig {res['rig_id']}, "
