@@ -51,6 +51,8 @@ from autolabel.tta import run_tta
 from geometry.boxes import points_in_boxes, rotated_iou, transform_boxes
 from geometry.frames import Pose2D, apply, invert
 from radar.grid import DEFAULT_RESOLUTION, BEVGrid
+from store.data_folder import array_kind
+from store.frame_files import frame_array_path, read_radar_array, read_sweep_arrays, resolve_data_dir
 
 __all__ = ["Detectors", "FrameLabels", "load_detectors", "sweep_problem", "label_sweep", "label_frame",
            "run_autolabel", "stage_path", "STAGE_DIR", "DETECTOR_NAMES", "config_key"]
@@ -59,7 +61,6 @@ log = logging.getLogger(__name__)
 
 STAGE_DIR = "autolabel"
 DETECTOR_NAMES = ("geometric", "bev")
-_KIND_OF_FORMAT = {"img-music": "img_music", "img-fft": "img_fft"}
 
 
 @dataclass
@@ -229,21 +230,19 @@ def _write_stages(path: Path, stages: dict, meta: dict) -> None:
 
 def label_frame(frame: dict, detectors: Detectors, cfg: AutolabelConfig, run_id: int | None = None,
                 grid: BEVGrid | None = None) -> FrameLabels:
-    """Label a frame given as {id, index, data_dir, sweep_path, <kind>_path}: load its sweep and
-    radar image, label it, write its stage file. FileNotFoundError / ValueError for missing or
-    unreadable arrays."""
-    from store.data_folder import load_array, load_sweep
-
+    """Label a frame given as {id, index, data_dir, sweep_path, <kind>_path, <kind>_sha256}: load
+    its sweep and radar image (store.frame_files: checksum-verified), label it, write its stage
+    file. FileNotFoundError / ValueError (FrameDataError) for missing or unreadable arrays."""
     data_dir = Path(frame["data_dir"])
-    kind = _KIND_OF_FORMAT[cfg.pipeline.radar_format]
+    fmt = cfg.pipeline.radar_format
+    kind = array_kind(fmt)
     sweep_rel, img_rel = frame.get("sweep_path"), frame.get(f"{kind}_path")
     if not sweep_rel or not img_rel:
-        raise FileNotFoundError(f"frame {frame['index']} has no stored sweep or {cfg.pipeline.radar_format} image")
-    try:
-        sw = load_sweep(data_dir / sweep_rel)
-        img = load_array(data_dir / img_rel)
-    except (OSError, ValueError, KeyError) as exc:
-        raise FileNotFoundError(f"frame {frame['index']}: cannot read its arrays ({exc})") from None
+        raise FileNotFoundError(f"frame {frame['index']} has no stored sweep or {fmt} image")
+    what = f"frame {frame['index']} of {frame.get('drive')}"
+    sw = read_sweep_arrays(frame_array_path(sweep_rel, data_dir), frame.get("sweep_sha256"), f"{what}: sweep")
+    img = read_radar_array(frame_array_path(img_rel, data_dir), fmt, frame.get(f"{kind}_sha256"),
+                           f"{what}: {fmt}").astype(np.float32)
     T = np.asarray(sw.get("T_radar_lidar"), dtype=np.float64)
     if T.shape != (4, 4) or not np.isfinite(T).all():
         raise ValueError(f"frame {frame['index']}: sweep file has no valid T_radar_lidar")
@@ -365,11 +364,12 @@ def _off_reviewed_labels(session, frame_id: int, rows: list[dict]) -> list[dict]
 def _select_frames(engine, drives: Sequence[str] | None, run_name: str) -> list[dict]:
     from sqlalchemy import select
 
-    from db.engine import session_scope
+    from db.engine import session_scope, sqlite_path
     from db.models import Drive, Frame
 
     with session_scope(engine) as s:
         q = (select(Frame.id, Frame.index, Frame.sweep_path, Frame.img_music_path, Frame.img_fft_path,
+                    Frame.sweep_sha256, Frame.img_music_sha256, Frame.img_fft_sha256,
                     Drive.data_dir, Drive.name, Drive.meta)
              .join(Drive, Drive.id == Frame.drive_id)
              .where(Frame.verification != "verified", Frame.sweep_path.is_not(None))
@@ -382,11 +382,16 @@ def _select_frames(engine, drives: Sequence[str] | None, run_name: str) -> list[
             missing = sorted(set(drives) - known)
             if missing:
                 raise LookupError(f"no drive {missing[0]!r} in the database")
+    db_file = sqlite_path(str(engine.url))   # a relative data folder lies beside the SQLite file
+    base = db_file.parent if db_file is not None else None
     out = []
     for r in rows:
         meta = r.meta if isinstance(r.meta, dict) else {}
+        data_dir = resolve_data_dir(r.data_dir, base)
         out.append({"id": int(r.id), "index": int(r.index), "sweep_path": r.sweep_path,
-                    "img_music_path": r.img_music_path, "img_fft_path": r.img_fft_path, "data_dir": r.data_dir,
+                    "img_music_path": r.img_music_path, "img_fft_path": r.img_fft_path,
+                    "sweep_sha256": r.sweep_sha256, "img_music_sha256": r.img_music_sha256,
+                    "img_fft_sha256": r.img_fft_sha256, "data_dir": str(data_dir) if data_dir else None,
                     "drive": r.name, "run_name": run_name,
                     "resolution": (meta.get("options") or {}).get("resolution_m")})
     return out

@@ -36,23 +36,28 @@ Augmentation (training only; seeded per (seed, epoch, frame), so a resumed run d
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 import numpy as np
+import torch
 from sqlalchemy import select
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
+from torch.utils.data import Dataset
 
-from db.engine import session_scope, sqlite_path
+from db.engine import normalize_url, session_scope, sqlite_path
 from db.models import Box, Drive, Frame
 from db.queries import training_set
 from detector.config import DetectorConfig
 from detector.splits import test_drive_ids
 from geometry.boxes import mirror_boxes_y
-from store.checksum import sha256_file
+from radar.formats import compute_format
+from radar.params import RANGE_RESOLUTION
+from store.data_folder import KIND_OF_FORMAT
+from store.frame_files import frame_array_path, read_radar_array
+from store.frame_files import resolve_data_dir as store_resolve_data_dir
 
 __all__ = ["FrameRecord", "AugmentConfig", "collect_records", "frame_records", "RadarFrameDataset",
            "collate", "array_kind", "phase_offset_adc", "shift_boxes_polar", "resolve_data_dir",
@@ -63,10 +68,10 @@ FLOOR_DB = -120.0
 
 def array_kind(data_format: str) -> str:
     """DB array kind (column prefix) of a radar data format: "img-music" -> "img_music"."""
-    if data_format not in ("data-fft", "data-music", "img-fft", "img-music"):
+    if data_format not in KIND_OF_FORMAT:
         raise ValueError(f"the radar detector trains on data-fft, data-music, img-fft or img-music, "
                          f"not {data_format!r} (lidar-bev is the auto-labeller's LiDAR detector)")
-    return data_format.replace("-", "_")
+    return KIND_OF_FORMAT[data_format]
 
 
 @dataclass
@@ -109,17 +114,12 @@ class AugmentConfig:
 
 
 def resolve_data_dir(data_dir: str | None, db_url: str | None) -> Path | None:
-    """A drive's data folder: absolute as stored, else relative to the SQLite file's folder
-    (when it exists there), else to the working directory."""
-    if not data_dir:
-        return None
-    p = Path(data_dir).expanduser()
-    if p.is_absolute():
-        return p
-    db_file = sqlite_path(db_url) if db_url else None
-    if db_file is not None and (db_file.parent / p).exists():
-        return db_file.parent / p
-    return p.resolve()
+    """A drive's data folder (store.frame_files.resolve_data_dir), relative ones found from the
+    SQLite file's folder of db_url."""
+    if not data_dir or not db_url or Path(data_dir).expanduser().is_absolute():
+        return store_resolve_data_dir(data_dir)
+    db_file = sqlite_path(normalize_url(db_url))
+    return store_resolve_data_dir(data_dir, db_file.parent if db_file is not None else None)
 
 
 def _drive_info(session: Session) -> dict[int, tuple[str, str | None, str | None]]:
@@ -129,14 +129,8 @@ def _drive_info(session: Session) -> dict[int, tuple[str, str | None, str | None
 
 def _record(frame: Frame, boxes: np.ndarray, kind: str, drives: dict, db_url: str | None) -> FrameRecord:
     name, data_dir, src = drives[frame.drive_id]
-    rel = frame.array_path(kind)
-    path = None
-    if rel:
-        p = Path(rel)
-        if not p.is_absolute():
-            root = resolve_data_dir(data_dir, db_url)
-            p = (root / p) if root is not None else p.resolve()
-        path = str(p)
+    p = frame_array_path(frame.array_path(kind), resolve_data_dir(data_dir, db_url))
+    path = str(p) if p is not None else None
     return FrameRecord(frame_id=frame.id, drive_id=frame.drive_id, drive=name, split=frame.split,
                        index=frame.index, radar_t=float(frame.radar_t), path=path,
                        sha256=frame.array_sha256(kind), recording=src, scene=frame.scene,
@@ -192,7 +186,7 @@ def frame_records(engine: Engine, data_format: str, *, split: str | None = None,
                   db_url: str | None = None) -> list[FrameRecord]:
     """Records without labels for prediction: every frame of a split (None: all), in id order."""
     kind = array_kind(data_format)
-    out = []
+    out: list[FrameRecord] = []
     with session_scope(engine) as s:
         drives = _drive_info(s)
         q = select(Frame).order_by(Frame.id)
@@ -228,26 +222,10 @@ def records_boxes(records: Sequence[FrameRecord]) -> np.ndarray:
 # ----------------------------------------------------------------------------- loading
 
 def load_input(rec: FrameRecord, cfg: DetectorConfig, verify: bool = True) -> np.ndarray:
-    """The frame's stored array as float32 (C, H, W), checked (sha256, format, shape, finite)."""
-    from store.radar_images import load_radar_image
-
-    if rec.path is None:
-        raise ValueError(f"frame {rec.frame_id} has no {cfg.data_format} array")
-    if not os.path.isfile(rec.path):
-        raise FileNotFoundError(f"frame {rec.frame_id}: {cfg.data_format} array {rec.path} is missing")
-    if verify and rec.sha256 and sha256_file(rec.path) != rec.sha256:
-        raise ValueError(f"frame {rec.frame_id}: {rec.path} does not match its sha256 in the DB "
-                         "(changed or corrupt; rebuild the drive)")
-    try:
-        if rec.path.endswith(".npy"):  # the build's data folder (docs/data-folder.md): a bare dB array
-            arr = np.load(rec.path, allow_pickle=False)
-        else:                          # store.radar_images's .npz, which names its format
-            img = load_radar_image(rec.path)
-            if img.format != cfg.data_format:
-                raise ValueError(f"{rec.path} holds {img.format}, not {cfg.data_format}")
-            arr = img.image
-    except (OSError, ValueError, KeyError) as exc:
-        raise ValueError(f"frame {rec.frame_id}: cannot read {rec.path} ({exc})") from None
+    """The frame's stored array as float32 (C, H, W), checked (sha256, format, shape, finite).
+    A missing, unreadable or corrupt file raises store.frame_files.FrameDataError (a ValueError)."""
+    arr = read_radar_array(Path(rec.path) if rec.path else None, cfg.data_format, rec.sha256,
+                           f"frame {rec.frame_id}: {cfg.data_format}", verify=verify)
     if arr.dtype.kind != "f":
         raise ValueError(f"frame {rec.frame_id}: {rec.path} holds {arr.dtype} values, not a dB image")
     return check_input(np.asarray(arr, dtype=np.float32), cfg, f"frame {rec.frame_id} ({rec.path})")
@@ -326,7 +304,7 @@ class _RecordingCache:
 
 # ----------------------------------------------------------------------------- dataset
 
-class RadarFrameDataset:
+class RadarFrameDataset(Dataset[tuple[torch.Tensor, np.ndarray, int]]):
     """torch Dataset: item i -> (input float32 (C, H, W) tensor, boxes (N, 5) float64, frame id).
 
     `augment` None or AugmentConfig.off() for evaluation; `seed` and `set_epoch` make the
@@ -373,10 +351,8 @@ class RadarFrameDataset:
             boxes = mirror_boxes_y(boxes) if len(boxes) else boxes
         return x, boxes
 
-    def _phase_sample(self, rec: FrameRecord, boxes: np.ndarray, rng: np.random.Generator):
-        from radar.formats import compute_format
-        from radar.params import RANGE_RESOLUTION
-
+    def _phase_sample(self, rec: FrameRecord, boxes: np.ndarray,
+                      rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         db = rng.uniform(-self.augment.range_shift_bins, self.augment.range_shift_bins)
         du = rng.uniform(-self.augment.max_du, self.augment.max_du)
         adc = phase_offset_adc(self._raw.adc(rec), db, du)
@@ -384,16 +360,13 @@ class RadarFrameDataset:
         x = check_input(np.asarray(img.image, dtype=np.float32), self.cfg, f"frame {rec.frame_id} (phase offset)")
         return x, shift_boxes_polar(boxes, db * RANGE_RESOLUTION, du)
 
-    def __getitem__(self, i: int):
-        import torch
-
+    def __getitem__(self, i: int) -> tuple[torch.Tensor, np.ndarray, int]:
         x, boxes = self.sample(i)
         return torch.from_numpy(x), boxes, self.records[i].frame_id
 
 
-def collate(batch):
+def collate(batch: Sequence[tuple[torch.Tensor, np.ndarray, int]]
+            ) -> tuple[torch.Tensor, list[np.ndarray], list[int]]:
     """Stack inputs; keep the per-frame box arrays and frame ids as lists."""
-    import torch
-
-    xs, boxes, ids = zip(*batch)
+    xs, boxes, ids = zip(*batch, strict=True)
     return torch.stack(xs), list(boxes), list(ids)

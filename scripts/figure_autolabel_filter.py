@@ -23,7 +23,7 @@ def main() -> int:
     from autolabel.quality import load_eval_frames
     from radar.grid import BEVGrid
     from radarlabel.figures import autolabel_filter_png
-    from store.data_folder import load_array, load_sweep
+    from store.data_folder import load_array, load_sweep_arrays
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--db", required=True)
@@ -48,7 +48,7 @@ def main() -> int:
     order = [fmt] + [k for k in paths if k != fmt]
     images = {k: load_array(Path(f["data_dir"]) / paths[k]) for k in order}
     img = images[fmt]
-    sw = load_sweep(Path(f["data_dir"]) / f["sweep_path"])
+    sw = load_sweep_arrays(Path(f["data_dir"]) / f["sweep_path"])
     out = autolabel_filter_png(images, BEVGrid(40.0 / img.shape[0]), sw["points"], st["fused"], st["kept"], st["auc"],
                                a.out, truth=f["gt"],
                                threshold=f"label score >= {cfg.pipeline.min_score:.3f} and AUC >= "

@@ -33,20 +33,33 @@ from store.checksum import sha256_bytes
 MARKER = ".radarlabel-drive.json"
 RADAR_KINDS = ("data_fft", "data_music", "img_fft", "img_music")
 KINDS = RADAR_KINDS + ("sweep",)
+# The one table between a radar format's name ("img-music") and its array kind, the prefix of the
+# frames table's columns and of the file names ("img_music").
 FORMAT_OF_KIND = {"data_fft": "data-fft", "data_music": "data-music", "img_fft": "img-fft", "img_music": "img-music"}
+KIND_OF_FORMAT = {fmt: kind for kind, fmt in FORMAT_OF_KIND.items()}
 POLAR_DTYPE = np.float16      # 11-bit mantissa: <= 0.031 dB rounding error on [-120, 0] dB
 BEV_DTYPE = np.float32
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 _TMP = ".tmp"
 
 
+def array_kind(data_format: str) -> str:
+    """The array kind of a radar format ("img-music" -> "img_music"); ValueError for another name."""
+    try:
+        return KIND_OF_FORMAT[data_format]
+    except KeyError:
+        raise ValueError(f"unknown radar format {data_format!r} (one of {', '.join(KIND_OF_FORMAT)})") from None
+
+
 def frame_relpath(index: int, kind: str) -> str:
+    """A frame file's path relative to the drive's data folder."""
     if kind not in KINDS:
         raise ValueError(f"unknown array kind {kind!r}")
     return f"frames/{int(index):06d}/{kind}.{'npz' if kind == 'sweep' else 'npy'}"
 
 
 def npy_bytes(arr: np.ndarray) -> bytes:
+    """The .npy serialisation of an array (no pickles)."""
     buf = io.BytesIO()
     np.lib.format.write_array(buf, np.asarray(arr), allow_pickle=False)
     return buf.getvalue()
@@ -76,6 +89,7 @@ def write_atomic(path: Path, data: bytes) -> str:
 
 
 def radar_array(kind: str, image_db: np.ndarray) -> np.ndarray:
+    """A radar image in its kind's stored dtype (polar float16, BEV float32)."""
     return np.asarray(image_db, dtype=POLAR_DTYPE if kind.startswith("data") else BEV_DTYPE)
 
 
@@ -89,16 +103,20 @@ def sweep_arrays(points_radar: np.ndarray, dt: np.ndarray, T_radar_lidar: np.nda
 
 
 def load_array(path: str | os.PathLike) -> np.ndarray:
-    """A radar image as float32 (polar images are stored as float16)."""
+    """A radar image as float32 (polar images are stored as float16), unchecked: the checked
+    reader of a frame's files is store.frame_files."""
     return np.load(path, allow_pickle=False).astype(np.float32)
 
 
-def load_sweep(path: str | os.PathLike) -> dict[str, np.ndarray]:
+def load_sweep_arrays(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Every array of a sweep file (points, dt, T_radar_lidar, t_ref, source), unchecked; the
+    label tool's points-only reader is store.frame_files.load_sweep."""
     with np.load(path, allow_pickle=False) as z:
         return {k: z[k] for k in z.files}
 
 
 def frame_file(data_dir: str | os.PathLike, relpath: str) -> Path:
+    """A frame file's path under its drive's data folder."""
     return Path(data_dir) / relpath
 
 
@@ -140,6 +158,6 @@ def remove_drive_dir(data_dir: str | os.PathLike, name: str) -> bool:
     return True
 
 
-__all__ = ["MARKER", "KINDS", "RADAR_KINDS", "FORMAT_OF_KIND", "frame_relpath", "npy_bytes", "npz_bytes",
-           "write_atomic", "radar_array", "sweep_arrays", "load_array", "load_sweep",
+__all__ = ["MARKER", "KINDS", "RADAR_KINDS", "FORMAT_OF_KIND", "KIND_OF_FORMAT", "array_kind", "frame_relpath",
+           "npy_bytes", "npz_bytes", "write_atomic", "radar_array", "sweep_arrays", "load_array", "load_sweep_arrays",
            "frame_file", "prepare_drive_dir", "remove_drive_dir"]

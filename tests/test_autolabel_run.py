@@ -145,14 +145,15 @@ def test_rerun_leaves_reviewed_boxes_alone(tmp_path, labelled):
     assert len(new_pending) == rep["added"]
 
 
-def _replace_sweep(path: Path, points: np.ndarray) -> None:
-    """A new file (new inode: the original is a hard link into the fixture) with other points."""
-    from store.data_folder import load_sweep, npz_bytes, write_atomic
+def _replace_sweep(path: Path, points: np.ndarray) -> str:
+    """A new file (new inode: the original is a hard link into the fixture) with other points;
+    returns its sha256 for the frame row (the auto-labeller checks it)."""
+    from store.data_folder import load_sweep_arrays, npz_bytes, write_atomic
 
-    arrays = load_sweep(path)
+    arrays = load_sweep_arrays(path)
     arrays["points"] = points.astype(np.float32)
     arrays["dt"] = np.zeros(len(points), np.float32)
-    write_atomic(path, npz_bytes(arrays))
+    return write_atomic(path, npz_bytes(arrays))
 
 
 def test_degenerate_sweeps_give_no_boxes_and_a_warning(tmp_path, labelled, caplog):
@@ -162,11 +163,13 @@ def test_degenerate_sweeps_give_no_boxes_and_a_warning(tmp_path, labelled, caplo
     con = sqlite3.connect(d["db"])
     rows = con.execute("SELECT frames.id, sweep_path, drives.data_dir FROM frames JOIN drives ON drives.id = "
                        "frames.drive_id ORDER BY frame_index").fetchall()
-    con.close()
     bad = {rows[0][0]: np.zeros((0, 4)), rows[1][0]: np.full((500, 4), np.nan),
            rows[2][0]: np.tile([[5.0, 1.0, -0.3, 0.5]], (800, 1))}
     for fid, rel, ddir in rows[:3]:
-        _replace_sweep(Path(ddir) / rel, bad[fid])
+        sha = _replace_sweep(Path(ddir) / rel, bad[fid])
+        con.execute("UPDATE frames SET sweep_sha256 = ? WHERE id = ?", (sha, fid))
+    con.commit()
+    con.close()
     with caplog.at_level(logging.WARNING, logger="autolabel"):
         rep = run_autolabel(str(d["db"]), workers=1, progress=False)
     assert rep["warnings"] == 3 and rep["labelled"] == rep["frames"]
@@ -200,7 +203,7 @@ def test_filter_drops_a_box_over_empty_radar(labelled):
     from geometry.boxes import enlarge_boxes, points_in_boxes, rotated_iou
     from geometry.frames import apply, invert
     from radar.grid import BEVGrid
-    from store.data_folder import load_array, load_sweep
+    from store.data_folder import load_array, load_sweep_arrays
 
     con = sqlite3.connect(labelled["db"])
     rows = con.execute("SELECT sweep_path, img_music_path, drives.data_dir, frames.id FROM frames JOIN drives "
@@ -210,7 +213,7 @@ def test_filter_drops_a_box_over_empty_radar(labelled):
     sweep_rel, img_rel, ddir, fid = max(rows, key=lambda r: counts.get(r[3], 0))
     cfg = load_autolabel_config()
     det = load_detectors(cfg)
-    sw = load_sweep(Path(ddir) / sweep_rel)
+    sw = load_sweep_arrays(Path(ddir) / sweep_rel)
     img = load_array(Path(ddir) / img_rel)
     pts = apply(invert(sw["T_radar_lidar"]), sw["points"].astype(np.float64))
     grid = BEVGrid()

@@ -174,7 +174,7 @@ def test_pairing_yields_2s_frames_at_2hz(built_moving):
 
 def test_arrays_on_disk_with_checksums_and_float16_precision(built_moving):
     from radar.formats import compute_all
-    from store.data_folder import load_array, load_sweep
+    from store.data_folder import load_array, load_sweep_arrays
 
     rows = frame_rows(built_moving["db"])
     data_dir = Path(rows[0]["data_dir"])
@@ -194,7 +194,7 @@ def test_arrays_on_disk_with_checksums_and_float16_precision(built_moving):
     bev = np.load(data_dir / r["img_fft_path"])
     assert bev.dtype == np.float32 and bev.shape == BEVGrid().shape
     assert np.array_equal(bev, ref["img-fft"].image)
-    sw = load_sweep(data_dir / r["sweep_path"])
+    sw = load_sweep_arrays(data_dir / r["sweep_path"])
     assert sw["points"].shape == (r["sweep_n_points"], 4) and sw["T_radar_lidar"].shape == (4, 4)
     assert float(sw["t_ref"]) == pytest.approx(r["lidar_t"])
     assert np.abs(sw["dt"]).max() < 0.11
@@ -205,7 +205,7 @@ def test_overlay_lines_up_with_truth(built_moving):
     import sqlite3
 
     from geometry.boxes import points_in_boxes
-    from store.data_folder import load_sweep
+    from store.data_folder import load_sweep_arrays
 
     rows = frame_rows(built_moving["db"])
     con = sqlite3.connect(str(built_moving["db"]))
@@ -216,7 +216,7 @@ def test_overlay_lines_up_with_truth(built_moving):
                                 "AND in_grid AND lidar_points >= 100", (r["id"],)).fetchall()
             if not boxes:
                 continue
-            sw = load_sweep(Path(r["data_dir"]) / r["sweep_path"])
+            sw = load_sweep_arrays(Path(r["data_dir"]) / r["sweep_path"])
             b = np.array([bx[:5] for bx in boxes])
             inside = points_in_boxes(sw["points"][:, :2], b)           # (P, B)
             counts = inside.sum(axis=0)

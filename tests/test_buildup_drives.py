@@ -69,7 +69,7 @@ def test_manual_offset_wins_rederives_and_keeps_human_work(fresh, capsys):
 
 
 def test_manual_calibration_wins_and_moves_every_sweep(fresh, capsys):
-    from store.data_folder import load_sweep
+    from store.data_folder import load_sweep_arrays
 
     eng = open_db(fresh["db"])
     try:
@@ -88,7 +88,7 @@ def test_manual_calibration_wins_and_moves_every_sweep(fresh, capsys):
             d = s.scalar(select(Drive))
             assert d.effective_calibration == pytest.approx((x + 0.2, y, yaw + math.radians(1.0)))
             data_dir = d.data_dir
-        sw = load_sweep(Path(data_dir) / after[0].sweep_path)
+        sw = load_sweep_arrays(Path(data_dir) / after[0].sweep_path)
         assert sw["T_radar_lidar"][0, 3] == pytest.approx(x + 0.2)
         assert math.atan2(sw["T_radar_lidar"][1, 0], sw["T_radar_lidar"][0, 0]) == pytest.approx(yaw + math.radians(1))
         capsys.readouterr()
