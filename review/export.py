@@ -16,15 +16,19 @@ import os
 import tempfile
 from datetime import datetime
 from pathlib import Path
+from types import TracebackType
 from typing import Any, Iterator
 
-from sqlalchemy import select
+from sqlalchemy import and_, or_, select
 from sqlalchemy.engine import Engine
+from sqlalchemy.orm import Session
 
 from db import queries as q
 from db.engine import describe, session_scope
 from db.models import Annotator, Box, Drive, Frame, utcnow
 from geometry.angles import wrap_half_pi
+from geometry.boxes import box_corners
+from radar.grid import BEVGrid
 from store.atomic import atomic_replace
 
 FORMATS = ("json", "kitti-bev")
@@ -63,7 +67,8 @@ class _AtomicText:
     def __enter__(self) -> "_AtomicText":
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> None:  # noqa: ANN001
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
         """Closing moves the file into place; an exception inside the block removes it instead."""
         if exc_type is None:
             self.close()
@@ -100,7 +105,7 @@ def _pages(engine: Engine, drive: str | None) -> Iterator[tuple[list[tuple[Frame
             yield page, names, people, _originals(s, page)
 
 
-def _originals(s, page) -> dict[int, Box]:  # noqa: ANN001
+def _originals(s: Session, page: list[tuple[Frame, list[Box]]]) -> dict[int, Box]:
     ids = [b.corrects_box_id for _, bs in page for b in bs if b.corrects_box_id is not None]
     out: dict[int, Box] = {}
     for st in range(0, len(ids), 900):
@@ -161,16 +166,14 @@ def parse_kitti_line(line: str) -> dict[str, float]:
     p = line.split()
     if len(p) != 15:
         raise ValueError(f"a KITTI label line has 15 fields, got {len(p)}: {line!r}")
-    h, w, l = (float(v) for v in p[8:11])
+    h, w, length = (float(v) for v in p[8:11])
     xc, yc, zc, ry = (float(v) for v in p[11:15])
-    return {"cx": zc, "cy": -xc, "length": l, "width": w, "yaw": wrap_half_pi(-ry - math.pi / 2),
+    return {"cx": zc, "cy": -xc, "length": length, "width": w, "yaw": float(wrap_half_pi(-ry - math.pi / 2)),
             "z": -yc + 0.5 * h, "height": h}
 
 
-def _bev_pixels(cx: float, cy: float, length: float, width: float, yaw: float, res: float) -> tuple[float, ...]:
-    from geometry.boxes import box_corners
-    from radar.grid import BEVGrid
-
+def _bev_pixels(cx: float, cy: float, length: float, width: float, yaw: float, res: float
+                ) -> tuple[float, float, float, float]:
     grid = BEVGrid(res)
     c = box_corners([[cx, cy, length, width, yaw]])[0]
     r, col = grid.xy_to_rc(c[:, 0], c[:, 1])
@@ -233,13 +236,11 @@ def export_human_work(engine: Engine, out: str | os.PathLike, drive: str) -> dic
 
     What `radarlabel drive remove --force --export DIR` writes before a drive with human labels
     goes; the verified-only exports above would miss work on frames still under review."""
-    from sqlalchemy import and_, or_
-
     out = Path(out)
     n_frames = n_boxes = 0
     with _AtomicText(out / f"{_safe(drive)}-human-work.jsonl") as writer, session_scope(engine) as s:
         d = q.get_drive(s, drive)
-        people = dict(s.execute(select(Annotator.id, Annotator.name)).all())
+        people: dict[int | None, str] = dict(s.execute(select(Annotator.id, Annotator.name)).all())
         rows = s.scalars(select(Box).join(Frame, Frame.id == Box.frame_id)
                          .where(Frame.drive_id == d.id,
                                 or_(Box.source == "human", and_(Box.source == "auto", Box.review != "pending"),

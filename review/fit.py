@@ -14,7 +14,9 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+import numpy.typing as npt
 
+from autolabel.lidar_geometric import GeometricDetectorConfig, fit_cluster_box, remove_ground
 from geometry.boxes import points_in_boxes
 
 
@@ -37,17 +39,20 @@ class GroundModel:
     is_ground: np.ndarray     # (P,) bool
 
 
-def ground_model(points: np.ndarray, config: FitConfig | None = None) -> GroundModel:
-    from autolabel.lidar_geometric import GeometricDetectorConfig, remove_ground
+def _geometric_config(cfg: FitConfig) -> GeometricDetectorConfig:
+    """The auto-labeller's fitter settings with the ground below the radar's mount."""
+    return GeometricDetectorConfig(sensor_height=cfg.mount_height, min_range=0.5)
 
+
+def ground_model(points: np.ndarray, config: FitConfig | None = None) -> GroundModel:
+    """The sweep's ground (the fitter's RANSAC ground removal), once per frame."""
     cfg = config or FitConfig()
     pts = np.asarray(points, dtype=np.float64)
-    gcfg = GeometricDetectorConfig(sensor_height=cfg.mount_height, min_range=0.5)
-    is_ground, h, _plane = remove_ground(pts, gcfg)
+    is_ground, h, _plane = remove_ground(pts, _geometric_config(cfg))
     return GroundModel(np.asarray(h), np.asarray(is_ground, dtype=bool))
 
 
-def points_in_box(points: np.ndarray, ground: GroundModel | None, box) -> int:  # noqa: ANN001
+def points_in_box(points: np.ndarray, ground: GroundModel | None, box: npt.ArrayLike) -> int:
     """LiDAR returns inside the box footprint, above the ground when a ground model is given."""
     pts = np.asarray(points)
     if len(pts) == 0:
@@ -58,12 +63,10 @@ def points_in_box(points: np.ndarray, ground: GroundModel | None, box) -> int:  
     return int(inside.sum())
 
 
-def fit_box(points: np.ndarray, box, ground: GroundModel | None = None,  # noqa: ANN001
+def fit_box(points: np.ndarray, box: npt.ArrayLike, ground: GroundModel | None = None,
             lidar_xy: tuple[float, float] = (0.0, 0.0), config: FitConfig | None = None) -> np.ndarray:
     """A new (cx, cy, length, width, yaw) for `box` from the sweep points around it; FitError
     with the fitter's reason when there is no vehicle-like cluster."""
-    from autolabel.lidar_geometric import GeometricDetectorConfig, fit_cluster_box
-
     cfg = config or FitConfig()
     pts = np.asarray(points, dtype=np.float64)
     b = np.asarray(box, dtype=np.float64)[:5].copy()
@@ -72,7 +75,7 @@ def fit_box(points: np.ndarray, box, ground: GroundModel | None = None,  # noqa:
     grown = b.copy()
     grown[2] += 2 * cfg.margin_m
     grown[3] += 2 * cfg.margin_m
-    gcfg = GeometricDetectorConfig(sensor_height=cfg.mount_height, min_range=0.5)
+    gcfg = _geometric_config(cfg)
     band = (~ground.is_ground) & (ground.height <= gcfg.band_max)
     sel = band & points_in_boxes(pts[:, :2], grown[None])[:, 0]
     n = int(sel.sum())

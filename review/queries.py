@@ -8,15 +8,19 @@ results) stream with yield_per.
 """
 from __future__ import annotations
 
+import heapq
 import math
 from datetime import datetime, timedelta
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
+import numpy as np
 from sqlalchemy import and_, exists, func, select
 from sqlalchemy.orm import Session, aliased
 
 from db import queries as q
-from db.models import SCENES, AuditLog, Box, Frame, GoldReview, ModelRun, utcnow
+from db.models import SCENES, Annotator, AuditLog, Box, Drive, Frame, GoldReview, ModelRun, utcnow
+from db.runs import covered_frames
+from detector.metrics import match_frame
 from geometry.angles import wrap_half_pi
 
 ACTIVE_GAP_S = 300.0  # a pause longer than this between two actions is a break, not work
@@ -64,7 +68,7 @@ def correction_stats(session: Session) -> dict[str, Any]:
     for hx, hy, hyaw, ax, ay, ayaw in rows:
         n += 1
         sum_pos += math.hypot(hx - ax, hy - ay)
-        sum_yaw += abs(wrap_half_pi(hyaw - ayaw))
+        sum_yaw += abs(float(wrap_half_pi(hyaw - ayaw)))
     return {
         "reviewed_auto": reviewed, "accepted": r["accepted"], "rejected": r["rejected"], "corrected": r["edited"],
         "added": r["added"], "pending": r["pending"],
@@ -177,9 +181,7 @@ def agreement_report(session: Session) -> dict[str, Any]:
     """Agreement from finished gold reviews, per annotator whose frames were re-reviewed
     ('original') and per gold annotator: frames, mean IoU of matched boxes, missed and extra
     boxes (missed = in the original labels but not in the gold ones; extra = the reverse)."""
-    from db.models import Annotator
-
-    names = dict(session.execute(select(Annotator.id, Annotator.name)).all())
+    names: dict[int | None, str] = dict(session.execute(select(Annotator.id, Annotator.name)).all())
 
     def blank() -> dict[str, Any]:
         return {"frames": 0, "matched": 0, "missed": 0, "extra": 0, "iou_sum": 0.0}
@@ -231,7 +233,7 @@ def frame_predictions(session: Session, frame_id: int, run_id: int) -> list[Box]
         Box.deleted_at.is_(None)).order_by(Box.id)))
 
 
-def _current_label_filter():  # noqa: ANN202
+def _current_label_filter():
     """Live boxes that are not rejected: the labels the label tool shows and counts (CURRENT_REVIEW;
     a verified frame has no pending box left, so this is its final labels). No source term: only
     auto and human boxes have a review (ck_boxes_review_iff_label), and a source term would lead
@@ -251,16 +253,12 @@ def frame_disagreements(frames: list[tuple[Any, Any, Any]], iou_threshold: float
     score, ties in input order, each taking its best unmatched label) matches every frame exactly
     as a call of its own would; tests/test_labeltool_predictions.py checks that.
     """
-    import numpy as np
-
-    from detector.metrics import match_frame
-
     out: list[tuple[int, int, int]] = []
     for start in range(0, len(frames), MATCH_GROUP):
         group = [(np.asarray(g, np.float64).reshape(-1, 5), np.asarray(p, np.float64).reshape(-1, 6))
                  for _k, g, p in frames[start:start + MATCH_GROUP]]
         both = [(g, p) for g, p in group if len(g) and len(p)]
-        counted = iter(())
+        counted: Iterator[tuple[int, int, int]] = iter(())
         if both:
             allb = np.concatenate([np.r_[g[:, :5], p[:, :5]] for g, p in both])
             reach = np.abs(allb[:, :2]).max() + np.hypot(allb[:, 2], allb[:, 3]).max()
@@ -279,7 +277,7 @@ def frame_disagreements(frames: list[tuple[Any, Any, Any]], iou_threshold: float
             tp = np.bincount(op[m.tp], minlength=len(both))
             fp = np.bincount(op[m.fp], minlength=len(both))
             fn = np.bincount(og[m.fn_mask], minlength=len(both))
-            counted = iter(zip(tp.tolist(), fp.tolist(), fn.tolist()))
+            counted = iter(zip(tp.tolist(), fp.tolist(), fn.tolist(), strict=True))
         for g, p in group:
             out.append(next(counted) if len(g) and len(p) else (0, len(p), len(g)))
     return out
@@ -300,11 +298,6 @@ def review_queue(session: Session, run_id: int, order: str = "disagreement", *, 
     Ties: the lower frame id first. Each entry: frame_id, drive, index, verification, n_pred,
     n_labels, tp, fp, fn, sigma (None where not computed).
     """
-    import heapq
-
-    from db.models import Drive
-    from db.runs import covered_frames
-
     if order not in QUEUE_ORDERS:
         raise ValueError(f"review queue order {order!r} is not one of {', '.join(QUEUE_ORDERS)}")
     limit = int(limit)
@@ -335,11 +328,11 @@ def review_queue(session: Session, run_id: int, order: str = "disagreement", *, 
                     Box.frame_id.in_(chunk)).order_by(Box.frame_id, Box.id)):
                 preds.setdefault(fid, []).append([float(v) if v is not None else 0.0 for v in vals])
             labels: dict[int, list] = {}
-            for fid, *vals in session.execute(select(*box_cols).where(
+            for fid, *geom in session.execute(select(*box_cols).where(
                     *_current_label_filter(), Box.frame_id.in_(chunk)).order_by(Box.frame_id, Box.id)):
-                labels.setdefault(fid, []).append([float(v) for v in vals])
+                labels.setdefault(fid, []).append([float(v) for v in geom])
             todo = [(fid, labels.get(fid, ()), preds.get(fid, ())) for fid in chunk if fid in preds or fid in labels]
-            for (fid, g, p), (tp, fp, fn) in zip(todo, frame_disagreements(todo, iou_threshold)):
+            for (fid, g, p), (tp, fp, fn) in zip(todo, frame_disagreements(todo, iou_threshold), strict=True):
                 bad = fp + fn
                 if bad == 0:
                     continue
