@@ -18,8 +18,8 @@ def sample(db_url: str = DB_OPTION,
                                           "(the paper verified 25 %)."),
            seed: int = typer.Option(0, "--seed", help="Seed of the draw; the same seed gives the same subset."),
            doubtful_first: bool = typer.Option(False, "--doubtful-first", help="Queue frames with doubtful auto "
-                                               "labels first (low fused score, low radar response, LiDAR "
-                                               "detectors disagreeing)."),
+                                               "labels first (label score or radar response just above the "
+                                               "auto-labeller's cut, LiDAR detectors disagreeing)."),
            as_json: bool = JSON_OPTION) -> None:
     """Grow the verification subset to --fraction of the frames, stratified over drives and time,
     avoiding adjacent frames. Frames already in the subset keep their place."""
