@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from db.models import SCENES
+from geometry.uncertainty_shapes import ellipse_axes
 
 
 @dataclass(frozen=True)
@@ -173,8 +174,6 @@ def prediction_text(layer: Any, item: Any | None, run_name: str | None) -> str:
               f"| yaw | {math.degrees(p.yaw):.1f} deg |"]
     cov = p.covariance
     if cov is not None:
-        from geometry.uncertainty_shapes import ellipse_axes
-
         try:
             major, minor, angle = ellipse_axes(cov)
             lines.append(f"| 1-sigma ellipse | {major:.2f} x {minor:.2f} m at {math.degrees(angle):.0f} deg |")

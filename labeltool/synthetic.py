@@ -23,6 +23,7 @@ from geometry.boxes import box_corners
 from radar.formats import RadarImage
 from radar.grid import BEVGrid
 from store.checksum import sha256_file
+from store.data_folder import frame_relpath, npy_bytes, npz_bytes, write_atomic
 from store.radar_images import save_radar_image
 
 GROUND_Z = -0.5
@@ -96,8 +97,6 @@ def write_fixture(db_path: str | os.PathLike, data_root: str | os.PathLike, *, n
 
     layout "build": the dataset build's files (store.data_folder: frames/<index>/img_music.npy,
     sweep.npz ...); "store": store.radar_images .npz images with their axes and .npy sweeps."""
-    from store.data_folder import frame_relpath, npy_bytes, npz_bytes, write_atomic
-
     if layout not in ("build", "store"):
         raise ValueError(f"layout must be 'build' or 'store', got {layout!r}")
     rng = np.random.default_rng(seed)

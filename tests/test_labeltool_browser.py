@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 from labeltool_fixtures import *  # noqa: F403
+from playwright.sync_api import sync_playwright
 from sqlalchemy import func, select
 
 from db import queries as q
@@ -56,8 +57,6 @@ def served(db, annotator: str = "ana"):
 
 @pytest.fixture(scope="module")
 def browser():
-    from playwright.sync_api import sync_playwright
-
     with sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         yield b

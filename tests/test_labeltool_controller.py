@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from labeltool_fixtures import *  # noqa: F403 - the fixtures
 from labeltool_fixtures import Clock, make_controller
 from sqlalchemy import func, select
@@ -15,6 +17,7 @@ from db import queries as q
 from db.engine import session_scope
 from db.models import Annotator, AuditLog, Box, Frame, GoldReview
 from geometry.boxes import rotated_iou
+from labeltool import panels
 from review import queries as lq
 from store.frame_files import FrameDataError, FrameFiles, clear_cache, load_image, load_sweep
 
@@ -75,6 +78,25 @@ def test_accept_reject_and_their_undo_redo_are_db_transactions(ctl):
     assert s.undo().ok and row(ctl, a.id).review == "pending"      # the earlier accept
     assert not s.undo().ok                                          # history is empty
     assert s.saved_actions == 6
+
+
+def test_result_changed_says_whether_an_action_stored_something(ctl):
+    s = opened(ctl)
+    a = s.boxes[0]
+    r = s.select(a.id)
+    assert r.ok and not r.changed                       # a selection stores nothing
+    n0 = audit_count(ctl)
+    r = s.accept()
+    assert r.ok and r.changed and audit_count(ctl) == n0 + 1
+    r = s.accept()                                      # already a label: nothing to do, nothing written
+    assert r.ok and not r.changed and r.message == f"box {a.id} is already a label"
+    assert audit_count(ctl) == n0 + 1
+    assert s.accept_all().changed
+    r = s.accept_all()
+    assert r.ok and not r.changed and r.message == "no pending boxes left to accept"
+    assert s.undo().changed
+    r = s.set_scene("nowhere")
+    assert not r.ok and not r.changed
 
 
 def test_accept_all_and_undo(ctl):
@@ -392,6 +414,37 @@ def test_gold_frame_is_served_blind_to_another_annotator_and_agreement_reported(
     c.engine.dispose()
 
 
+def test_gold_review_rules_live_in_its_mode(project):
+    c = make_controller(project, gold_share=0.5)
+    ana = opened(c, "ana")
+    ana.accept_all()
+    assert ana.mark("verified").ok
+    bob = opened(c, "bob")
+    for _ in range(2):
+        bob.accept_all()
+        assert bob.mark("verified").ok
+    assert bob.gold is not None and not bob.read_only
+    assert "GOLD re-review (blind)" in panels.frame_text(bob)
+    n_audit = audit_count(c)
+    r = bob.set_scene("highway")
+    assert not r.ok and not r.changed and r.message == "scene tags are not part of a gold review"
+    assert bob.prediction_layer().note == "predictions are hidden during a blind gold review"
+    r = bob.adopt_prediction()
+    assert not r.ok and r.message == "predictions are not part of a blind gold review"
+    b = bob.boxes[0]
+    bob.select(b.id)
+    assert bob.reject().changed and bob.box(b.id).review == "rejected"
+    assert bob.undo().changed and bob.box(b.id).review == "pending"      # the private copy's snapshot
+    assert bob.redo().changed and bob.box(b.id).review == "rejected"
+    assert not bob.mark("flagged", "unclear").ok
+    review_id = bob.gold.review_id
+    r = bob.mark("skipped")
+    assert r.ok and "gold review left for later" in r.message and bob.gold is None
+    assert review_id in bob.skipped_gold
+    assert audit_count(c) == n_audit            # nothing of the gold work touched the labels
+    c.engine.dispose()
+
+
 def test_progress_figures(project):
     clock = Clock()
     c = make_controller(project, clock)
@@ -449,9 +502,6 @@ def test_missing_and_corrupt_frame_files_are_reported_not_raised(project, projec
 
 
 def test_random_edits_are_stored_canonical_or_refused(project):
-    from hypothesis import HealthCheck, given, settings
-    from hypothesis import strategies as st
-
     c = make_controller(project)
     s = opened(c)
     target = s.boxes[0].id

@@ -17,6 +17,7 @@ from db import queries as q
 from db.engine import head_revision, make_engine, open_db, run_write, session_scope, upgrade
 from db.errors import InvalidEditError
 from db.models import Annotator, AuditLog, Box
+from detector.metrics import match_frame
 from labeltool import panels
 from labeltool.view import PREDICTION_COLORS, prediction_drawing
 from review import queries as lq
@@ -337,8 +338,6 @@ def test_upgrade_to_0003_keeps_every_box_and_the_link_outlives_a_new_predict(db_
 
 
 def test_batched_matching_equals_one_match_frame_call_per_frame():
-    from detector.metrics import match_frame
-
     rng = np.random.default_rng(7)
     frames = []
     for k in range(150):   # crowded frames: duplicates, near misses, equal scores, empty sides

@@ -9,9 +9,11 @@ import socket
 import numpy as np
 import pytest
 import viser.transforms as tf
+from wsclient import HeadlessClient
 
 from db.engine import open_db
 from labeltool import panels
+from labeltool.app import LabelApp
 from labeltool.controller import Controller
 from labeltool.synthetic import write_fixture
 from labeltool.view import above_ground, bev_rgb, box_segments, image_placement, wxyz_yaw, yaw_wxyz
@@ -96,10 +98,6 @@ def test_both_file_layouts_load(tmp_path):
 
 
 def test_headless_client_drives_the_app(tmp_path):
-    from wsclient import HeadlessClient
-
-    from labeltool.app import LabelApp
-
     fx = write_fixture(tmp_path / "r.db", tmp_path / "data", n_frames=3, n_points=800)
     engine = open_db(fx.db_url)
     with socket.socket() as sock:

@@ -23,7 +23,12 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+import viser
+from playwright.sync_api import sync_playwright
 from sqlalchemy import select
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import connect
+from wsclient import HeadlessClient
 
 from db.engine import open_db, session_scope
 from db.models import Annotator, AuditLog
@@ -148,11 +153,6 @@ def test_http_needs_the_token_and_trades_it_for_a_cookie(public_server):
 
 
 def test_websocket_needs_the_token_and_then_gets_the_scene(public_server, review_db):
-    import viser
-    from websockets.exceptions import InvalidStatus
-    from websockets.sync.client import connect
-    from wsclient import HeadlessClient
-
     url, port, _internal, err = public_server
     proto = [f"viser-v{viser.__version__}"]
     ws_url = f"ws://127.0.0.1:{port}/"
@@ -209,8 +209,6 @@ def test_no_path_reaches_a_file_outside_the_client_build(public_server, via):
 
 
 def test_browser_opens_the_printed_url_and_keeps_the_token_out_of_the_page(public_server):
-    from playwright.sync_api import sync_playwright
-
     url, port, _internal, _err = public_server
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox", "--disable-gpu",
