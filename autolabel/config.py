@@ -11,6 +11,10 @@ import dataclasses
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import yaml
 
 from autolabel.fusion import FusionConfig
 from autolabel.lidar_bev import LidarBEVConfig
@@ -36,10 +40,8 @@ class PipelineConfig:
     min_sweep_points: int = 100        # fewer finite, distinct returns: a degenerate sweep, no boxes
     write_stages: bool = True          # per-frame stage files for the quality report
 
-    def label_score(self, detector_score, detectors) -> "np.ndarray":
+    def label_score(self, detector_score: np.ndarray, detectors: Sequence[str]) -> np.ndarray:
         """(K,) noisy-OR of the weighted per-detector scores (K, D) of fused objects."""
-        import numpy as np
-
         w = {"geometric": self.weight_geometric, "bev": self.weight_bev}
         ds = np.asarray(detector_score, dtype=np.float64).reshape(-1, len(detectors))
         miss = np.ones(len(ds))
@@ -100,8 +102,6 @@ def load_autolabel_config(path: str | os.PathLike | None = None) -> AutolabelCon
 
     Raises FileNotFoundError for a missing file and ValueError naming the bad key or value.
     """
-    import yaml
-
     p = Path(path) if path is not None else DEFAULT_CONFIG_PATH
     if not p.is_file():
         raise FileNotFoundError(f"auto-label config not found: {p}")
