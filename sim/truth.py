@@ -13,12 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-from store.drive import CHUNK_RE, TRUTH_DIR, _numbered
+from store.drive import CHUNK_RE, TRUTH_DIR, numbered_files
 
 
 def _load_tables(folder: Path) -> dict[str, np.ndarray]:
     parts = []
-    for f in _numbered(folder, CHUNK_RE):
+    for f in numbered_files(folder, CHUNK_RE):
         with np.load(f, allow_pickle=False) as z:
             if z.files:
                 parts.append({k: z[k] for k in z.files})

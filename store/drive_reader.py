@@ -1,0 +1,206 @@
+"""The drive reader (docs/drive-format.md): `open_drive` and the lazy views of its sequences.
+
+Nothing is read beyond drive.json until it is asked for; a damaged file raises one ValueError
+that names it.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator, Sequence, overload
+
+import numpy as np
+
+from store.drive_layout import (
+    CHUNK_RE,
+    DRIVE_JSON,
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    LIDAR_DIR,
+    RADAR_DIR,
+    SEQUENCES,
+    SWEEP_RE,
+)
+
+__all__ = ["open_drive", "Drive", "Recording", "LidarSweep", "LidarSweeps", "numbered_files"]
+
+
+@contextlib.contextmanager
+def _reading(path: Path) -> Iterator[None]:
+    """Any failure while reading a drive file becomes one ValueError that names the file: a
+    truncated or damaged .npz raises zipfile / numpy / EOF errors that name nothing."""
+    try:
+        yield
+    except Exception as exc:  # noqa: BLE001 - whatever a damaged file raises, the file is the problem
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        raise ValueError(f"{path} cannot be read ({type(exc).__name__}: {first[:200]}); "
+                         "`radarlabel validate` lists the drive's problems") from None
+
+
+@dataclass
+class LidarSweep:
+    """One recorded sweep (LiDAR frame, LiDAR clock)."""
+
+    index: int
+    t_start: float
+    points: np.ndarray   # (P, 4) float32 x, y, z, intensity
+    t: np.ndarray        # (P,) float64 per-point firing time
+    ring: np.ndarray     # (P,) uint8
+    column: np.ndarray   # (P,) int32
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+
+class LidarSweeps(Sequence[LidarSweep]):
+    """Lazy, indexable list of a sequence's sweeps: a sweep is read when it is accessed."""
+
+    def __init__(self, files: list[Path]):
+        self._files = files
+        self._t_start: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self._files)
+
+    @overload
+    def __getitem__(self, i: int) -> LidarSweep: ...
+
+    @overload
+    def __getitem__(self, i: slice) -> list[LidarSweep]: ...
+
+    def __getitem__(self, i: int | slice) -> LidarSweep | list[LidarSweep]:
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        if i < 0:
+            i += len(self)
+        with _reading(self._files[i]), np.load(self._files[i], allow_pickle=False) as z:
+            return LidarSweep(int(i), float(z["t_start"]), z["points"], z["t"], z["ring"], z["column"])
+
+    @property
+    def t_start(self) -> np.ndarray:
+        """Start time of every sweep (LiDAR clock); reads only that field of each file."""
+        if self._t_start is None:
+            out = np.empty(len(self._files))
+            for i, f in enumerate(self._files):
+                with _reading(f), np.load(f, allow_pickle=False) as z:
+                    out[i] = float(z["t_start"])
+            self._t_start = out
+        return self._t_start
+
+
+def numbered_files(folder: Path, pattern: re.Pattern) -> list[Path]:
+    if not folder.is_dir():
+        return []
+    items = [(int(m.group(1)), p) for p in folder.iterdir() if (m := pattern.match(p.name))]
+    return [p for _, p in sorted(items)]
+
+
+class Recording:
+    """One recorded sequence (the drive, or its calibration sequence)."""
+
+    def __init__(self, root: Path, meta: dict, name: str):
+        self.root = root
+        self.meta = meta
+        self.name = name
+        self._chunks = numbered_files(root / RADAR_DIR, CHUNK_RE)
+        self._index: list[tuple[int, int]] | None = None   # per chunk (first frame, count)
+        self._t: np.ndarray | None = None
+        self._cache: tuple[int, np.ndarray] | None = None
+        adc = meta.get("radar", {}).get("adc", {})
+        self.volts_per_lsb = float(adc.get("volts_per_lsb", 1.0))
+
+    def _build_index(self) -> None:
+        if self._index is not None:
+            return
+        ts, idx, first = [], [], 0
+        for f in self._chunks:
+            with _reading(f), np.load(f, allow_pickle=False) as z:
+                t = np.asarray(z["t"], dtype=np.float64)
+            idx.append((first, t.size))
+            ts.append(t)
+            first += t.size
+        self._index = idx
+        self._t = np.concatenate(ts) if ts else np.zeros(0)
+
+    def radar_timestamps(self) -> np.ndarray:
+        """(F,) float64 radar-clock timestamps of every frame."""
+        self._build_index()
+        return self._t.copy()
+
+    @property
+    def n_radar_frames(self) -> int:
+        self._build_index()
+        return int(self._t.size)
+
+    def _locate(self, i: int) -> tuple[int, int]:
+        self._build_index()
+        n = self._t.size
+        if not -n <= i < n:
+            raise IndexError(f"radar frame {i} out of range (0..{n - 1})")
+        if i < 0:
+            i += n
+        starts = np.array([a for a, _ in self._index])
+        c = int(np.searchsorted(starts, i, side="right") - 1)
+        return c, i - self._index[c][0]
+
+    def read_radar_counts(self, i: int) -> np.ndarray:
+        """Raw ADC codes of frame i: (1024, 32, 2) int16, I then Q."""
+        c, j = self._locate(i)
+        if self._cache is None or self._cache[0] != c:
+            with _reading(self._chunks[c]), np.load(self._chunks[c], allow_pickle=False) as z:
+                self._cache = (c, z["adc"])
+        return self._cache[1][j]
+
+    def read_radar(self, i: int) -> np.ndarray:
+        """Frame i as complex64 (1024, 32) in volts at the ADC input (codes x volts_per_lsb),
+        in the ADC convention of radar/params.py."""
+        x = self.read_radar_counts(i)
+        out = x[..., 0].astype(np.float32) + np.complex64(1j) * x[..., 1].astype(np.float32)
+        return (out * np.float32(self.volts_per_lsb)).astype(np.complex64)
+
+    def iter_radar(self) -> Iterator[tuple[float, np.ndarray]]:
+        """(timestamp, complex64 frame) for every frame in order, one chunk in memory at a time."""
+        t = self.radar_timestamps()
+        for i in range(t.size):
+            yield float(t[i]), self.read_radar(i)
+
+    def lidar_sweeps(self) -> LidarSweeps:
+        return LidarSweeps(numbered_files(self.root / LIDAR_DIR, SWEEP_RE))
+
+
+class Drive(Recording):
+    """A complete drive folder: metadata, the drive's own sequence and its calibration."""
+
+    def __init__(self, path: Path, meta: dict):
+        super().__init__(path, meta, "drive")
+        self.path = path
+
+    @property
+    def rig_id(self) -> str:
+        return str(self.meta.get("rig_id", ""))
+
+    def calibration(self) -> Recording:
+        return Recording(self.path / SEQUENCES["calibration"], self.meta, "calibration")
+
+
+def open_drive(path: str | Path) -> Drive:
+    """Open a complete drive folder (one with drive.json). Nothing is read beyond the metadata."""
+    p = Path(path)
+    if not p.is_dir():
+        raise FileNotFoundError(f"drive folder {p} does not exist")
+    j = p / DRIVE_JSON
+    if not j.is_file():
+        raise FileNotFoundError(f"{p} has no {DRIVE_JSON}: the recording is incomplete or not a drive "
+                                "(drive.json is written last)")
+    try:
+        meta = json.loads(j.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{j} is not valid JSON: {exc}") from None
+    if meta.get("format") != FORMAT_NAME:
+        raise ValueError(f"{j} is not a {FORMAT_NAME} file (format={meta.get('format')!r})")
+    if int(meta.get("version", -1)) > FORMAT_VERSION:
+        raise ValueError(f"{j} has format version {meta.get('version')}, newer than this reader ({FORMAT_VERSION})")
+    return Drive(p, meta)
