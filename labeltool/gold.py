@@ -151,7 +151,7 @@ class GoldMode(ReviewMode):
         self.state = state
 
     def show(self, s: SessionBase) -> None:
-        """The session shows the private copy's live boxes."""
+        """The session shows the private copy's live boxes, never the DB's."""
         s.boxes = self.state.live_boxes()
         if s.box(s.selected) is None:
             s.selected = None

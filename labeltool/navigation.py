@@ -59,8 +59,7 @@ class Navigation(SessionBase):
             self.selected = None
             self.history.clear()
             self._ground_cache = None
-            if isinstance(mode, GoldMode):
-                mode.show(self)
+            mode.show(self)
             msg = message or f"frame {view.index} of {view.drive_name}"
             if lease_note:
                 msg = f"{msg} (read-only: {lease_note})"

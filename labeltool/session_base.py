@@ -5,7 +5,8 @@ A mode says where actions land. LabelMode, the usual one, writes each action as 
 transaction that also renews the frame's lease; labeltool.gold.GoldMode keeps a blind gold
 review's boxes on a private copy. The session asks its mode instead of checking a flag, so the
 gold rules live in one class. The action modules (navigation, box_actions, prediction_actions)
-and the modes use the public helpers here: record, refused, transact, act, reread, keep_selection.
+and the modes use the helpers here: act, blocked, record, refused, saved, transact, reread,
+keep_selection.
 """
 from __future__ import annotations
 
@@ -43,6 +44,9 @@ class ReviewMode:
     def refusal(self, action: str) -> str | None:
         """Why this mode refuses `action` ("scene", "adopt", "predictions"), or None."""
         return self.refusals.get(action)
+
+    def show(self, s: SessionBase) -> None:
+        """Put the boxes this mode works on in s.boxes (a frame just opened: the DB's are there)."""
 
     def act(self, s: SessionBase, label: str, fn: Action) -> Result:  # pragma: no cover - interface
         raise NotImplementedError
