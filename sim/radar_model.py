@@ -31,27 +31,37 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from geometry.boxes import box_corners
 from geometry.frames import invert
 from radar.params import CARRIER_HZ, N_CHANNELS, N_SAMPLES, RANGE_RESOLUTION, SPEED_OF_LIGHT, WAVELENGTH
+from sim.radar_occlusion import segments_blocked
+from sim.radar_scatterers import (
+    DIRECT,
+    GHOST_DOUBLE,
+    GHOST_SINGLE,
+    POINT_RCS,
+    SURFACES,
+    TRANSMISSION,
+    VEHICLE_RCS,
+    Scatterers,
+    Visibility,
+    hash_jitter,
+    range_rate,
+    trihedral_peak_rcs,
+    vehicle_visibility,
+)
+from sim.radar_synthesis import counts_to_complex, naive_synthesize, quantize, synthesize_adc
 from sim.world import (
     BARRIER,
-    BUILDING,
     CAR,
-    CLUTTER_METAL,
-    CLUTTER_SOFT,
     CONCRETE,
-    GUARDRAIL,
-    METAL_POLE,
     OTHER,
-    PLASTIC,
     POLE,
     REFLECTOR,
-    TREE,
-    TRUCK,
-    VAN,
     VEHICLE,
     WALL,
     WorldSnapshot,
@@ -61,9 +71,6 @@ from sim.world import (
 
 BOLTZMANN = 1.380649e-23
 T0_K = 290.0
-
-# Path types of a scattering centre.
-DIRECT, GHOST_DOUBLE, GHOST_SINGLE, ARTEFACT = 0, 1, 2, 3
 
 
 @dataclass(frozen=True)
@@ -156,98 +163,6 @@ class RadarConfig:
         return self.link_constant() * g * sigma / r ** 4 / self.noise_power_w * self.processing_gain
 
 
-# ---------------------------------------------------------------------- RCS models
-
-@dataclass(frozen=True)
-class VehicleRcs:
-    """Scattering-centre RCS of a vehicle class (m^2); face values scale with the face area."""
-
-    side_peak_per_m2: float       # specular side lobe per m^2 of side face
-    end_peak_per_m2: float        # front/rear
-    side_exponent: float
-    end_exponent: float
-    diffuse_per_m2: float
-    corner: float
-    wheel: float
-    height: float                 # height of the centres (m above ground)
-
-
-VEHICLE_RCS = {
-    CAR: VehicleRcs(6.0, 3.5, 30.0, 12.0, 0.12, 0.5, 1.0, 0.55),
-    VAN: VehicleRcs(6.0, 4.0, 30.0, 14.0, 0.15, 0.7, 1.3, 0.65),
-    TRUCK: VehicleRcs(14.0, 14.0, 40.0, 24.0, 0.4, 6.0, 3.0, 0.9),
-}
-
-# Surfaces: (specular per metre at normal incidence, lobe width deg, diffuse per metre,
-# point scatterer every `period` m (posts, joints), its RCS, power reflection coeff |Gamma|^2).
-SURFACES = {
-    GUARDRAIL: (3.0, 12.0, 0.12, 2.0, 0.5, 0.5),
-    CONCRETE: (2.0, 10.0, 0.06, 6.0, 0.15, 0.3),
-    BUILDING: (6.0, 8.0, 0.3, 0.0, 0.0, 0.4),
-    CLUTTER_SOFT: (0.3, 15.0, 0.03, 2.5, 0.05, 0.05),   # fences
-}
-POINT_RCS = {METAL_POLE: 2.0, TREE: 0.3, PLASTIC: 0.005, CLUTTER_METAL: 1.5, CLUTTER_SOFT: 0.1}
-# Power transmission through an occluder, by material (kind fallback in _transmission).
-TRANSMISSION = {CAR: 0.01, VAN: 0.01, TRUCK: 0.005, CONCRETE: 1e-3, GUARDRAIL: 0.25,
-                BUILDING: 1e-4, CLUTTER_METAL: 0.05, CLUTTER_SOFT: 0.3}
-
-
-def trihedral_peak_rcs(edge: float, wavelength: float = WAVELENGTH) -> float:
-    """Peak RCS of a triangular trihedral corner reflector of edge length a: 4 pi a^4 / (3 lambda^2)."""
-    return 4.0 * math.pi * edge ** 4 / (3.0 * wavelength ** 2)
-
-
-# ---------------------------------------------------------------------- scatterer sets
-
-@dataclass
-class Scatterers:
-    """Scattering centres of one frame in the radar frame (expected power before fluctuation)."""
-
-    x: np.ndarray
-    y: np.ndarray
-    z: np.ndarray
-    power_w: np.ndarray       # expected received power per channel (W), incl. occlusion
-    obj: np.ndarray           # object id (0 for artefacts)
-    path: np.ndarray          # DIRECT, GHOST_DOUBLE, GHOST_SINGLE
-    rng_m: np.ndarray         # apparent range (slant; half the path length for ghosts)
-    u: np.ndarray             # array direction cosine y / r of the arrival direction
-    fluct: np.ndarray         # fluctuation group: >= 0 shares one Swerling draw; -1 steady
-    transmission: np.ndarray  # occlusion factor already applied to power_w
-    rdot: np.ndarray | None = None   # range rate (m/s) relative to the radar
-
-    _FIELDS = ("x", "y", "z", "power_w", "obj", "path", "rng_m", "u", "fluct", "transmission", "rdot")
-
-    def __post_init__(self):
-        if self.rdot is None:
-            self.rdot = np.zeros(np.shape(self.x))
-
-    def __len__(self) -> int:
-        return int(self.x.size)
-
-    @staticmethod
-    def concat(parts: list["Scatterers"]) -> "Scatterers":
-        parts = [p for p in parts if p is not None and len(p)]
-        if not parts:
-            z = np.zeros(0)
-            return Scatterers(z, z, z, z, np.zeros(0, np.int64), np.zeros(0, np.int8), z, z,
-                              np.zeros(0, np.int64), z)
-        return Scatterers(*(np.concatenate([getattr(p, f) for p in parts]) for f in Scatterers._FIELDS))
-
-    def select(self, m: np.ndarray) -> "Scatterers":
-        return Scatterers(*(getattr(self, f)[m] for f in Scatterers._FIELDS))
-
-
-@dataclass
-class Visibility:
-    """Radar visibility of each vehicle of a snapshot (truth)."""
-
-    ids: np.ndarray
-    snr_db: np.ndarray           # processed SNR of its direct returns (expected, after occlusion)
-    unoccluded_snr_db: np.ndarray
-    occluded_fraction: np.ndarray  # share of its expected power lost to shadowing
-    fully_occluded: np.ndarray     # every centre shadowed (transmission < 0.1)
-
-
 @dataclass
 class RadarFrame:
     counts: np.ndarray        # (1024, 32, 2) int16 I/Q
@@ -256,77 +171,12 @@ class RadarFrame:
     visibility: Visibility
 
 
-def _hash_jitter(ids: np.ndarray, idx: np.ndarray, salt: int) -> np.ndarray:
-    """Deterministic pseudo-random numbers in [0, 1) from (object id, index): fixed scatterer
-    positions on an object without storing them."""
-    h = (ids.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
-         + idx.astype(np.uint64) * np.uint64(0xBF58476D1CE4E5B9) + np.uint64(salt))
-    h ^= h >> np.uint64(31)
-    h *= np.uint64(0x94D049BB133111EB)
-    h ^= h >> np.uint64(29)
-    return (h >> np.uint64(11)).astype(np.float64) / float(1 << 53)
-
-
-def _segments_blocked(ax, ay, bx, by, polys, poly_ids, seg_ids, exclude2=None, shrink=0.02,
-                      from_origin: bool = False):
-    """Power transmission of segments a->b through convex polygons (M segments, O polygons).
-
-    polys: (O, 4, 2) corners; poly_ids (O,); seg_ids (M,) the id whose polygon a segment may
-    touch (its own object); exclude2 an optional second id per segment to ignore. Returns, per
-    segment, the list of crossed polygon indices as a boolean (M, O) matrix.
-    """
-    m, o = ax.size, polys.shape[0]
-    if m == 0 or o == 0:
-        return np.zeros((m, o), dtype=bool)
-    c = polys.mean(axis=1, keepdims=True)
-    p = c + (polys - c) * (1.0 - shrink / np.maximum(np.linalg.norm(polys - c, axis=2, keepdims=True), 1e-6))
-    lo = p.min(axis=1)
-    hi = p.max(axis=1)
-    a = None
-    if from_origin:
-        # Rays from the radar: a polygon can only block a ray inside its azimuth interval and
-        # beyond its nearest possible range.
-        paz = np.arctan2(p[..., 1], p[..., 0])
-        a0, a1 = paz.min(axis=1), paz.max(axis=1)
-        wraps = (a1 - a0) > np.pi          # straddles the -x axis: keep it (conservative)
-        r_lb = np.hypot(c[:, 0, 0], c[:, 0, 1]) - np.linalg.norm(p - c, axis=2).max(axis=1)
-        saz = np.arctan2(by, bx)
-        sr = np.hypot(bx, by)
-        cand = (((saz[:, None] >= a0[None, :]) & (saz[:, None] <= a1[None, :])) | wraps[None, :])
-        cand &= sr[:, None] > r_lb[None, :]
-    else:
-        sx0, sx1 = np.minimum(ax, bx), np.maximum(ax, bx)
-        sy0, sy1 = np.minimum(ay, by), np.maximum(ay, by)
-        cand = ((sx1[:, None] >= lo[None, :, 0]) & (sx0[:, None] <= hi[None, :, 0])
-                & (sy1[:, None] >= lo[None, :, 1]) & (sy0[:, None] <= hi[None, :, 1]))
-    cand &= seg_ids[:, None] != poly_ids[None, :]
-    if exclude2 is not None:
-        cand &= exclude2[:, None] != poly_ids[None, :]
-    si, oi = np.nonzero(cand)
-    hit = np.zeros((m, o), dtype=bool)
-    if si.size == 0:
-        return hit
-    a = np.stack([ax[si], ay[si]], axis=1)
-    d = np.stack([bx[si] - ax[si], by[si] - ay[si]], axis=1)
-    crossed = np.zeros(si.size, dtype=bool)
-    for e in range(4):
-        p0 = p[oi, e]
-        p1 = p[oi, (e + 1) % 4]
-        f = p1 - p0
-        den = d[:, 0] * f[:, 1] - d[:, 1] * f[:, 0]
-        w = p0 - a
-        with np.errstate(divide="ignore", invalid="ignore"):
-            tt = (w[:, 0] * f[:, 1] - w[:, 1] * f[:, 0]) / den
-            ll = (w[:, 0] * d[:, 1] - w[:, 1] * d[:, 0]) / den
-        crossed |= (np.abs(den) > 1e-12) & (tt > 0.0) & (tt < 1.0) & (ll >= 0.0) & (ll <= 1.0)
-    hit[si[crossed], oi[crossed]] = True
-    return hit
-
 
 class RadarModel:
     """Synthesises raw ADC frames of one rig. Stateless between frames (randomness from rng)."""
 
-    def __init__(self, T_ego_radar: np.ndarray, artefacts=None, config: RadarConfig = RadarConfig()):
+    def __init__(self, T_ego_radar: np.ndarray, artefacts: Any = None, config: RadarConfig = RadarConfig()) -> None:
+        # artefacts: a sim.rig.RigArtefacts (typed loosely: sim.rig imports this module)
         self.config = config
         self.T_ego_radar = np.asarray(T_ego_radar, dtype=np.float64)
         self.T_radar_ego = invert(self.T_ego_radar)
@@ -352,8 +202,6 @@ class RadarModel:
         dist = np.hypot(cub[:, 0], cub[:, 1])
         near = (dist - rad < cfg.max_range_m) & (cub[:, 0] + rad > 0.0)
         cub, kinds, ids, mat = cub[near], kinds[near], ids[near], mat[near]
-        from geometry.boxes import box_corners
-
         corners = box_corners(cub[:, :5]) if len(cub) else np.zeros((0, 4, 2))
         parts = []
         vmask = kinds == VEHICLE
@@ -366,17 +214,17 @@ class RadarModel:
         rmask = kinds == REFLECTOR
         parts.append(self._reflector_centres(cub[rmask], ids[rmask]))
         sc = Scatterers.concat(parts)
-        sc.rdot = self._range_rate(snap, ids, sc)
+        sc.rdot = range_rate(snap, self.T_ego_radar, sc)
         # Occluders: objects that reach the radar's height (the beam is nearly horizontal).
         occ = (kinds != POLE) & (kinds != REFLECTOR) & (cub[:, 5] < 0.0) & (cub[:, 6] > 0.0)
         occ &= ~((kinds == OTHER) & (np.minimum(cub[:, 2], cub[:, 3]) < 0.25))
         polys, pids = corners[occ], ids[occ]
-        trans = np.array([self._transmission(m, k) for m, k in zip(mat[occ], kinds[occ])])
+        trans = np.array([self._transmission(m, k) for m, k in zip(mat[occ], kinds[occ], strict=True)])
         if cfg.occlusion and len(sc) and len(pids):
             # Only centres strong enough to survive pruning need the (costly) shadow test.
             strong = np.flatnonzero((sc.power_w * (cfg.processing_gain / cfg.noise_power_w)
                                      >= 10 ** (cfg.prune_snr_db / 10)) | np.isin(sc.obj, ids[vmask]))
-            hit = _segments_blocked(np.zeros(strong.size), np.zeros(strong.size), sc.x[strong],
+            hit = segments_blocked(np.zeros(strong.size), np.zeros(strong.size), sc.x[strong],
                                     sc.y[strong], polys, pids, sc.obj[strong], from_origin=True)
             tr = np.ones(len(sc))
             if hit.any():
@@ -386,7 +234,7 @@ class RadarModel:
         sc.transmission = tr
         unocc = sc.power_w.copy()
         sc.power_w = sc.power_w * tr
-        vis = self._visibility(ids[vmask], sc, unocc)
+        vis = vehicle_visibility(ids[vmask], sc, unocc, cfg.processing_gain / cfg.noise_power_w)
         if cfg.ghosts and ghosts and len(sc):
             g = self._ghosts(sc, ids[vmask], cub[smask], corners[smask], ids[smask], mat[smask],
                              polys, pids, trans)
@@ -394,38 +242,13 @@ class RadarModel:
         keep = sc.power_w / cfg.noise_power_w * cfg.processing_gain >= 10 ** (cfg.prune_snr_db / 10)
         return sc.select(keep), vis
 
-    def _range_rate(self, snap: WorldSnapshot, ids: np.ndarray, sc: Scatterers) -> np.ndarray:
-        """Range rate of each centre: its object's velocity minus the radar's own (the ego's
-        velocity at the mount point, yaw rate included), along the line of sight."""
-        if len(sc) == 0:
-            return np.zeros(0)
-        ex, ey, eyaw = snap.ego_pose
-        vx, vy, w = snap.ego_velocity
-        mx, my = self.T_ego_radar[0, 3], self.T_ego_radar[1, 3]
-        c, s_ = math.cos(eyaw), math.sin(eyaw)
-        rmx, rmy = c * mx - s_ * my, s_ * mx + c * my
-        v_radar = np.array([vx - w * rmy, vy + w * rmx])
-        yaw_r = eyaw + math.atan2(self.T_ego_radar[1, 0], self.T_ego_radar[0, 0])
-        cr, sr = math.cos(yaw_r), math.sin(yaw_r)
-        all_ids = np.asarray(snap.ids, dtype=np.int64)
-        order = np.argsort(all_ids)
-        pos = np.searchsorted(all_ids[order], sc.obj)
-        pos = np.minimum(pos, all_ids.size - 1)
-        hit = all_ids[order][pos] == sc.obj
-        vel = np.zeros((len(sc), 2))
-        vel[hit] = np.asarray(snap.velocities)[order[pos[hit]], :2]
-        rel = vel - v_radar[None, :]
-        rx = cr * rel[:, 0] + sr * rel[:, 1]
-        ry = -sr * rel[:, 0] + cr * rel[:, 1]
-        r = np.maximum(np.hypot(sc.x, sc.y), 1e-6)
-        return (sc.x * rx + sc.y * ry) / r
-
     def _transmission(self, mat: int, kind: int) -> float:
         if mat in TRANSMISSION:
             return TRANSMISSION[mat]
         return {VEHICLE: 0.01, WALL: 1e-4, BARRIER: 1e-3}.get(int(kind), 0.1)
 
-    def _finish(self, x, y, z, sigma, obj, path, gain2, fluct) -> Scatterers:
+    def _finish(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, sigma: np.ndarray, obj: np.ndarray, path: int,
+                gain2: float, fluct: np.ndarray) -> Scatterers:
         """Radar equation for direct centres: power from RCS, range and antenna patterns."""
         cfg = self.config
         rho = np.hypot(x, y)
@@ -437,7 +260,8 @@ class RadarModel:
         return Scatterers(x, y, z, p, obj.astype(np.int64), np.full(x.size, path, np.int8), r,
                           y / np.maximum(r, 1e-9), fluct.astype(np.int64), np.ones(x.size))
 
-    def _vehicle_centres(self, cub, corners, ids, mat) -> Scatterers:
+    def _vehicle_centres(self, cub: np.ndarray, corners: np.ndarray, ids: np.ndarray,
+                         mat: np.ndarray) -> Scatterers | None:
         n = cub.shape[0]
         if n == 0:
             return None
@@ -470,12 +294,12 @@ class RadarModel:
         first = np.repeat(np.cumsum(cnt.reshape(-1)) - cnt.reshape(-1), cnt.reshape(-1))
         j = np.arange(fi.size) - first
         vi, ei = np.divmod(fi, 4)
-        jit = _hash_jitter(ids[vi], ei * 64 + j, 17) - 0.5
+        jit = hash_jitter(ids[vi], ei * 64 + j, 17) - 0.5
         frac = (j + 0.5 + 0.6 * jit) / cnt.reshape(-1)[fi]
         px = p0[vi, ei, 0] + frac * ev[vi, ei, 0]
         py = p0[vi, ei, 1] + frac * ev[vi, ei, 1]
         # Within a face the return is not uniform: a fixed per-centre weight (mean 1).
-        wgt = 0.4 + 1.2 * _hash_jitter(ids[vi], ei * 64 + j, 29)
+        wgt = 0.4 + 1.2 * hash_jitter(ids[vi], ei * 64 + j, 29)
         sig = sig_face.reshape(-1)[fi] / cnt.reshape(-1)[fi] * wgt
         xs, ys, zs, ss, os_ = [px], [py], [z_c[vi]], [sig], [ids[vi]]
         # Corners: visible when either adjacent face is visible.
@@ -510,7 +334,8 @@ class RadarModel:
         return self._finish(np.concatenate(xs), np.concatenate(ys), np.concatenate(zs),
                             np.concatenate(ss), obj, DIRECT, 1.0, obj * 4 + DIRECT)
 
-    def _surface_centres(self, cub, corners, ids, mat) -> Scatterers:
+    def _surface_centres(self, cub: np.ndarray, corners: np.ndarray, ids: np.ndarray,
+                         mat: np.ndarray) -> Scatterers | None:
         """Barriers and walls: centres along the long face that looks at the radar."""
         n = cub.shape[0]
         if n == 0:
@@ -547,7 +372,7 @@ class RadarModel:
         si = np.repeat(ar, cnt)
         first = np.repeat(np.cumsum(cnt) - cnt, cnt)
         j = np.arange(si.size) - first
-        jit = _hash_jitter(ids[si], j, 41) - 0.5
+        jit = hash_jitter(ids[si], j, 41) - 0.5
         frac = np.clip((j + 0.5 + 0.8 * jit) / cnt[si], 0.0, 1.0)
         px = a[si, 0] + frac * ev[si, 0]
         py = a[si, 1] + frac * ev[si, 1]
@@ -556,7 +381,7 @@ class RadarModel:
         theta = np.degrees(np.arccos(np.clip(cos_inc, 0.0, 1.0)))
         seg_len = length[si] / cnt[si]
         rho = par[si, 0] * np.exp(-(theta / par[si, 1]) ** 2) + par[si, 2] * (0.2 + 0.8 * cos_inc)
-        sig = rho * seg_len * (0.3 + 1.4 * _hash_jitter(ids[si], j, 43))
+        sig = rho * seg_len * (0.3 + 1.4 * hash_jitter(ids[si], j, 43))
         zc = np.clip(np.zeros(si.size), cub[si, 5], cub[si, 6])
         xs, ys, zs, ss, os_ = [px], [py], [zc], [sig], [ids[si]]
         fl = [ids[si] * 4096 + j]
@@ -570,7 +395,7 @@ class RadarModel:
             mi = np.repeat(m, pc)
             first = np.repeat(np.cumsum(pc) - pc, pc)
             jj = np.arange(mi.size) - first
-            off = _hash_jitter(ids[mi], np.zeros(mi.size, np.int64), 47) * per[mi]
+            off = hash_jitter(ids[mi], np.zeros(mi.size, np.int64), 47) * per[mi]
             frac = np.clip((jj * per[mi] + off) / np.maximum(length[mi], 1e-9), 0, 1)
             xs.append(a[mi, 0] + frac * ev[mi, 0])
             ys.append(a[mi, 1] + frac * ev[mi, 1])
@@ -582,7 +407,8 @@ class RadarModel:
         return self._finish(np.concatenate(xs), np.concatenate(ys), np.concatenate(zs),
                             np.concatenate(ss), obj, DIRECT, 1.0, np.concatenate(fl))
 
-    def _point_centres(self, cub, ids, mat, kinds) -> Scatterers:
+    def _point_centres(self, cub: np.ndarray, ids: np.ndarray, mat: np.ndarray,
+                       kinds: np.ndarray) -> Scatterers | None:
         n = cub.shape[0]
         if n == 0:
             return None
@@ -595,7 +421,7 @@ class RadarModel:
         size = np.where(kinds == OTHER, np.clip(cub[:, 2] * cub[:, 3] / 0.25, 0.3, 20.0), 1.0)
         return self._finish(x, y, z, base * size, ids, DIRECT, 1.0, ids * 4 + DIRECT)
 
-    def _reflector_centres(self, cub, ids) -> Scatterers:
+    def _reflector_centres(self, cub: np.ndarray, ids: np.ndarray) -> Scatterers | None:
         n = cub.shape[0]
         if n == 0:
             return None
@@ -609,28 +435,8 @@ class RadarModel:
             -math.log(2.0) * (asp / math.radians(cfg.reflector_half_power_deg)) ** 2)
         return self._finish(x, y, z, sig, ids, DIRECT, 1.0, np.full(n, -1))
 
-    def _visibility(self, vids: np.ndarray, sc: Scatterers, unocc: np.ndarray) -> Visibility:
-        cfg = self.config
-        n = vids.size
-        if n == 0 or len(sc) == 0:
-            e = np.zeros(n)
-            return Visibility(vids, np.full(n, -np.inf), np.full(n, -np.inf), e, np.ones(n, bool))
-        scale = cfg.processing_gain / cfg.noise_power_w
-        pos = np.searchsorted(np.sort(vids), sc.obj)
-        order = np.argsort(vids)
-        sv = np.sort(vids)
-        ok = (pos < n) & (sv[np.minimum(pos, n - 1)] == sc.obj) & (sc.path == DIRECT)
-        idx = order[np.minimum(pos, n - 1)][ok]
-        tot = np.bincount(idx, weights=sc.power_w[ok], minlength=n) * scale
-        tot0 = np.bincount(idx, weights=unocc[ok], minlength=n) * scale
-        lit = np.bincount(idx, weights=(sc.transmission[ok] >= 0.1).astype(float), minlength=n)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            snr = 10 * np.log10(tot)
-            snr0 = 10 * np.log10(tot0)
-            frac = np.where(tot0 > 0, 1.0 - tot / tot0, 1.0)
-        return Visibility(vids, snr, snr0, np.clip(frac, 0.0, 1.0), lit == 0)
-
-    def _ghosts(self, sc: Scatterers, vids, cub, corners, ids, mat, polys, pids, trans) -> Scatterers:
+    def _ghosts(self, sc: Scatterers, vids: np.ndarray, cub: np.ndarray, corners: np.ndarray, ids: np.ndarray,
+                mat: np.ndarray, polys: np.ndarray, pids: np.ndarray, trans: np.ndarray) -> Scatterers | None:
         """Mirror images of vehicle centres across barrier/wall faces (double and single bounce)."""
         cfg = self.config
         # A ghost carries at most |Gamma|^2 <= 0.5 of its source's power (more only where the
@@ -682,9 +488,9 @@ class RadarModel:
         mx, my, qx, qy = mx[ki, mi], my[ki, mi], qx[ki, mi], qy[ki, mi]
         sid = ids[surf][mi]
         # The bounce point must be visible from the radar, and the vehicle from it.
-        h1 = _segments_blocked(np.zeros(ki.size), np.zeros(ki.size), qx, qy, polys, pids, sid,
+        h1 = segments_blocked(np.zeros(ki.size), np.zeros(ki.size), qx, qy, polys, pids, sid,
                                s.obj[ki], from_origin=True)
-        h2 = _segments_blocked(qx, qy, s.x[ki], s.y[ki], polys, pids, sid, s.obj[ki])
+        h2 = segments_blocked(qx, qy, s.x[ki], s.y[ki], polys, pids, sid, s.obj[ki])
         lt = np.log(trans) if len(trans) else np.zeros(0)
         tr = np.exp((h1.astype(float) @ lt) + (h2.astype(float) @ lt)) if len(trans) else np.ones(ki.size)
         unocc_p = s.power_w[ki] / np.maximum(s.transmission[ki], 1e-12)
@@ -729,32 +535,9 @@ class RadarModel:
         return amp * np.exp(1j * phase)
 
     def synthesize(self, rng_m: np.ndarray, u: np.ndarray, a: np.ndarray,
-                   dtype=np.complex64) -> np.ndarray:
-        """(1024, 32): sum over centres of a exp(j2pi (r/0.15) n/1024) exp(j pi k u), as
-        (1024 x S) @ (S x 32). The range phasors are built from two 32 x S power tables
-        (n = 32 i + j) instead of 1024 x S complex exponentials. Frames are synthesised in
-        complex128: a multi-threaded BLAS sums in another order, and double precision keeps
-        that from ever changing an int16 code, so a seed gives the same files with any thread
-        setting."""
-        s = rng_m.size
-        if s == 0:
-            return np.zeros((N_SAMPLES, N_CHANNELS), dtype=dtype)
-        w = np.exp(2j * np.pi * (rng_m / RANGE_RESOLUTION) / N_SAMPLES)
-        fine = np.empty((32, s), dtype=np.complex128)
-        fine[0] = 1.0
-        fine[1:] = w
-        np.cumprod(fine, axis=0, out=fine)
-        coarse = np.empty((N_SAMPLES // 32, s), dtype=np.complex128)
-        coarse[0] = 1.0
-        coarse[1:] = fine[-1] * w
-        np.cumprod(coarse, axis=0, out=coarse)
-        R = (coarse.astype(dtype)[:, None, :] * fine.astype(dtype)[None, :, :]).reshape(N_SAMPLES, s)
-        z = np.exp(1j * np.pi * u)
-        A = np.empty((N_CHANNELS, s), dtype=np.complex128)
-        A[0] = a
-        A[1:] = z
-        np.cumprod(A, axis=0, out=A)
-        return R @ A.T.astype(dtype)
+                   dtype: type[np.complexfloating] = np.complex64) -> np.ndarray:
+        """The frame's noiseless ADC sum (sim.radar_synthesis.synthesize_adc)."""
+        return synthesize_adc(rng_m, u, a, dtype)
 
     def frame(self, snap: WorldSnapshot, rng: np.random.Generator) -> RadarFrame:
         """One raw ADC frame (int16 I/Q counts) of the snapshot, with its centres and truth."""
@@ -775,36 +558,6 @@ class RadarModel:
     def visibility(self, snap: WorldSnapshot) -> Visibility:
         """Radar visibility of the snapshot's vehicles (truth), without synthesising a frame."""
         return self.scatterers(snap, ghosts=False)[1]
-
-
-def quantize(adc: np.ndarray, volts_per_lsb: float) -> tuple[np.ndarray, int]:
-    """Complex volts -> (1024, 32, 2) int16 I/Q codes (round to nearest), and the number of
-    I or Q samples that hit the converter's limits."""
-    x = np.empty(adc.shape + (2,), dtype=np.float64)
-    x[..., 0] = adc.real
-    x[..., 1] = adc.imag
-    x *= 1.0 / volts_per_lsb
-    np.rint(x, out=x)
-    clipped = int(np.count_nonzero((x > 32767) | (x < -32768)))
-    np.clip(x, -32768, 32767, out=x)
-    return x.astype(np.int16), clipped
-
-
-def counts_to_complex(counts: np.ndarray, volts_per_lsb: float) -> np.ndarray:
-    """int16 I/Q (..., 2) -> complex64 volts."""
-    c = np.asarray(counts)
-    out = c[..., 0].astype(np.float32) + 1j * c[..., 1].astype(np.float32)
-    return (out * np.float32(volts_per_lsb)).astype(np.complex64)
-
-
-def naive_synthesize(rng_m: np.ndarray, u: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """The same sum, one scatterer at a time (the benchmark's baseline)."""
-    n = np.arange(N_SAMPLES)[:, None]
-    k = np.arange(N_CHANNELS)[None, :]
-    out = np.zeros((N_SAMPLES, N_CHANNELS), dtype=np.complex128)
-    for r, uu, aa in zip(rng_m, u, a):
-        out += aa * np.exp(2j * np.pi * (r / RANGE_RESOLUTION) * n / N_SAMPLES) * np.exp(1j * np.pi * k * uu)
-    return out.astype(np.complex64)
 
 
 __all__ = ["RadarConfig", "RadarModel", "RadarFrame", "Scatterers", "Visibility", "quantize",
