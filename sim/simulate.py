@@ -12,14 +12,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from geometry.boxes import normalize_boxes
 from geometry.frames import invert
 from radar.grid import BEVGrid
 from radar.params import BANDWIDTH_HZ, CARRIER_HZ, FRAME_RATE_HZ, N_CHANNELS, N_SAMPLES, RANGE_RESOLUTION
-from sim.calibration import build_calibration
-from sim.radar_model import RadarConfig, RadarModel
+from sim.calibration import Reflector, build_calibration
+from sim.lidar import LidarConfig, cast_sweep, count_points_per_object
+from sim.radar_model import RadarConfig, RadarModel, Visibility
 from sim.rig import NOMINAL_LIDAR_MOUNT, NOMINAL_RADAR_MOUNT, Clocks, Rig
-from sim.scenes import SCENE_CODES, build_drive
+from sim.scenes import SCENE_CODES, DriveLayout, build_drive
 from sim.traffic import DYNAMIC_ID0
 from sim.world import VEHICLE, World, WorldSnapshot, cuboids_to_frame, ego_matrix
 from store.drive import DriveWriter
@@ -43,11 +46,9 @@ class SimOptions:
     progress: bool = True
 
 
-def _truth_rows(world: World, snap: WorldSnapshot, T_ego_radar: np.ndarray, vis, frame: int,
+def _truth_rows(world: World, snap: WorldSnapshot, T_ego_radar: np.ndarray, vis: Visibility, frame: int,
                 t_true: float, t_sensor: float, lidar_counts: dict | None) -> dict[str, np.ndarray]:
     """Truth table rows for the vehicles of one snapshot within TRUTH_RADIUS_M of the ego."""
-    from geometry.boxes import normalize_boxes
-
     m = snap.kinds == VEHICLE
     cub = snap.cuboids[m]
     ids = snap.ids[m]
@@ -94,15 +95,13 @@ def _concat_rows(rows: list[dict]) -> dict[str, np.ndarray]:
 
 def _sequence(writer: DriveWriter, seq: str, world: World, rig: Rig, model: RadarModel, clocks: Clocks,
               t0: float, n_frames: int, n_sweeps: int, seed_stream: list[int], start_az: float,
-              truth: bool, bar, stats: dict) -> dict:
+              truth: bool, bar: tqdm | None, stats: dict[str, float]) -> dict:
     """Radar frames and LiDAR sweeps of one sequence, chunk by chunk, with truth tables."""
-    from sim.lidar import LidarConfig, cast_sweep, count_points_per_object
-
     lcfg = LidarConfig()
     period = 1.0 / FRAME_RATE_HZ
     t_frames = t0 + np.arange(n_frames) * period
     t_sweeps = t0 + clocks.lidar_phase_s + np.arange(n_sweeps) / lcfg.rate_hz
-    ego_rows = []
+    ego_rows: list[tuple] = []
     sweep_rows = []
     last_counts: tuple[float, dict] | None = None
     j = 0
@@ -165,45 +164,54 @@ def _sequence(writer: DriveWriter, seq: str, world: World, rig: Rig, model: Rada
     return {"ego_rows": ego_rows, "t_frames": t_frames, "t_sweeps": t_sweeps}
 
 
-def simulate_drive(out: str | Path, opts: SimOptions) -> dict:
-    """Write a complete drive folder and return a summary (no truth in it)."""
-    if not (opts.seconds > 0 and math.isfinite(opts.seconds)):
-        raise ValueError(f"--seconds must be a positive number, got {opts.seconds}")
-    if opts.seconds > 3600:
-        raise ValueError(f"--seconds {opts.seconds} is more than an hour; simulate drives in pieces")
-    wall0 = time.perf_counter()
-    rig_id = opts.rig_id if opts.rig_id else f"sim-rig-{opts.seed}"
-    cfg = RadarConfig()
-    rig = Rig.from_id(rig_id, cfg)
-    clocks = Clocks.draw(opts.seed)
-    layout = build_drive(opts.scene, opts.seconds, opts.seed, t_start=DRIVE_T0)
-    calib_world, reflectors = build_calibration(rig, opts.seed, cfg)
-    model = RadarModel(rig.T_ego_radar, rig.artefacts, cfg)
-    writer = DriveWriter(out, overwrite=opts.overwrite)
-    n_frames = int(round(opts.seconds * FRAME_RATE_HZ))
-    n_sweeps = int(round(opts.seconds * 10.0))
-    nc_frames = int(round(opts.calib_seconds * FRAME_RATE_HZ))
-    nc_sweeps = int(round(opts.calib_seconds * 10.0))
-    if n_frames < 1 or n_sweeps < 1:
-        raise ValueError(f"--seconds {opts.seconds} is too short: need at least one LiDAR sweep (0.1 s)")
-    stats = {"radar_s": 0.0, "lidar_s": 0.0, "truth_s": 0.0, "clipped": 0, "scatterers": 0}
+@dataclass(frozen=True)
+class _Lengths:
+    """Radar frames and LiDAR sweeps of the drive and of the calibration sequence."""
+
+    frames: int
+    sweeps: int
+    calib_frames: int
+    calib_sweeps: int
+
+    @classmethod
+    def of(cls, opts: SimOptions) -> "_Lengths":
+        return cls(int(round(opts.seconds * FRAME_RATE_HZ)), int(round(opts.seconds * 10.0)),
+                   int(round(opts.calib_seconds * FRAME_RATE_HZ)), int(round(opts.calib_seconds * 10.0)))
+
+
+def _check_seconds(seconds: float) -> None:
+    if not (seconds > 0 and math.isfinite(seconds)):
+        raise ValueError(f"--seconds must be a positive number, got {seconds}")
+    if seconds > 3600:
+        raise ValueError(f"--seconds {seconds} is more than an hour; simulate drives in pieces")
+
+
+def _record(writer: DriveWriter, drive_world: World, calib_world: World, rig: Rig, model: RadarModel,
+            clocks: Clocks, n: _Lengths, opts: SimOptions, stats: dict[str, float]) -> tuple[dict, int]:
+    """The calibration sequence, then the drive (with truth), under one progress bar. Returns the
+    drive's sequence result and the samples clipped in the calibration sequence."""
     bar = None
     if opts.progress:
-        from tqdm import tqdm
-        bar = tqdm(total=n_frames + nc_frames, unit="frame", desc="simulate", file=sys.stderr,
+        bar = tqdm(total=n.frames + n.calib_frames, unit="frame", desc="simulate", file=sys.stderr,
                    dynamic_ncols=True)
     try:
-        cal = _sequence(writer, "calibration", calib_world, rig, model, clocks, CALIB_T0, nc_frames, nc_sweeps,
-                        [opts.seed, 7], opts.lidar_start_azimuth, False, bar, stats)
-        clip_calib = stats["clipped"]
-        drv = _sequence(writer, "drive", layout.world, rig, model, clocks, DRIVE_T0, n_frames, n_sweeps,
+        # The calibration sequence writes no truth (its ego stands still at the origin), so its
+        # result is not needed; the truth meta gives its time span.
+        _sequence(writer, "calibration", calib_world, rig, model, clocks, CALIB_T0, n.calib_frames, n.calib_sweeps,
+                  [opts.seed, 7], opts.lidar_start_azimuth, False, bar, stats)
+        clip_calib = int(stats["clipped"])
+        drv = _sequence(writer, "drive", drive_world, rig, model, clocks, DRIVE_T0, n.frames, n.sweeps,
                         [opts.seed, 8], opts.lidar_start_azimuth, True, bar, stats)
     finally:
         if bar is not None:
             bar.close()
-    # Truth: ego track, scene segments, extrinsics, clock offset, reflectors.
-    er = [r for r in drv["ego_rows"] if r[0] == "radar"]
-    el = [r for r in drv["ego_rows"] if r[0] == "lidar"]
+    return drv, clip_calib
+
+
+def _write_ego_truth(writer: DriveWriter, ego_rows: list[tuple]) -> None:
+    """truth/ego.npz: the ego's pose and velocity at every radar frame and LiDAR sweep."""
+    er = [r for r in ego_rows if r[0] == "radar"]
+    el = [r for r in ego_rows if r[0] == "lidar"]
     writer.write_truth("ego.npz", arrays={
         "radar_frame": np.array([r[1] for r in er], np.int32), "radar_t_true": np.array([r[2] for r in er]),
         "radar_ego_pose": np.array([r[3] for r in er]).reshape(-1, 3),
@@ -212,11 +220,16 @@ def simulate_drive(out: str | Path, opts: SimOptions) -> dict:
         "lidar_sweep": np.array([r[1] for r in el], np.int32), "lidar_t_true": np.array([r[2] for r in el]),
         "lidar_ego_pose": np.array([r[3] for r in el]).reshape(-1, 3),
         "lidar_ego_velocity": np.array([r[4] for r in el]).reshape(-1, 3)})
+
+
+def _truth_meta(opts: SimOptions, rig_id: str, rig: Rig, clocks: Clocks, layout: DriveLayout,
+                reflectors: list[Reflector], cfg: RadarConfig, calib_frames: int) -> dict:
+    """truth/meta.json: generator, clock offset, extrinsics, scene segments, reflectors."""
     t_end = DRIVE_T0 + opts.seconds
     segments = [{"scene": s.scene, "t_start": max(s.t0, DRIVE_T0), "t_end": min(s.t1, t_end)}
                 for s in layout.segments if min(s.t1, t_end) > max(s.t0, DRIVE_T0)]
     T_er, T_el = rig.T_ego_radar, rig.T_ego_lidar
-    truth_meta = {
+    return {
         "generator": {"seed": opts.seed, "scene": opts.scene, "seconds": opts.seconds, "rig_id": rig_id,
                       "lidar_start_azimuth_deg": math.degrees(opts.lidar_start_azimuth),
                       "calib_seconds": opts.calib_seconds},
@@ -228,7 +241,7 @@ def simulate_drive(out: str | Path, opts: SimOptions) -> dict:
         "scene_codes": SCENE_CODES,
         "segments": segments,
         "calibration": {"reflectors": [r.as_dict() for r in reflectors], "ego_pose": [0.0, 0.0, 0.0],
-                        "t_true": [CALIB_T0, CALIB_T0 + nc_frames / FRAME_RATE_HZ]},
+                        "t_true": [CALIB_T0, CALIB_T0 + calib_frames / FRAME_RATE_HZ]},
         "radar_visible": {"snr_threshold_db": cfg.visible_snr_db,
                           "definition": "centre inside radar.grid.BEVGrid() (radar frame), not fully occluded "
                                         "(at least one scattering centre with transmission >= 0.1), and the summed "
@@ -238,22 +251,41 @@ def simulate_drive(out: str | Path, opts: SimOptions) -> dict:
         "tables": {"radar": "truth/radar/chunk_NNNNNN.npz, one row per (radar frame, vehicle)",
                    "lidar": "truth/lidar/chunk_NNNNNN.npz, one row per (sweep, vehicle) at the sweep start"},
     }
-    writer.write_truth("meta.json", obj=truth_meta)
-    meta = drive_metadata(rig_id, cfg, stats["clipped"] - clip_calib, clip_calib)
-    writer.finish(meta)
+
+
+def simulate_drive(out: str | Path, opts: SimOptions) -> dict:
+    """Write a complete drive folder and return a summary (no truth in it)."""
+    _check_seconds(opts.seconds)
+    wall0 = time.perf_counter()
+    rig_id = opts.rig_id if opts.rig_id else f"sim-rig-{opts.seed}"
+    cfg = RadarConfig()
+    rig = Rig.from_id(rig_id, cfg)
+    clocks = Clocks.draw(opts.seed)
+    layout = build_drive(opts.scene, opts.seconds, opts.seed, t_start=DRIVE_T0)
+    calib_world, reflectors = build_calibration(rig, opts.seed, cfg)
+    model = RadarModel(rig.T_ego_radar, rig.artefacts, cfg)
+    writer = DriveWriter(out, overwrite=opts.overwrite)
+    n = _Lengths.of(opts)
+    if n.frames < 1 or n.sweeps < 1:
+        raise ValueError(f"--seconds {opts.seconds} is too short: need at least one LiDAR sweep (0.1 s)")
+    stats: dict[str, float] = {"radar_s": 0.0, "lidar_s": 0.0, "truth_s": 0.0, "clipped": 0, "scatterers": 0}
+    drv, clip_calib = _record(writer, layout.world, calib_world, rig, model, clocks, n, opts, stats)
+    _write_ego_truth(writer, drv["ego_rows"])
+    writer.write_truth("meta.json", obj=_truth_meta(opts, rig_id, rig, clocks, layout, reflectors, cfg,
+                                                    n.calib_frames))
+    writer.finish(drive_metadata(rig_id, cfg, int(stats["clipped"]) - clip_calib, clip_calib))
     wall = time.perf_counter() - wall0
     return {"drive": str(Path(out)), "seconds": opts.seconds, "scene": opts.scene, "seed": opts.seed,
-            "rig_id": rig_id, "radar_frames": n_frames, "lidar_sweeps": n_sweeps,
-            "calibration": {"radar_frames": nc_frames, "lidar_sweeps": nc_sweeps},
-            "clipped_samples": stats["clipped"], "mean_scatterers": stats["scatterers"] / max(1, n_frames + nc_frames),
+            "rig_id": rig_id, "radar_frames": n.frames, "lidar_sweeps": n.sweeps,
+            "calibration": {"radar_frames": n.calib_frames, "lidar_sweeps": n.calib_sweeps},
+            "clipped_samples": stats["clipped"],
+            "mean_scatterers": stats["scatterers"] / max(1, n.frames + n.calib_frames),
             "wall_s": wall, "radar_s": stats["radar_s"], "lidar_s": stats["lidar_s"],
             "sim_seconds_per_wall_second": (opts.seconds + opts.calib_seconds) / wall}
 
 
 def drive_metadata(rig_id: str, cfg: RadarConfig, clipped: int, clipped_calib: int) -> dict:
     """drive.json content a recorder would know: sensors, ADC scale, nominal mounts."""
-    from sim.lidar import LidarConfig
-
     lc = LidarConfig()
     return {
         "rig_id": rig_id,
