@@ -13,6 +13,8 @@ import os
 import pg_server
 import pytest
 
+from db.engine import describe
+
 
 def pytest_configure(config: pytest.Config) -> None:
     if os.environ.get(pg_server.PG_ENV) or pg_server.opted_out():
@@ -25,7 +27,6 @@ def pytest_configure(config: pytest.Config) -> None:
 
 def pytest_report_header(config: pytest.Config) -> str:
     if os.environ.get(pg_server.PG_ENV):
-        from db.engine import describe
         return f"postgresql: {describe(os.environ[pg_server.PG_ENV])} (from {pg_server.PG_ENV})"
     if pg_server.opted_out():
         return f"postgresql: off ({pg_server.OPT_OUT_ENV}=0): DB tests run on SQLite only"

@@ -30,6 +30,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import psycopg
+
 PG_ENV = "RADARLABEL_TEST_PG_URL"
 OPT_OUT_ENV = "RADARLABEL_TEST_PG"
 SUPERUSER = "radarlabel"
@@ -160,7 +162,8 @@ def start() -> Cluster:
                 proc = subprocess.Popen(
                     [str(bindir / "postgres"), "-D", str(data), "-p", str(port), "-k", str(sock),
                      "-c", "listen_addresses=127.0.0.1", "-c", "fsync=off", "-c", "synchronous_commit=off",
-                     "-c", "full_page_writes=off", "-c", "autovacuum=off", "-c", "max_connections=200", "-c", "shared_buffers=32MB",
+                     "-c", "full_page_writes=off", "-c", "autovacuum=off", "-c", "max_connections=200",
+                     "-c", "shared_buffers=32MB",
                      "-c", "log_min_messages=warning", "-c", "log_min_error_statement=panic"],
                     stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
                     preexec_fn=_die_with_parent, **as_user)
@@ -179,8 +182,6 @@ def start() -> Cluster:
 
 
 def _wait_ready(cluster: Cluster) -> bool:
-    import psycopg
-
     deadline = time.monotonic() + START_TIMEOUT_S
     while time.monotonic() < deadline:
         if cluster.proc.poll() is not None:

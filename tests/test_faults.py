@@ -29,10 +29,24 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from buildup_fixtures import *  # noqa: F401,F403
+from buildup_fixtures import *  # noqa: F403
 from buildup_fixtures import frame_rows, run_cli
-from labeltool_fixtures import *  # noqa: F401,F403
+from labeltool_fixtures import *  # noqa: F403
+from sqlalchemy import select
 from test_autolabel_run import _copy_built
+
+from autolabel.run import REVIEWED_IOU, stage_path
+from db import queries as q
+from db.engine import RetryPolicy, open_db, run_write, session_scope
+from db.errors import DatabaseBusyError
+from db.models import Drive, Frame
+from detector.checkpoint import load_checkpoint
+from detector.train import TrainOptions, train
+from geometry.boxes import rotated_iou
+from labeltool.controller import Controller, ControllerConfig
+from store.checksum import sha256_file
+from store.data_folder import load_array
+from store.frame_files import FrameFiles, clear_cache, load_image, load_sweep
 
 REPO = Path(__file__).resolve().parents[1]
 RL = str(Path(sys.executable).with_name("radarlabel"))
@@ -46,13 +60,13 @@ SQLITE_PROJECT = pytest.mark.parametrize("project_template", ["sqlite"], indirec
 class _Pipe:
     """Collects a child's pipe in a thread (tqdm writes \\r-separated updates, not lines)."""
 
-    def __init__(self, pipe) -> None:  # noqa: ANN001
+    def __init__(self, pipe) -> None:
         self._buf = bytearray()
         self._lock = threading.Lock()
         self._t = threading.Thread(target=self._run, args=(pipe,), daemon=True)
         self._t.start()
 
-    def _run(self, pipe) -> None:  # noqa: ANN001
+    def _run(self, pipe) -> None:
         while True:
             chunk = os.read(pipe.fileno(), 65536)
             if not chunk:
@@ -69,7 +83,7 @@ class _Pipe:
         return self.text()
 
 
-def _wait_then_kill(proc: subprocess.Popen, cond, what: str, timeout: float = 120.0) -> None:  # noqa: ANN001
+def _wait_then_kill(proc: subprocess.Popen, cond, what: str, timeout: float = 120.0) -> None:
     """Poll cond() every 20 ms; SIGKILL the process the moment it holds. Fails if the process
     ended (finished or crashed) before that: the kill must land while work is in flight."""
     t0 = time.monotonic()
@@ -115,7 +129,7 @@ def _integrity(db: Path) -> str:
         con.close()
 
 
-def _rows(db: Path, sql: str, *args) -> list[dict]:  # noqa: ANN002
+def _rows(db: Path, sql: str, *args) -> list[dict]:
     con = _ro_con(db)
     try:
         return [dict(r) for r in con.execute(sql, args)]
@@ -128,14 +142,6 @@ def _check_frames_through_the_reader(db: Path) -> int:
     the sha256 in the row is checked before the array is used; the polar images, which the label
     tool does not show, by the same checksum and store.data_folder.load_array). Returns the number
     of frames."""
-    from sqlalchemy import select
-
-    from db.engine import open_db, session_scope
-    from db.models import Drive, Frame
-    from store.checksum import sha256_file
-    from store.data_folder import load_array
-    from store.frame_files import FrameFiles, clear_cache, load_image, load_sweep
-
     clear_cache()
     eng = open_db(str(db))
     n = 0
@@ -206,8 +212,6 @@ def _frames(db: Path) -> list[dict]:
 
 
 def _stage_kept(data_dir: str, index: int) -> int | None:
-    from autolabel.run import stage_path
-
     p = stage_path(data_dir, index)
     if not p.is_file():
         return None
@@ -223,11 +227,6 @@ def _reviewed(db: Path) -> list[dict]:
 
 
 def test_autolabel_killed_mid_run_loses_no_review_and_resumes_without_duplicates(tmp_path, built_moving):
-    from autolabel.run import REVIEWED_IOU
-    from db import queries as q
-    from db.engine import open_db, run_write
-    from geometry.boxes import rotated_iou
-
     d = _copy_built(built_moving, tmp_path / "al")
     db = d["db"]
     frames = _frames(db)
@@ -306,18 +305,21 @@ train(TrainOptions(db=sys.argv[1], out=sys.argv[2], labels="auto", iterations=in
 """
 
 
+def _split_copy(tmp_path: Path, project_template) -> Path:
+    """A copy of the SQLite review project with its frames split into train/val/test (train needs it)."""
+    db = tmp_path / "review.db"
+    shutil.copy(project_template.db_url, db)
+    assert run_cli(["split", "--db", db]) == 0
+    return db
+
+
 def _log_iterations(path: Path) -> list[int]:
     return [json.loads(line)["iteration"] for line in path.read_text().splitlines()]
 
 
 @SQLITE_PROJECT
 def test_killed_training_resumes_with_an_intact_checkpoint_and_no_duplicate_log_rows(tmp_path, project_template):
-    from detector.checkpoint import load_checkpoint
-    from detector.train import TrainOptions, train
-
-    db = tmp_path / "review.db"
-    shutil.copy(project_template.db_url, db)
-    assert run_cli(["split", "--db", db]) == 0
+    db = _split_copy(tmp_path, project_template)
     out = tmp_path / "run"
     log = out / "train_log.jsonl"
 
@@ -479,9 +481,6 @@ def test_build_onto_a_full_disk_reports_the_file_and_commits_no_row(tmp_path, bu
 
 @SQLITE_PROJECT
 def test_export_onto_a_full_disk_leaves_no_partial_label_file(tmp_path, project):
-    from db import queries as q
-    from db.engine import open_db, run_write
-
     eng = open_db(project)
     try:
         for (fid,) in _ro_con(project).execute("SELECT id FROM frames ORDER BY id LIMIT 8").fetchall():
@@ -498,9 +497,7 @@ def test_export_onto_a_full_disk_leaves_no_partial_label_file(tmp_path, project)
 
 @SQLITE_PROJECT
 def test_training_onto_a_full_disk_names_the_checkpoint(tmp_path, project_template):
-    db = tmp_path / "review.db"
-    shutil.copy(project_template.db_url, db)
-    assert run_cli(["split", "--db", db]) == 0
+    db = _split_copy(tmp_path, project_template)
     mnt = tmp_path / "mnt"
     r = on_tiny_fs(mnt, "64k", [RL, "train", "--db", str(db), "--out", str(mnt / "run"), "--labels", "auto",
                                 "--iterations", "4", "--checkpoint-every", "2", "--set", "base_channels=4",
@@ -608,15 +605,11 @@ def write_locked(db: Path):
 
 @SQLITE_PROJECT
 def test_busy_write_is_retried_with_backoff_then_reported(project):
-    from db import queries as q
-    from db.engine import RetryPolicy, open_db, run_write
-    from db.errors import DatabaseBusyError
-
     eng = open_db(project, busy_timeout_s=0.05)
     policy = RetryPolicy(attempts=4, base_delay_s=0.05, max_delay_s=0.15, jitter=0.0)
     attempts, retries = [], []
 
-    def work(s):  # noqa: ANN001, ANN202
+    def work(s):
         attempts.append(time.monotonic())
         return q.get_or_create_annotator(s, "zoe").id
 
@@ -642,9 +635,6 @@ def test_busy_write_is_retried_with_backoff_then_reported(project):
 
 @SQLITE_PROJECT
 def test_busy_database_from_the_cli_and_from_the_label_tool(tmp_path, built_moving, project):
-    from db.engine import open_db
-    from labeltool.controller import Controller, ControllerConfig
-
     d = _copy_built(built_moving, tmp_path / "busy")
     with write_locked(d["db"]):   # the CLI: default policy, 5 attempts after the 2 s SQLite busy timeout each
         t0 = time.monotonic()

@@ -36,14 +36,24 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from labeltool_fixtures import *  # noqa: F401,F403
+from labeltool_fixtures import *  # noqa: F403
+from sqlalchemy import text
+
+from db import queries as q
+from db.engine import open_db, run_write, session_scope
+from db.errors import InvalidEditError
+from radar.formats import FORMATS, compute_format
+from radar.validate import check_adc, load_adc
+from radarlabel.cli import main
+from sim.simulate import SimOptions, simulate_drive
+from store.drive import open_drive, validate_drive
 
 SCALE = float(os.environ.get("RADARLABEL_PROPERTY_SCALE", "1"))
 COUNTS: dict[str, Counter] = defaultdict(Counter)
 SQLITE_PROJECT = pytest.mark.parametrize("project_template", ["sqlite"], indirect=True)
 
 
-def _settings(n: int):  # noqa: ANN202
+def _settings(n: int):
     return settings(max_examples=max(1, int(round(n * SCALE))), deadline=None, derandomize=False,
                     suppress_health_check=list(HealthCheck))
 
@@ -59,7 +69,7 @@ def _tally(prop: str, outcome: str) -> None:
 
 
 @pytest.fixture(autouse=True)
-def _current_test(request):  # noqa: ANN001, ANN202
+def _current_test(request):
     _CURRENT["test"] = request.node.originalname
     yield
 
@@ -89,7 +99,7 @@ DTYPES = ["complex64", "complex128", "float32", "float64", "int16", "int32", "bo
 
 
 @st.composite
-def adc_inputs(draw):  # noqa: ANN001, ANN201
+def adc_inputs(draw):
     """(array or list, expected message pattern or None for a good frame)."""
     if draw(st.integers(0, 19)) == 0:   # a ragged nested list
         return [[1.0, 2.0], [3.0]], r"not an array"
@@ -140,9 +150,6 @@ def adc_inputs(draw):  # noqa: ANN001, ANN201
 
 
 def test_adc_frames_are_checked_with_one_clear_error():
-    from radar.formats import FORMATS, compute_format
-    from radar.validate import check_adc
-
     @_settings(120)
     @given(adc_inputs(), st.sampled_from(FORMATS))
     def prop(case, fmt):
@@ -167,7 +174,7 @@ def test_adc_frames_are_checked_with_one_clear_error():
 
 
 @st.composite
-def damaged_npy(draw):  # noqa: ANN001, ANN201
+def damaged_npy(draw):
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     adc = (rng.normal(size=(1024, 32)) + 1j * rng.normal(size=(1024, 32))).astype(np.complex64)
     buf = io.BytesIO()
@@ -200,8 +207,6 @@ def damaged_npy(draw):  # noqa: ANN001, ANN201
 
 
 def test_damaged_adc_files_give_an_error_naming_the_file():
-    from radar.validate import load_adc
-
     folder = Path(tempfile.mkdtemp(prefix="rl-prop-adc-"))
     try:
         @_settings(80)
@@ -235,11 +240,7 @@ anything = st.one_of(numbers, numbers, st.sampled_from(WEIRD))
 FIELDS = ["cx", "cy", "length", "width", "yaw"]
 
 
-def _snapshot(engine) -> tuple:  # noqa: ANN001
-    from sqlalchemy import text
-
-    from db.engine import session_scope
-
+def _snapshot(engine) -> tuple:
     with session_scope(engine) as s:
         return (s.execute(text("SELECT id, frame_id, source, review, cx, cy, length, width, yaw, z, height, version, "
                                "deleted_at, deleted_reason, corrects_box_id FROM boxes ORDER BY id")).all(),
@@ -248,7 +249,7 @@ def _snapshot(engine) -> tuple:  # noqa: ANN001
                 s.execute(text("SELECT count(*) FROM annotators")).scalar())
 
 
-def _canonical(b) -> None:  # noqa: ANN001
+def _canonical(b) -> None:
     assert all(math.isfinite(v) for v in b.params)
     assert 0.3 < b.width <= b.length < 30 and -math.pi / 2 <= b.yaw < math.pi / 2
     assert abs(b.cx) <= 200 and abs(b.cy) <= 200
@@ -260,7 +261,7 @@ def test_edits_from_the_web_app_are_stored_canonical_or_refused_with_the_db_unch
     s = c.session("ana")
     assert s.open_first().ok
 
-    def pick(i: int):  # noqa: ANN202
+    def pick(i: int):
         s.reload()
         live = s.boxes
         s.select(live[i % len(live)].id)
@@ -314,10 +315,6 @@ def test_edits_from_the_web_app_are_stored_canonical_or_refused_with_the_db_unch
 
 @SQLITE_PROJECT
 def test_db_box_actions_refuse_bad_values_and_change_nothing(project):
-    from db import queries as q
-    from db.engine import open_db, run_write
-    from db.errors import InvalidEditError
-
     eng = open_db(project)
     frame_ids = [r[0] for r in _snapshot(eng)[1]]
 
@@ -356,13 +353,13 @@ num_text = st.one_of(st.sampled_from(["nan", "inf", "-inf", "1e309", "-1", "0", 
                      st.floats(-1e6, 1e6).map(repr), st.integers(-10**9, 10**9).map(str), junk_text)
 
 
-def _opt(name: str, values) -> st.SearchStrategy:  # noqa: ANN001
+def _opt(name: str, values) -> st.SearchStrategy:
     """[] (option left out) or [name, value]."""
     return st.one_of(st.just([]), values.map(lambda v: [name, v]))
 
 
 @st.composite
-def cli_args(draw, paths: dict):  # noqa: ANN001, ANN201
+def cli_args(draw, paths: dict):
     cmd = draw(st.sampled_from(["sample", "train", "export", "split", "dsp", "simulate", "eval", "status"]))
     parts: list[list[str]] = []
     if cmd == "sample":
@@ -407,8 +404,6 @@ def _not_long(v: str) -> bool:
 
 @SQLITE_PROJECT
 def test_cli_options_give_exit_code_and_one_line_never_a_traceback(project, tmp_path):
-    from radarlabel.cli import main
-
     paths = {"out": str(tmp_path / "out"), "nonempty": str(tmp_path / "nonempty")}
     Path(paths["out"]).mkdir()
     Path(paths["nonempty"]).mkdir()
@@ -446,8 +441,6 @@ def test_cli_options_give_exit_code_and_one_line_never_a_traceback(project, tmp_
 # ----------------------------------------------------------------------------- damaged drive folders
 @pytest.fixture(scope="module")
 def tiny_drive(tmp_path_factory) -> Path:
-    from sim.simulate import SimOptions, simulate_drive
-
     out = tmp_path_factory.mktemp("prop_drive") / "d"
     simulate_drive(out, SimOptions(seconds=0.2, calib_seconds=0.2, scene="local", seed=4, progress=False))
     return out
@@ -456,8 +449,6 @@ def tiny_drive(tmp_path_factory) -> Path:
 def _read_everything(root: Path) -> dict:
     """What the pipeline reads through store.drive: metadata, timestamps, every radar frame
     and LiDAR sweep of both sequences."""
-    from store.drive import open_drive
-
     d = open_drive(root)
     out = {"meta": d.meta}
     for rec in (d, d.calibration()):
@@ -470,19 +461,18 @@ def _read_everything(root: Path) -> dict:
     return out
 
 
-def _same(a, b) -> bool:  # noqa: ANN001
+def _same(a, b) -> bool:
     if isinstance(a, dict):
         return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
     if isinstance(a, (list, tuple)):
-        return isinstance(b, (list, tuple)) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+        return (isinstance(b, (list, tuple)) and len(a) == len(b)
+                and all(_same(x, y) for x, y in zip(a, b, strict=True)))
     if isinstance(a, np.ndarray):
         return isinstance(b, np.ndarray) and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True)
     return a == b
 
 
 def test_damaged_drive_files_are_named_never_a_raw_traceback(tiny_drive):
-    from store.drive import validate_drive
-
     assert validate_drive(tiny_drive) == []
     original = _read_everything(tiny_drive)
     files = sorted(str(p.relative_to(tiny_drive)) for p in tiny_drive.rglob("*")
