@@ -157,7 +157,7 @@ def plan_ego(segments: list[Segment], t_begin: float, t_end: float, rng: np.rand
     hold = np.zeros(n, dtype=bool)
     brake_from = np.full(n, np.inf)
     for sg in segments:
-        for (t_dec, t_stop, t_go) in sg.stops:
+        for (t_dec, _t_stop, t_go) in sg.stops:
             brake_from = np.where((t >= t_dec) & (t < t_go), t_dec, brake_from)
             hold |= (t >= t_dec) & (t < t_go)
     v = np.zeros(n)
@@ -202,7 +202,7 @@ def _add_at(tab: ObjectTable, road: Path, s: float, d: float, length: float, wid
 
 
 def _parked_car(tab: ObjectTable, road: Path, rng: np.random.Generator, s: float, d: float,
-                yaw_rel: float, mix=(0.8, 0.2, 0.0)) -> bool:
+                yaw_rel: float, mix: tuple[float, float, float] = (0.8, 0.2, 0.0)) -> bool:
     """Add a parked vehicle unless it would touch one already parked nearby (0.3 m margin)."""
     from geometry.boxes import rotated_iou
 
@@ -227,7 +227,8 @@ def _clear(s: float, keep_out: list[tuple[float, float]]) -> bool:
     return all(not (a <= s <= b) for a, b in keep_out)
 
 
-def _roadside_parking(tab, road, rng, s_a, s_b, d, occupancy, keep_out, facing) -> None:
+def _roadside_parking(tab: ObjectTable, road: Path, rng: np.random.Generator, s_a: float, s_b: float, d: float,
+                      occupancy: float, keep_out: list[tuple[float, float]], facing: int) -> None:
     s = s_a + rng.uniform(0.0, 6.0)
     while s < s_b - 3.0:
         if _clear(s, keep_out) and rng.random() < occupancy:
@@ -236,7 +237,8 @@ def _roadside_parking(tab, road, rng, s_a, s_b, d, occupancy, keep_out, facing) 
         s += 6.5
 
 
-def _buildings(tab, road, rng, s_a, s_b, side: int, keep_out, d_min=9.0) -> None:
+def _buildings(tab: ObjectTable, road: Path, rng: np.random.Generator, s_a: float, s_b: float, side: int,
+               keep_out: list[tuple[float, float]], d_min: float = 9.0) -> None:
     s = s_a + rng.uniform(0.0, 8.0)
     while s < s_b:
         length = float(rng.uniform(15.0, 45.0))
@@ -256,7 +258,8 @@ def _buildings(tab, road, rng, s_a, s_b, side: int, keep_out, d_min=9.0) -> None
         s = e + float(rng.uniform(3.0, 12.0))
 
 
-def _street_furniture(tab, road, rng, s_a, s_b, keep_out, d_curb=6.3) -> None:
+def _street_furniture(tab: ObjectTable, road: Path, rng: np.random.Generator, s_a: float, s_b: float,
+                      keep_out: list[tuple[float, float]], d_curb: float = 6.3) -> None:
     for side in (-1, 1):
         s = s_a + rng.uniform(0, 30)
         while s < s_b:
@@ -281,7 +284,7 @@ def _street_furniture(tab, road, rng, s_a, s_b, keep_out, d_curb=6.3) -> None:
             s += rng.uniform(10.0, 25.0)
 
 
-def _statics_highway(tab, road, rng, sg: Segment) -> None:
+def _statics_highway(tab: ObjectTable, road: Path, rng: np.random.Generator, sg: Segment) -> None:
     a, b = sg.s0, sg.s1
     if rng.random() < 0.5:
         _add_along(tab, road, a, b, 0.0, 0.5, 0.0, 0.81, BARRIER, 0.3, CONCRETE)
@@ -302,7 +305,8 @@ def _statics_highway(tab, road, rng, sg: Segment) -> None:
         s += rng.uniform(300, 700)
 
 
-def _statics_local(tab, road, rng, sg: Segment, keep_out, occupancy=0.35) -> None:
+def _statics_local(tab: ObjectTable, road: Path, rng: np.random.Generator, sg: Segment,
+                   keep_out: list[tuple[float, float]], occupancy: float = 0.35) -> None:
     a, b = sg.s0, sg.s1
     _roadside_parking(tab, road, rng, a, b, -4.9, occupancy, keep_out, 0.0)
     _roadside_parking(tab, road, rng, a, b, 4.9, occupancy, keep_out, math.pi)
@@ -311,7 +315,7 @@ def _statics_local(tab, road, rng, sg: Segment, keep_out, occupancy=0.35) -> Non
     _street_furniture(tab, road, rng, a, b, keep_out)
 
 
-def _statics_parking(tab, road, rng, sg: Segment) -> None:
+def _statics_parking(tab: ObjectTable, road: Path, rng: np.random.Generator, sg: Segment) -> None:
     """Blocks of perpendicular stalls (24 m) on both sides of the aisle, cross aisles between
     them, a sparser back row, light poles at the row ends, maybe a shop facade."""
     a, b = sg.s0, sg.s1
@@ -336,7 +340,7 @@ def _statics_parking(tab, road, rng, sg: Segment) -> None:
         _add_along(tab, road, a, b, side * float(rng.uniform(20.0, 30.0)), 0.4, 0.0, 8.0, WALL, 0.4, BUILDING)
 
 
-def _statics_other(tab, road, rng, sg: Segment) -> None:
+def _statics_other(tab: ObjectTable, road: Path, rng: np.random.Generator, sg: Segment) -> None:
     a, b = sg.s0, sg.s1
     for side in (-1, 1):
         s = a + rng.uniform(0, 20)
@@ -378,22 +382,25 @@ class DriveLayout:
     t_end: float
 
 
-def build_drive(scene: str, seconds: float, seed: int, t_start: float = 100.0) -> DriveLayout:
-    """The world of one drive: road, segments, ego plan, static content and traffic."""
-    order = plan_segments(scene, seconds, seed)
-    rng_plan = _rng(seed, 12)
+def _timed_segments(order: list[tuple[str, float]], t_start: float, t_begin: float, t_end: float,
+                    rng_plan: np.random.Generator) -> list[Segment]:
+    """The planned scenes back to back from t_start, each with its speed limit and ego speed; the
+    first and last reach a second beyond the simulated span."""
     segments: list[Segment] = []
     t = t_start
     for name, dur in order:
         lim, ego_v = _limits(name, rng_plan)
         segments.append(Segment(name, t, t + dur, lim, ego_v))
         t += dur
-    t_begin = t_start - PRE_ROLL_S
-    t_end = t_start + seconds + 2.0
     segments[0].t0 = t_begin - 1.0
     segments[-1].t1 = t_end + 1.0
-    # Crossing stops: the ego comes to rest 30 % into the segment (or shortly after the start
-    # of a short recording) and waits 6-12 s while the crossing road has green.
+    return segments
+
+
+def _plan_crossing_stops(segments: list[Segment], t_start: float, t_end: float,
+                         rng_plan: np.random.Generator) -> None:
+    """Crossing stops: the ego comes to rest 30 % into the segment (or shortly after the start
+    of a short recording) and waits 6-12 s while the crossing road has green."""
     for j, sg in enumerate(segments):
         if sg.scene != "crossing":
             continue
@@ -408,15 +415,11 @@ def build_drive(scene: str, seconds: float, seed: int, t_start: float = 100.0) -
             t_stop = t_dec + sg.ego_speed / 2.0
             wait = float(rng_plan.uniform(6.0, 12.0))
             sg.stops.append((t_dec, t_stop, t_stop + wait))
-    ego = plan_ego(segments, t_begin, t_end + 1.0, rng_plan)
-    for sg in segments:
-        sg.s0 = float(ego.s_at(max(sg.t0, t_begin)))
-        sg.s1 = float(ego.s_at(min(sg.t1, t_end + 1.0)))
-    segments[0].s0 -= 800.0
-    segments[-1].s1 += 800.0
-    # Road: straight, with gentle arcs on highway and rural segments.
+
+
+def _build_road(segments: list[Segment], rng_plan: np.random.Generator, rng_road: np.random.Generator) -> Path:
+    """Road: straight, with gentle arcs on highway and rural segments."""
     road = Path(0.0, 0.0, float(rng_plan.uniform(-np.pi, np.pi)), s_start=segments[0].s0)
-    rng_road = _rng(seed, 13)
     for sg in segments:
         s = sg.s0
         while s < sg.s1 - 1e-6:
@@ -428,25 +431,20 @@ def build_drive(scene: str, seconds: float, seed: int, t_start: float = 100.0) -
                 kappa = float(rng_road.choice([-1, 1]) / rng_road.uniform(400.0, 1200.0))
             road.append(step, kappa)
             s += step
-    bounds = np.array([sg.s0 for sg in segments] + [segments[-1].s1])
-    limits = np.array([sg.limit for sg in segments])
-    lanes: list[Lane] = [
-        Lane(road, EGO_LANE_D, 1, bounds[0], bounds[-1], 1 / 80.0, (0.0, 0.0), zones=(bounds, limits),
-             ego_lane=True),
-        Lane(road, -EGO_LANE_D, -1, -bounds[-1], -bounds[0], 1 / 70.0, (0.0, 0.0), zones=(bounds, limits)),
-    ]
-    tab = ObjectTable()
-    rng_st = _rng(seed, 14)
-    rng_lane = _rng(seed, 15)
-    # Intersections first: nothing else may stand in them, whichever segment's stretch they reach.
+    return road
+
+
+def _add_crossings(tab: ObjectTable, lanes: list[Lane], road: Path, segments: list[Segment], ego: EgoPlan,
+                   rng_st: np.random.Generator, rng_lane: np.random.Generator) -> None:
+    """Intersections first: nothing else may stand in them, whichever segment's stretch they
+    reach. Scene boundaries: lanes of one scene end where the next one's roadside begins; 12 m
+    on each side stay clear of static objects so a vehicle at a lane's end never overlaps them."""
     crossings = []
     for sg in segments:
-        for (t_dec, t_stop, t_go) in sg.stops:
+        for (t_dec, _t_stop, t_go) in sg.stops:
             s_int = float(ego.s_at(t_go - 0.05)) + 3.85 + 0.5 + 8.0
             crossings.append((s_int, t_dec, t_go))
     tab.keep_out = [(si - 16.0, si + 16.0) for si, _, _ in crossings]
-    # Scene boundaries: lanes of one scene end where the next one's roadside begins; keep 12 m
-    # on each side clear of static objects so a vehicle at a lane's end never overlaps them.
     tab.keep_out += [(sg.s0 - 12.0, sg.s0 + 12.0) for sg in segments[1:]]
     for s_int, t_dec, t_go in crossings:
         keep, tab.keep_out = tab.keep_out, []
@@ -455,6 +453,11 @@ def build_drive(scene: str, seconds: float, seed: int, t_start: float = 100.0) -
         for ln in lanes[:2]:
             u_stop = ln.direction * (s_int - ln.direction * 8.0)
             ln.stops.append(StopLine(u_stop, [(t_dec - 1.0, t_go)]))
+
+
+def _add_scene_content(tab: ObjectTable, lanes: list[Lane], road: Path, segments: list[Segment],
+                       rng_st: np.random.Generator) -> None:
+    """Each segment's static objects, and the highway's extra traffic lanes."""
     for sg in segments:
         a, b = sg.s0, sg.s1
         if sg.scene == "highway":
@@ -469,6 +472,33 @@ def build_drive(scene: str, seconds: float, seed: int, t_start: float = 100.0) -
         else:
             _statics_other(tab, road, rng_st, sg)
 
+
+def build_drive(scene: str, seconds: float, seed: int, t_start: float = 100.0) -> DriveLayout:
+    """The world of one drive: road, segments, ego plan, static content and traffic."""
+    rng_plan = _rng(seed, 12)
+    t_begin = t_start - PRE_ROLL_S
+    t_end = t_start + seconds + 2.0
+    segments = _timed_segments(plan_segments(scene, seconds, seed), t_start, t_begin, t_end, rng_plan)
+    _plan_crossing_stops(segments, t_start, t_end, rng_plan)
+    ego = plan_ego(segments, t_begin, t_end + 1.0, rng_plan)
+    for sg in segments:
+        sg.s0 = float(ego.s_at(max(sg.t0, t_begin)))
+        sg.s1 = float(ego.s_at(min(sg.t1, t_end + 1.0)))
+    segments[0].s0 -= 800.0
+    segments[-1].s1 += 800.0
+    road = _build_road(segments, rng_plan, _rng(seed, 13))
+    bounds = np.array([sg.s0 for sg in segments] + [segments[-1].s1])
+    limits = np.array([sg.limit for sg in segments])
+    lanes: list[Lane] = [
+        Lane(road, EGO_LANE_D, 1, bounds[0], bounds[-1], 1 / 80.0, (0.0, 0.0), zones=(bounds, limits),
+             ego_lane=True),
+        Lane(road, -EGO_LANE_D, -1, -bounds[-1], -bounds[0], 1 / 70.0, (0.0, 0.0), zones=(bounds, limits)),
+    ]
+    tab = ObjectTable()
+    rng_st = _rng(seed, 14)
+    _add_crossings(tab, lanes, road, segments, ego, rng_st, _rng(seed, 15))
+    _add_scene_content(tab, lanes, road, segments, rng_st)
+
     def scene_of_s(s: float) -> str:
         i = int(np.clip(np.searchsorted(bounds, s, side="right") - 1, 0, len(segments) - 1))
         return segments[i].scene
@@ -478,8 +508,8 @@ def build_drive(scene: str, seconds: float, seed: int, t_start: float = 100.0) -
     return DriveLayout(world, segments, t_start, t_start + seconds)
 
 
-def _add_crossing(tab: ObjectTable, lanes: list[Lane], road: Path, rng_st, rng_lane, s_int: float,
-                  t_dec: float, t_go: float) -> None:
+def _add_crossing(tab: ObjectTable, lanes: list[Lane], road: Path, rng_st: np.random.Generator,
+                  rng_lane: np.random.Generator, s_int: float, t_dec: float, t_go: float) -> None:
     """An intersection at s_int: a perpendicular road with two lanes, signals, corner buildings."""
     x, y, h = (float(q) for q in road.point(s_int, 0.0))
     hc = h + math.pi / 2
