@@ -10,7 +10,7 @@ module must describe the same thing (tests/test_db_schema.py compares them).
 from __future__ import annotations
 
 from datetime import datetime, timezone
-from typing import Any
+from typing import Any, cast
 
 import sqlalchemy as sa
 from sqlalchemy import (
@@ -81,6 +81,12 @@ JSONType = sa.JSON(none_as_null=True).with_variant(postgresql.JSONB(none_as_null
 
 class Base(DeclarativeBase):
     metadata = MetaData(naming_convention=NAMING)
+
+
+def table(model: type[Base]) -> sa.Table:
+    """A mapped class's Core table, typed as the Table it is (SQLAlchemy types `__table__` as a
+    FromClause, which has no insert() / update())."""
+    return cast(sa.Table, model.__table__)
 
 
 # ---------------------------------------------------------------------------- tables

@@ -42,6 +42,8 @@ def _json():
 
 
 def upgrade() -> None:
+    # size: a migration is frozen history; the first schema is one list of create_table calls and
+    # is never restructured after release (later changes are new revisions).
     op.create_table(
         "annotators",
         sa.Column("id", sa.Integer, primary_key=True),
