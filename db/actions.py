@@ -140,15 +140,23 @@ def _begin(session: Session, annotator: str, now: datetime | None) -> tuple[Anno
     return get_or_create_annotator(session, annotator), _now(now), uuid.uuid4().hex
 
 
+def _begin_on_box(session: Session, box_id: int, annotator: str, expected_version: int,
+                  now: datetime | None) -> tuple[Annotator, datetime, str, Box, Frame]:
+    """The opening of every action on one live box: the annotator, the clock and the audit id,
+    the box at the expected version, and its frame, leased to this annotator."""
+    ann, now_, aid = _begin(session, annotator, now)
+    box = _load_box(session, box_id, expected_version)
+    _require_live(session, box)
+    frame = _frame(session, box.frame_id)
+    _check_lease(session, frame, ann, now_)
+    return ann, now_, aid, box, frame
+
+
 # ----------------------------------------------------------------------------- box verdicts
 def accept_box(session: Session, box_id: int, *, annotator: str, expected_version: int,
                now: datetime | None = None) -> Box:
     """Accept an auto box (pending or rejected). A human box is already a label: no-op."""
-    ann, now, aid = _begin(session, annotator, now)
-    box = _load_box(session, box_id, expected_version)
-    _require_live(session, box)
-    frame = _frame(session, box.frame_id)
-    _check_lease(session, frame, ann, now)
+    ann, now, aid, box, frame = _begin_on_box(session, box_id, annotator, expected_version, now)
     if box.source == "human" or box.review == "accepted":
         return box
     before = _snap_box(box)
@@ -162,11 +170,7 @@ def accept_box(session: Session, box_id: int, *, annotator: str, expected_versio
 
 def _remove(session: Session, box_id: int, annotator: str, expected_version: int, now: datetime | None,
             action: str) -> Box:
-    ann, now, aid = _begin(session, annotator, now)
-    box = _load_box(session, box_id, expected_version)
-    _require_live(session, box)
-    frame = _frame(session, box.frame_id)
-    _check_lease(session, frame, ann, now)
+    ann, now, aid, box, frame = _begin_on_box(session, box_id, annotator, expected_version, now)
     before, after = [_snap_box(box)], []
     if box.source == "auto":
         if box.review == "rejected":
@@ -218,11 +222,7 @@ def edit_box(session: Session, box_id: int, *, annotator: str, expected_version:
     corrects_box_id = the auto box) carries the edit. A human box is updated in place. Values are
     checked (finite, 0.3 m < size < 30 m, |x|,|y| <= 200 m) and stored canonically (length >= width).
     """
-    ann, now, aid = _begin(session, annotator, now)
-    box = _load_box(session, box_id, expected_version)
-    _require_live(session, box)
-    frame = _frame(session, box.frame_id)
-    _check_lease(session, frame, ann, now)
+    ann, now, aid, box, frame = _begin_on_box(session, box_id, annotator, expected_version, now)
     vals = validate_human_box(
         box.cx if cx is None else cx, box.cy if cy is None else cy,
         box.length if length is None else length, box.width if width is None else width,
@@ -339,8 +339,8 @@ def accept_all(session: Session, frame_id: int, *, annotator: str,
     if expected_versions is not None:
         unseen = [b.id for b in pending if b.id not in expected_versions]
         if unseen:
-            raise StaleEditError(f"frame {frame_id} has pending boxes you have not seen ({', '.join(map(str, unseen))});"
-                                 " reload the frame")
+            raise StaleEditError(f"frame {frame_id} has pending boxes you have not seen "
+                                 f"({', '.join(map(str, unseen))}); reload the frame")
         listed = {b.id: b.version for b in session.scalars(select(Box).where(Box.id.in_(list(expected_versions))))}
         changed = [bid for bid, v in expected_versions.items() if listed.get(bid) != v]
         if changed:
@@ -366,11 +366,7 @@ def revert_box(session: Session, box_id: int, *, annotator: str, expected_versio
     An accepted/rejected auto box becomes pending; a human correction is soft-deleted and its auto
     box becomes pending again; an added box is soft-deleted.
     """
-    ann, now, aid = _begin(session, annotator, now)
-    box = _load_box(session, box_id, expected_version)
-    _require_live(session, box)
-    frame = _frame(session, box.frame_id)
-    _check_lease(session, frame, ann, now)
+    ann, now, aid, box, frame = _begin_on_box(session, box_id, annotator, expected_version, now)
     before, after = [_snap_box(box)], []
     result = box
     if box.source == "auto":
@@ -586,8 +582,8 @@ def record_gold_result(session: Session, gold_review_id: int, *, annotator: str,
     if review is None:
         raise RecordNotFoundError(f"no gold review with id {gold_review_id}")
     if review.gold_annotator_id != ann.id:
-        raise InvalidEditError(f"gold review {gold_review_id} is assigned to {_who(session, review.gold_annotator_id)}, "
-                               f"not {ann.name}")
+        raise InvalidEditError(f"gold review {gold_review_id} is assigned to "
+                               f"{_who(session, review.gold_annotator_id)}, not {ann.name}")
     before = {"state": review.state, "result": review.result}
     review.state, review.result, review.completed_at = "done", dict(result), now
     session.flush()

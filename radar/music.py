@@ -101,8 +101,8 @@ def unitary_q(L: int) -> np.ndarray:
 
 def steering(L: int, u: np.ndarray) -> np.ndarray:
     """Centred complex steering vectors (L, len(u)): exp(j pi (l - (L-1)/2) u)."""
-    l = np.arange(L) - (L - 1) / 2.0
-    return np.exp(1j * np.pi * np.outer(l, np.asarray(u, dtype=np.float64)))
+    pos = np.arange(L) - (L - 1) / 2.0   # element l's offset from the array centre
+    return np.exp(1j * np.pi * np.outer(pos, np.asarray(u, dtype=np.float64)))
 
 
 def _trig_basis(L: int, u: np.ndarray) -> np.ndarray:
@@ -168,6 +168,14 @@ def _check(range_spec: np.ndarray, cfg: MusicConfig) -> np.ndarray:
     return y.astype(np.complex128, copy=False)
 
 
+def _snapshots(range_spec: np.ndarray, cfg: MusicConfig) -> tuple[np.ndarray, int, int, int, int]:
+    """The checked snapshots y (n range bins x channels) and the sizes both MUSIC versions use:
+    n, the sub-array length L, the largest model order kmax, and the number of sub-arrays M."""
+    y = _check(range_spec, cfg)
+    n, n_ch = y.shape
+    return y, n, cfg.subarray, cfg.max_order, n_ch - cfg.subarray + 1
+
+
 # ---------------------------------------------------------------------------------------------
 # Vectorised MUSIC
 
@@ -217,10 +225,7 @@ def smoothed_covariance_real(y: np.ndarray, L: int) -> np.ndarray:
 def music(range_spec: np.ndarray, polar: PolarGrid, config: MusicConfig = MusicConfig()) -> MusicResult:
     """Vectorised MUSIC over all range bins (no Python loop per bin); see the module doc."""
     cfg = config
-    y = _check(range_spec, cfg)
-    n, n_ch = y.shape
-    L, kmax = cfg.subarray, cfg.max_order
-    M = n_ch - L + 1
+    y, n, L, kmax, M = _snapshots(range_spec, cfg)
     n_az = polar.n_azimuth
 
     c = smoothed_covariance_real(y, L)
@@ -310,10 +315,7 @@ def _signal_projectors(c: np.ndarray, bins: np.ndarray, lam: np.ndarray, k: np.n
 def music_loop(range_spec: np.ndarray, polar: PolarGrid, config: MusicConfig = MusicConfig()) -> MusicResult:
     """The same MUSIC, one range bin at a time, in complex arithmetic with a full eigh per bin."""
     cfg = config
-    y = _check(range_spec, cfg)
-    n, n_ch = y.shape
-    L, kmax = cfg.subarray, cfg.max_order
-    M = n_ch - L + 1
+    y, n, L, kmax, M = _snapshots(range_spec, cfg)
     a = steering(L, np.sin(polar.azimuth_rad))                     # (L, n_az)
     ex = np.eye(L)[::-1]
     pseudo = np.ones((n, polar.n_azimuth), dtype=np.float32)
