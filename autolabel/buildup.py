@@ -27,16 +27,23 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, NoReturn, Sequence
 
 import numpy as np
+from sqlalchemy import select
+from sqlalchemy.engine import Engine
+from sqlalchemy.orm import Session
 
 from autolabel.calibration import CalibrationConfig, calibrate, manual_transform, nominal_mounts
 from autolabel.inputs import DriveInputs, open_inputs
 from autolabel.pairing import Pair, downsample_step, pair_frames, repacked_times
 from autolabel.repack import RawSweep, ScanGeometry, cut_and_reference, repack_pair, scan_geometry
 from autolabel.sync import CONFIDENT, SyncConfig, sync_drive
+from db.engine import run_write, session_scope
+from db.ingest import flag_geometry_changed, replace_pending_auto_boxes, upsert_drive, upsert_frames
+from db.models import Drive, Frame
 from geometry.frames import apply, invert
+from radar.formats import compute_all
 from radar.grid import BEVGrid
 from store.checksum import sha256_file, sha256_file_or_none
 from store.data_folder import (
@@ -50,6 +57,7 @@ from store.data_folder import (
     sweep_arrays,
     write_atomic,
 )
+from store.drive import validate_drive
 
 DERIVED_VERSION = 1   # bump when the content of the derived arrays changes
 ESTIMATOR_VERSION = 1  # bump when calibration or sync change their results
@@ -146,7 +154,53 @@ def _problem_summary(problems: list) -> list[str]:
 
 
 # ----------------------------------------------------------------------------- stage 1
-def plan_drive(path: str | Path, engine, data_root: str | Path, options: BuildOptions = BuildOptions(),
+_KINDS = ("data_fft", "data_music", "img_fft", "img_music", "sweep")
+_NOT_CONFIDENT = ("clock offset not confident (confidence {:.2f} < " + str(CONFIDENT) + "): "
+                  "check it, or set one with `radarlabel drive set-offset`")
+
+
+@dataclass
+class _Planning:
+    """What stage 1 knows about a drive while it plans it: the recording, the stored row's
+    overrides and estimates, and the notes gathered so far."""
+
+    path: Path
+    name: str
+    engine: Engine
+    options: BuildOptions
+    say: Callable[[str], None]
+    problems: list
+    inputs: DriveInputs
+    stored: dict | None          # the drive row's overrides and estimates, None for a new drive
+    drive_id_known: int | None
+    notes: list[str]
+
+    @property
+    def meta(self) -> dict:
+        return self.inputs.meta
+
+    @property
+    def old(self) -> dict:
+        """drives.meta of the last build ({} for a new drive)."""
+        return self.stored["meta"] if self.stored else {}
+
+    @property
+    def reuse(self) -> bool:
+        """Estimates of an earlier build of the same recording with the same settings are reused
+        (calibration and sync are deterministic; a re-run only has to check the frames)."""
+        old = self.old
+        return bool(old) and old.get("fingerprint") == _fingerprint(self.path) \
+            and old.get("estimators") == self.options.estimators()
+
+    def fail(self, msg: str, keep_row: bool) -> NoReturn:
+        """Give up on the drive: a 'failed' state on its row (when it has one or `keep_row`)."""
+        if keep_row or self.drive_id_known is not None:
+            run_write(self.engine, upsert_drive, self.name, rig_id=self.inputs.rig_id, source_path=str(self.path),
+                      build_state="failed", build_error=msg)
+        raise ValueError(f"{self.name}: {msg}")
+
+
+def plan_drive(path: str | Path, engine: Engine, data_root: str | Path, options: BuildOptions = BuildOptions(),
                log: Callable[[str], None] | None = None) -> DrivePlan:
     """Validate, calibrate, sync and pair a drive; upsert its row; list the frames to build.
 
@@ -154,178 +208,177 @@ def plan_drive(path: str | Path, engine, data_root: str | Path, options: BuildOp
     (then nothing of it is written, except a 'failed' state on a drive row that already existed
     or whose calibration failed, so a manual calibration can be stored for it).
     """
-    from sqlalchemy import select
-
-    from db.engine import run_write, session_scope
-    from db.ingest import upsert_drive
-    from db.models import Drive, Frame
-
-    path = Path(path).resolve()
-    say = log or (lambda m: None)
-    from store.drive import validate_drive
-
-    problems = validate_drive(path)
-    inputs = open_inputs(path, problems)   # raises for an unreadable drive as a whole
-    name = drive_name_of(path)
-    meta = inputs.meta
-    step = downsample_step(float(meta.get("lidar", {}).get("rate_hz", 10.0)), options.rate_hz)
-    with session_scope(engine) as s:
-        row = s.scalar(select(Drive).where(Drive.name == name))
-        existing_state = None
-        if row is not None:
-            if row.source_path and Path(row.source_path).resolve() != path:
-                raise ValueError(f"drive name {name!r} is already used by {row.source_path}; "
-                                 "rename the drive folder or remove the other drive first")
-            existing_state = {"calibration": row.effective_calibration if row.override_calib_x is not None else None,
-                              "offset": row.override_clock_offset_s, "meta": dict(row.meta or {}),
-                              "estimate_offset": row.clock_offset_s, "estimate_conf": row.clock_offset_confidence,
-                              "estimate_calib": row.calib_x is not None}
-            drive_id_known = row.id
-        else:
-            drive_id_known = None
-    notes = []
-    for p in problems:
-        if not p.fatal:
-            notes.append(str(p))
-    # Estimates of an earlier build of the same recording with the same settings are reused
-    # (calibration and sync are deterministic; a re-run only has to check the frames).
-    old = existing_state["meta"] if existing_state else {}
-    reuse = bool(old) and old.get("fingerprint") == _fingerprint(path) and old.get("estimators") == options.estimators()
-
-    def fail(msg: str, keep_row: bool) -> None:
-        if keep_row or drive_id_known is not None:
-            run_write(engine, upsert_drive, name, rig_id=inputs.rig_id, source_path=str(path),
-                      build_state="failed", build_error=msg)
-        raise ValueError(f"{name}: {msg}")
-
-    # -- spatial calibration
-    calib_fields: dict[str, Any] = {}
-    manual = existing_state["calibration"] if existing_state else None
-    if manual is not None:
-        T = manual_transform(*manual, meta)
-        calib_info = {"source": "manual", "x": manual[0], "y": manual[1], "yaw": manual[2]}
-        say(f"{name}: manual calibration x={manual[0]:.3f} y={manual[1]:.3f} yaw={math.degrees(manual[2]):.3f} deg")
-    elif reuse and existing_state["estimate_calib"] and old.get("calibration", {}).get("source") == "estimate" \
-            and old.get("T_radar_lidar_estimate"):
-        T = np.asarray(old["T_radar_lidar_estimate"], dtype=np.float64)
-        calib_info = dict(old["calibration"])
-        say(f"{name}: calibration reused from the last build")
-    else:
-        if inputs.calibration.fatal:
-            fail(f"calibration sequence unusable ({inputs.calibration.fatal[0]}); "
-                 "store a calibration with `radarlabel drive set-calibration`", True)
-        try:
-            res = calibrate(inputs.calibration, meta, options.calibration)
-        except ValueError as exc:
-            fail(str(exc), True)
-        T = res.T_radar_lidar
-        calib_info = {"source": "estimate", **res.to_dict()}
-        calib_fields = {"calib_x": res.pose.x, "calib_y": res.pose.y, "calib_yaw": res.pose.yaw,
-                        "calib_residuals": res.to_dict(), "calib_n_reflectors": res.n_inliers}
-        say(f"{name}: calibration from {res.n_inliers} reflectors, rms {res.rms_m * 100:.1f} cm")
-
-    # -- scan geometry, re-packing cut and reference direction
-    sweeps = inputs.drive.usable_sweeps()
-    if len(sweeps) < 2:
-        fail("fewer than two usable LiDAR sweeps", False)
-    first = inputs.drive.read_sweep(sweeps[0])
-    n_cols = meta.get("lidar", {}).get("columns_per_sweep")
-    try:
-        geometry = scan_geometry(first.points, first.column, int(n_cols) if n_cols else None)
-        cut, ref, clearance = cut_and_reference(geometry, invert(T), BEVGrid(options.resolution_m))
-    except ValueError as exc:
-        fail(str(exc), False)
-    period = 1.0 / float(meta.get("lidar", {}).get("rate_hz", 10.0))
-    ref_times = repacked_times(inputs.drive.t_start(), geometry, cut, ref, period)
-
-    # -- clock offset
-    manual_off = existing_state["offset"] if existing_state else None
-    sync_fields: dict[str, Any] = {}
-    if manual_off is not None:
-        offset = float(manual_off)
-        sync_info = {"source": "manual", "offset_s": offset}
-        say(f"{name}: manual clock offset {offset * 1e3:+.2f} ms")
-    elif reuse and existing_state["estimate_offset"] is not None and old.get("sync", {}).get("source") == "estimate" \
-            and old.get("sync", {}).get("T_key") == _T_key(T):
-        offset = float(existing_state["estimate_offset"])
-        sync_info = dict(old["sync"])
-        if not sync_info.get("confident", True):
-            notes.append(f"clock offset not confident (confidence {sync_info.get('confidence', 0):.2f} < {CONFIDENT}): "
-                         "check it, or set one with `radarlabel drive set-offset`")
-        say(f"{name}: clock offset reused from the last build")
-    else:
-        raw = _SweepCache(inputs)
-
-        def sweep_points(j: int) -> tuple[np.ndarray, np.ndarray]:
-            r = repack_pair(raw(j), raw(j + 1), geometry, cut, ref, (j, j + 1))
-            return apply(T, r.points[:, :3].astype(np.float64)), r.t
-
-        t_er, _ = nominal_mounts(meta)
-        res_s = sync_drive(sorted(ref_times), sweep_points, inputs.drive.radar_t, inputs.drive.read_radar,
-                           -float(t_er[2, 3]), options.sync, _range_doppler_s(meta), inputs.drive.radar_usable,
-                           BEVGrid(options.resolution_m))
-        offset = res_s.offset_s
-        sync_info = {"source": "estimate", "T_key": _T_key(T), **res_s.to_dict()}
-        sync_fields = {"clock_offset_s": offset, "clock_offset_confidence": res_s.confidence}
-        say(f"{name}: clock offset {offset * 1e3:+.2f} ms, confidence {res_s.confidence:.2f}"
-            f"{'' if res_s.confident else ' (NOT confident)'}")
-        if not res_s.confident:
-            notes.append(f"clock offset not confident (confidence {res_s.confidence:.2f} < {CONFIDENT}): "
-                         "check it, or set one with `radarlabel drive set-offset`")
-
-    # -- pairing
-    pairs, pair_notes = pair_frames(ref_times, inputs.drive.radar_t, inputs.drive.radar_usable, offset, step,
-                                    options.max_pair_dt_s)
-    notes.extend(pair_notes)
-    if not pairs:
-        fail("no frame could be paired (" + "; ".join(pair_notes[:3]) + ")", False)
-
-    data_dir = prepare_drive_dir(Path(data_root), name, str(path))
+    pl = _start_planning(Path(path).resolve(), engine, options, log or (lambda m: None))
+    step = downsample_step(float(pl.meta.get("lidar", {}).get("rate_hz", 10.0)), options.rate_hz)
+    T, calib_info, calib_fields = _calibration(pl)
+    geometry, cut, ref, clearance = _scan_cut(pl, T)
+    period = 1.0 / float(pl.meta.get("lidar", {}).get("rate_hz", 10.0))
+    ref_times = repacked_times(pl.inputs.drive.t_start(), geometry, cut, ref, period)
+    offset, sync_info, sync_fields = _clock_offset(pl, T, geometry, cut, ref, ref_times)
+    pairs = _pairs(pl, ref_times, offset, step)
+    data_dir = prepare_drive_dir(Path(data_root), pl.name, str(pl.path))
     derivation = _derivation_key(T, cut, ref, options)
-    old_meta = existing_state["meta"] if existing_state else {}
-    derivation_changed = bool(old_meta) and old_meta.get("derivation") != derivation
+    derivation_changed = bool(pl.old) and pl.old.get("derivation") != derivation
     meta_out = {"data_root": str(Path(data_root).resolve()), "derivation": derivation,
-                "options": options.derivation(), "fingerprint": _fingerprint(path), "step": step,
+                "options": options.derivation(), "fingerprint": _fingerprint(pl.path), "step": step,
                 "build_options": {"rate_hz": options.rate_hz, "resolution_m": options.resolution_m,
                                   "sweep_margin_m": options.sweep_margin_m, "sync_window_s": options.sync.window_s},
                 "scan": geometry.as_dict(), "cut_azimuth": cut, "ref_azimuth": ref, "cut_clearance": clearance,
                 "T_radar_lidar": np.asarray(T).tolist(), "calibration": calib_info, "sync": sync_info,
                 "estimators": options.estimators(),
                 "T_radar_lidar_estimate": (np.asarray(T).tolist() if calib_info.get("source") == "estimate"
-                                           else old.get("T_radar_lidar_estimate")),
-                "frames_planned": len(pairs), "notes": notes[:50]}
+                                           else pl.old.get("T_radar_lidar_estimate")),
+                "frames_planned": len(pairs), "notes": pl.notes[:50]}
+    drive_id, rows = run_write(engine, _upsert_building, pl, data_dir, meta_out, {**calib_fields, **sync_fields})
+    existing = {int(r[1]): {"id": int(r[0]), "radar_t": r[2]} for r in rows}
+    todo = _frames_to_build(pairs, {int(r[1]): r for r in rows}, Path(data_dir), derivation_changed)
+    summary = {"drive": pl.name, "path": str(pl.path), "drive_id": drive_id, "frames_planned": len(pairs),
+               "frames_to_build": len(todo), "calibration": calib_info, "sync": sync_info,
+               "problems": len(pl.problems), "derivation_changed": derivation_changed}
+    return DrivePlan(pl.name, str(pl.path), str(data_dir), drive_id, pl.problems, np.asarray(T), geometry, cut, ref,
+                     offset, derivation, derivation_changed, pairs, todo, existing, pl.notes, summary, options)
 
-    def upsert(session):
-        d = upsert_drive(session, name, rig_id=inputs.rig_id, source_path=str(path), data_dir=str(data_dir),
-                         build_state="building", build_error=None, meta=meta_out, **calib_fields, **sync_fields)
-        rows = session.execute(select(Frame.id, Frame.index, Frame.radar_t, Frame.lidar_t,
-                                      *[getattr(Frame, f"{k}_path") for k in ("data_fft", "data_music", "img_fft",
-                                                                              "img_music", "sweep")],
-                                      *[getattr(Frame, f"{k}_sha256") for k in ("data_fft", "data_music", "img_fft",
-                                                                                "img_music", "sweep")])
-                               .where(Frame.drive_id == d.id)).all()
-        return d.id, rows
 
-    drive_id, rows = run_write(engine, upsert)
-    kinds = ("data_fft", "data_music", "img_fft", "img_music", "sweep")
-    existing = {}
-    stored = {}
-    for r in rows:
-        existing[int(r[1])] = {"id": int(r[0]), "radar_t": r[2]}
-        stored[int(r[1])] = r
+def _start_planning(path: Path, engine: Engine, options: BuildOptions, say: Callable[[str], None]) -> _Planning:
+    """Validate the drive folder, open what is usable, and read the stored drive row."""
+    problems = validate_drive(path)
+    inputs = open_inputs(path, problems)   # raises for an unreadable drive as a whole
+    name = drive_name_of(path)
+    with session_scope(engine) as s:
+        row = s.scalar(select(Drive).where(Drive.name == name))
+        stored = None
+        drive_id_known = None
+        if row is not None:
+            if row.source_path and Path(row.source_path).resolve() != path:
+                raise ValueError(f"drive name {name!r} is already used by {row.source_path}; "
+                                 "rename the drive folder or remove the other drive first")
+            stored = {"calibration": row.effective_calibration if row.override_calib_x is not None else None,
+                      "offset": row.override_clock_offset_s, "meta": dict(row.meta or {}),
+                      "estimate_offset": row.clock_offset_s, "estimate_conf": row.clock_offset_confidence,
+                      "estimate_calib": row.calib_x is not None}
+            drive_id_known = row.id
+    notes = [str(p) for p in problems if not p.fatal]
+    return _Planning(path, name, engine, options, say, problems, inputs, stored, drive_id_known, notes)
+
+
+def _calibration(pl: _Planning) -> tuple[np.ndarray, dict, dict[str, Any]]:
+    """T_radar_lidar: the manual one, else the last build's estimate, else the reflector fit.
+    Returns (T, what drives.meta records, the drive row's calibration columns)."""
+    manual = pl.stored["calibration"] if pl.stored else None
+    old = pl.old
+    if manual is not None:
+        x, y, yaw = manual
+        T = manual_transform(x, y, yaw, pl.meta)
+        pl.say(f"{pl.name}: manual calibration x={manual[0]:.3f} y={manual[1]:.3f} "
+               f"yaw={math.degrees(manual[2]):.3f} deg")
+        return T, {"source": "manual", "x": manual[0], "y": manual[1], "yaw": manual[2]}, {}
+    if pl.reuse and pl.stored and pl.stored["estimate_calib"] \
+            and old.get("calibration", {}).get("source") == "estimate" and old.get("T_radar_lidar_estimate"):
+        pl.say(f"{pl.name}: calibration reused from the last build")
+        return np.asarray(old["T_radar_lidar_estimate"], dtype=np.float64), dict(old["calibration"]), {}
+    if pl.inputs.calibration.fatal:
+        pl.fail(f"calibration sequence unusable ({pl.inputs.calibration.fatal[0]}); "
+                "store a calibration with `radarlabel drive set-calibration`", True)
+    try:
+        res = calibrate(pl.inputs.calibration, pl.meta, pl.options.calibration)
+    except ValueError as exc:
+        pl.fail(str(exc), True)
+    pl.say(f"{pl.name}: calibration from {res.n_inliers} reflectors, rms {res.rms_m * 100:.1f} cm")
+    fields = {"calib_x": res.pose.x, "calib_y": res.pose.y, "calib_yaw": res.pose.yaw,
+              "calib_residuals": res.to_dict(), "calib_n_reflectors": res.n_inliers}
+    return res.T_radar_lidar, {"source": "estimate", **res.to_dict()}, fields
+
+
+def _scan_cut(pl: _Planning, T: np.ndarray) -> tuple[ScanGeometry, float, float, float]:
+    """The LiDAR's scan geometry, the re-packing cut and reference direction (and the cut's
+    clearance from the radar's field of view)."""
+    sweeps = pl.inputs.drive.usable_sweeps()
+    if len(sweeps) < 2:
+        pl.fail("fewer than two usable LiDAR sweeps", False)
+    first = pl.inputs.drive.read_sweep(sweeps[0])
+    n_cols = pl.meta.get("lidar", {}).get("columns_per_sweep")
+    try:
+        geometry = scan_geometry(first.points, first.column, int(n_cols) if n_cols else None)
+        cut, ref, clearance = cut_and_reference(geometry, invert(T), BEVGrid(pl.options.resolution_m))
+    except ValueError as exc:
+        pl.fail(str(exc), False)
+    return geometry, cut, ref, clearance
+
+
+def _clock_offset(pl: _Planning, T: np.ndarray, geometry: ScanGeometry, cut: float, ref: float,
+                  ref_times: dict[int, float]) -> tuple[float, dict, dict[str, Any]]:
+    """t_radar - t_lidar: the manual one, else the last build's estimate (same calibration), else
+    autolabel.sync's. Returns (offset, what drives.meta records, the row's clock columns)."""
+    manual_off = pl.stored["offset"] if pl.stored else None
+    old_sync = pl.old.get("sync", {})
+    if manual_off is not None:
+        offset = float(manual_off)
+        pl.say(f"{pl.name}: manual clock offset {offset * 1e3:+.2f} ms")
+        return offset, {"source": "manual", "offset_s": offset}, {}
+    if pl.reuse and pl.stored and pl.stored["estimate_offset"] is not None \
+            and old_sync.get("source") == "estimate" and old_sync.get("T_key") == _T_key(T):
+        sync_info = dict(pl.old["sync"])
+        if not sync_info.get("confident", True):
+            pl.notes.append(_NOT_CONFIDENT.format(sync_info.get("confidence", 0)))
+        pl.say(f"{pl.name}: clock offset reused from the last build")
+        return float(pl.stored["estimate_offset"]), sync_info, {}
+    raw = _SweepCache(pl.inputs)
+
+    def sweep_points(j: int) -> tuple[np.ndarray, np.ndarray]:
+        r = repack_pair(raw(j), raw(j + 1), geometry, cut, ref, (j, j + 1))
+        return apply(T, r.points[:, :3].astype(np.float64)), r.t
+
+    t_er, _ = nominal_mounts(pl.meta)
+    drive = pl.inputs.drive
+    res = sync_drive(sorted(ref_times), sweep_points, drive.radar_t, drive.read_radar, -float(t_er[2, 3]),
+                     pl.options.sync, _range_doppler_s(pl.meta), drive.radar_usable,
+                     BEVGrid(pl.options.resolution_m))
+    pl.say(f"{pl.name}: clock offset {res.offset_s * 1e3:+.2f} ms, confidence {res.confidence:.2f}"
+           f"{'' if res.confident else ' (NOT confident)'}")
+    if not res.confident:
+        pl.notes.append(_NOT_CONFIDENT.format(res.confidence))
+    return (res.offset_s, {"source": "estimate", "T_key": _T_key(T), **res.to_dict()},
+            {"clock_offset_s": res.offset_s, "clock_offset_confidence": res.confidence})
+
+
+def _pairs(pl: _Planning, ref_times: dict[int, float], offset: float, step: int) -> list[Pair]:
+    """Radar frame <-> re-packed sweep pairs, downsampled to the kept rate."""
+    drive = pl.inputs.drive
+    pairs, pair_notes = pair_frames(ref_times, drive.radar_t, drive.radar_usable, offset, step,
+                                    pl.options.max_pair_dt_s)
+    pl.notes.extend(pair_notes)
+    if not pairs:
+        pl.fail("no frame could be paired (" + "; ".join(pair_notes[:3]) + ")", False)
+    return pairs
+
+
+def _upsert_building(session: Session, pl: _Planning, data_dir: Path, meta_out: dict,
+                     fields: dict[str, Any]) -> tuple[int, Sequence[Any]]:
+    """Upsert the drive row (state 'building'); returns its id and its stored frames' paths and
+    checksums."""
+    d = upsert_drive(session, pl.name, rig_id=pl.inputs.rig_id, source_path=str(pl.path), data_dir=str(data_dir),
+                     build_state="building", build_error=None, meta=meta_out, **fields)
+    rows = session.execute(select(Frame.id, Frame.index, Frame.radar_t, Frame.lidar_t,
+                                  *[getattr(Frame, f"{k}_path") for k in _KINDS],
+                                  *[getattr(Frame, f"{k}_sha256") for k in _KINDS])
+                           .where(Frame.drive_id == d.id)).all()
+    return d.id, rows
+
+
+def _frames_to_build(pairs: list[Pair], stored: dict[int, Any], data_dir: Path,
+                     derivation_changed: bool) -> list[Pair]:
+    """The pairs whose frame is not stored as it would be built now (same times, same derivation,
+    every array on disk with its checksum)."""
+    n = len(_KINDS)
     todo = []
     for p in pairs:
         r = stored.get(p.index)
         if r is not None and not derivation_changed and r[2] == p.radar_t and r[3] == p.lidar_t \
-                and all(r[4 + i] and r[9 + i] and sha256_file_or_none(Path(data_dir) / r[4 + i]) == r[9 + i]
-                        for i in range(len(kinds))):
+                and all(r[4 + i] and r[4 + n + i] and sha256_file_or_none(data_dir / r[4 + i]) == r[4 + n + i]
+                        for i in range(n)):
             continue
         todo.append(p)
-    summary = {"drive": name, "path": str(path), "drive_id": drive_id, "frames_planned": len(pairs),
-               "frames_to_build": len(todo), "calibration": calib_info, "sync": sync_info,
-               "problems": len(problems), "derivation_changed": derivation_changed}
-    return DrivePlan(name, str(path), str(data_dir), drive_id, problems, np.asarray(T), geometry, cut, ref, offset,
-                     derivation, derivation_changed, pairs, todo, existing, notes, summary, options)
+    return todo
 
 
 # ----------------------------------------------------------------------------- stage 2
@@ -343,14 +396,12 @@ def _inputs_for(plan: DrivePlan) -> DriveInputs:
 
 
 def frame_arrays(plan: DrivePlan, pair: Pair, inputs: DriveInputs | None = None,
-                 raw: Callable[[int], RawSweep] | None = None) -> dict[str, np.ndarray]:
+                 raw: Callable[[int], RawSweep] | None = None) -> dict[str, Any]:
     """The five arrays of one kept pair (not written): four radar formats, the sweep."""
-    from radar.formats import compute_all
-
     inputs = inputs or _inputs_for(plan)
     raw = raw or (lambda j: RawSweep.from_recorded(inputs.drive.read_sweep(j)))
     images = compute_all(inputs.drive.read_radar(pair.radar_index), plan.options.resolution_m)
-    out = {k: radar_array(k, images[FORMAT_OF_KIND[k]].image) for k in RADAR_KINDS}
+    out: dict[str, Any] = {k: radar_array(k, images[FORMAT_OF_KIND[k]].image) for k in RADAR_KINDS}
     rp = repack_pair(raw(pair.sweep), raw(pair.sweep + 1), plan.geometry, plan.cut_azimuth, plan.ref_azimuth,
                      (pair.sweep, pair.sweep + 1))
     pts = rp.points.astype(np.float64)
@@ -382,18 +433,15 @@ def build_frames(plan: DrivePlan, pairs: list[Pair]) -> list[dict]:
 
 
 # ----------------------------------------------------------------------------- stage 3, 4
-def commit_frames(engine, plan: DrivePlan, rows: list[dict]) -> int:
+def commit_frames(engine: Engine, plan: DrivePlan, rows: list[dict]) -> int:
     """Upsert frame rows in one transaction; re-derived frames lose pending auto boxes and, where
     a human worked, get flagged for a second look."""
-    from db.engine import run_write
-    from db.ingest import flag_geometry_changed, replace_pending_auto_boxes, upsert_frames
-
     if not rows:
         return 0
     moved = [plan.existing[r["index"]]["id"] for r in rows if r["index"] in plan.existing
              and (plan.derivation_changed or plan.existing[r["index"]]["radar_t"] != r["radar_t"])]
 
-    def write(session):
+    def write(session: Session) -> int:
         n = upsert_frames(session, plan.drive_id, rows)
         for fid in moved:
             replace_pending_auto_boxes(session, fid, [])
@@ -404,15 +452,12 @@ def commit_frames(engine, plan: DrivePlan, rows: list[dict]) -> int:
     return run_write(engine, write)
 
 
-def finish_drive(engine, plan: DrivePlan, built: int, errors: list[str]) -> dict:
+def finish_drive(engine: Engine, plan: DrivePlan, built: int, errors: list[str]) -> dict:
     """Mark the drive built (or failed when frames could not be built) and return its report."""
-    from db.engine import run_write
-    from db.ingest import upsert_drive
-
     state = "built" if not errors else "failed"
     msg = None if not errors else f"{len(errors)} batch(es) failed: {errors[0]}"
 
-    def write(session):
+    def write(session: Session) -> int:
         d = upsert_drive(session, plan.name, build_state=state, build_error=msg)
         m = dict(d.meta or {})
         m["frames_built_last_run"] = built
@@ -428,7 +473,7 @@ def finish_drive(engine, plan: DrivePlan, built: int, errors: list[str]) -> dict
     return rep
 
 
-def build_drive(path: str | Path, engine, data_root: str | Path, options: BuildOptions = BuildOptions(),
+def build_drive(path: str | Path, engine: Engine, data_root: str | Path, options: BuildOptions = BuildOptions(),
                 batch: int = 4, progress: Callable[[int], None] | None = None,
                 log: Callable[[str], None] | None = None) -> dict:
     """All stages of one drive in this process (the serial path of `radarlabel build`)."""

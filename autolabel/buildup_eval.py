@@ -27,11 +27,15 @@ import math
 from pathlib import Path
 
 import numpy as np
+from sqlalchemy import select
+from sqlalchemy.engine import Engine
 
 from autolabel.repack import RawSweep, ScanGeometry, repack_pair
+from db.engine import session_scope
+from db.models import Drive
 from geometry.frames import Pose2D, apply, invert
 from radar.grid import BEVGrid
-from sim.truth import open_truth
+from sim.truth import Truth, open_truth
 from store.drive import open_drive
 
 SHORT_SCAN_MS = 8.0   # vehicles the beam crosses within this time (< ~29 deg of the turn)
@@ -43,7 +47,7 @@ def calibration_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, flo
     return math.hypot(a.x - b.x, a.y - b.y), math.degrees(math.remainder(a.yaw - b.yaw, 2 * math.pi))
 
 
-def true_offset_s(truth) -> float:
+def true_offset_s(truth: Truth) -> float:
     """The true offset in the DB's convention t_radar = t_lidar + offset."""
     return -float(truth.clock_offset)
 
@@ -54,12 +58,12 @@ def _apparent_length(xy: np.ndarray, heading: float) -> float:
     return float(s.max() - s.min())
 
 
-def _lidar_boxes(truth, t_radar: float, T_lidar_ego: np.ndarray) -> dict[int, np.ndarray]:
+def _lidar_boxes(truth: Truth, t_radar: float, T_lidar_ego: np.ndarray) -> dict[int, np.ndarray]:
     """Vehicle boxes (cx, cy, l, w, heading) in the LiDAR frame at radar time t, by id."""
     b = truth.boxes_at(t_radar, clock="radar")
     out = {}
     yaw_f = math.atan2(T_lidar_ego[1, 0], T_lidar_ego[0, 0])
-    for i, eb in zip(b["id"], b["ego_box"]):
+    for i, eb in zip(b["id"], b["ego_box"], strict=True):
         c = apply(T_lidar_ego, np.array([[eb[0], eb[1], 0.0]]))[0]
         out[int(i)] = np.array([c[0], c[1], eb[2], eb[3], eb[4] + yaw_f])
     return out
@@ -144,15 +148,15 @@ def seam_events(drive_path: str | Path, meta: dict, min_speed: float = 10.0, sea
     return events
 
 
-def drive_report(engine, drive, min_speed: float = 10.0) -> dict | None:
+def drive_report(engine: Engine, drive: Drive, min_speed: float = 10.0) -> dict | None:
     """The oracle figures of one built drive (None when it has no truth)."""
     src = Path(drive.source_path or "")
     if not (src / "truth" / "meta.json").is_file():
         return None
     truth = open_truth(src)
     meta = drive.meta or {}
-    out = {"drive": drive.name, "scene": truth.meta.get("generator", {}).get("scene"),
-           "seed": truth.meta.get("generator", {}).get("seed"), "seconds": truth.meta.get("generator", {}).get("seconds")}
+    gen = truth.meta.get("generator", {})
+    out = {"drive": drive.name, "scene": gen.get("scene"), "seed": gen.get("seed"), "seconds": gen.get("seconds")}
     T = meta.get("T_radar_lidar")
     if T is not None:
         tr, yaw = calibration_error(np.asarray(T), truth.T_radar_lidar)
@@ -161,11 +165,14 @@ def drive_report(engine, drive, min_speed: float = 10.0) -> dict | None:
             ntr, nyaw = calibration_error(Pose2D(nom["x"], nom["y"], nom["yaw"]).matrix(), truth.T_radar_lidar)
             out.update({"nominal_translation_m": ntr, "nominal_yaw_deg": nyaw})
         out.update({"calib_translation_m": tr, "calib_yaw_deg": yaw,
-                    "calib_manual": drive.override_calib_x is not None, "calib_rms_m": (drive.calib_residuals or {}).get("rms_m")})
+                    "calib_manual": drive.override_calib_x is not None,
+                    "calib_rms_m": (drive.calib_residuals or {}).get("rms_m")})
     off = drive.effective_clock_offset_s
     if off is not None:
-        out.update({"sync_error_ms": (off - true_offset_s(truth)) * 1e3, "sync_confidence": drive.clock_offset_confidence,
-                    "sync_confident": bool(meta.get("sync", {}).get("confident", drive.override_clock_offset_s is not None)),
+        manual = drive.override_clock_offset_s is not None
+        out.update({"sync_error_ms": (off - true_offset_s(truth)) * 1e3,
+                    "sync_confidence": drive.clock_offset_confidence,
+                    "sync_confident": bool(meta.get("sync", {}).get("confident", manual)),
                     "sync_manual": drive.override_clock_offset_s is not None})
     if "scan" in meta:
         ev = seam_events(src, meta, min_speed=min_speed)
@@ -175,7 +182,8 @@ def drive_report(engine, drive, min_speed: float = 10.0) -> dict | None:
             a = np.array([e["error_after_m"] for e in ev])
             scan = np.array([e["own_scan_ms"] for e in ev])
             short = scan <= SHORT_SCAN_MS
-            out.update({"seam_abs_error_before_m": float(np.mean(np.abs(b))), "seam_abs_error_after_m": float(np.mean(np.abs(a))),
+            out.update({"seam_abs_error_before_m": float(np.mean(np.abs(b))),
+                        "seam_abs_error_after_m": float(np.mean(np.abs(a))),
                         "seam_max_abs_error_after_m": float(np.max(np.abs(a))),
                         "seam_events_short_scan": int(short.sum()),
                         "seam_abs_error_after_short_scan_m": float(np.mean(np.abs(a[short]))) if short.any() else None,
@@ -183,20 +191,16 @@ def drive_report(engine, drive, min_speed: float = 10.0) -> dict | None:
     return out
 
 
-def buildup_report(engine, min_speed: float = 10.0) -> dict:
+def buildup_report(engine: Engine, min_speed: float = 10.0) -> dict:
     """Per drive and per scene type (the simulator's scene argument)."""
-    from sqlalchemy import select
-
-    from db.engine import session_scope
-    from db.models import Drive
 
     with session_scope(engine) as s:
         drives = list(s.scalars(select(Drive).where(Drive.build_state == "built").order_by(Drive.name)))
     rows = [r for r in (drive_report(engine, d, min_speed) for d in drives) if r is not None]
     scenes: dict[str, dict] = {}
     for r in rows:
-        g = scenes.setdefault(r["scene"], {"drives": 0, "calib_translation_m": [], "calib_yaw_deg": [], "sync_error_ms": [],
-                                           "seam_before": [], "seam_after": [], "seam_events": 0,
+        g = scenes.setdefault(r["scene"], {"drives": 0, "calib_translation_m": [], "calib_yaw_deg": [],
+                                           "sync_error_ms": [], "seam_before": [], "seam_after": [], "seam_events": 0,
                                            "short_after": [], "short_events": 0})
         g["drives"] += 1
         for k in ("calib_translation_m", "calib_yaw_deg", "sync_error_ms"):

@@ -27,10 +27,15 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.ndimage import maximum_filter
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
+from autolabel.inputs import SequenceInputs
 from geometry.frames import Pose2D, invert, pose_matrix
 from radar.fft import azimuth_power, range_fft
 from radar.grid import PolarGrid
@@ -95,8 +100,8 @@ class CalibrationResult:
                 "max_residual_m": float(max(self.residuals_m)) if self.residuals_m else None,
                 "n_radar": self.n_radar, "n_lidar": self.n_lidar, "n_inliers": self.n_inliers,
                 "nominal": {"x": self.nominal.x, "y": self.nominal.y, "yaw": self.nominal.yaw},
-                "pairs": [[round(float(v), 4) for v in (*r, *l)]
-                          for r, l in zip(self.radar_points, self.lidar_points)]}
+                "pairs": [[round(float(v), 4) for v in (*rp, *lp)]
+                          for rp, lp in zip(self.radar_points, self.lidar_points, strict=True)]}
 
 
 # ----------------------------------------------------------------------------- mounts
@@ -248,7 +253,7 @@ def radar_peaks_polar(power_db: np.ndarray, polar: PolarGrid, config: Calibratio
     rows, cols = np.nonzero(is_max)
     order = np.argsort(img[rows, cols], kind="stable")[::-1][:config.max_peaks]
     out = []
-    for r, c in zip(rows[order], cols[order]):
+    for r, c in zip(rows[order], cols[order], strict=True):
         dr = _parabola_offset(img[r - 1, c], img[r, c], img[r + 1, c])
         dc = _parabola_offset(img[r, c - 1], img[r, c], img[r, c + 1])
         rr = (r + dr) * polar.range_resolution
@@ -258,7 +263,7 @@ def radar_peaks_polar(power_db: np.ndarray, polar: PolarGrid, config: Calibratio
     return RadarPeaks(a[:, :2], a[:, 2], a[:, 3], a[:, 4])
 
 
-def average_radar_power(recording, frames: list[int], polar: PolarGrid) -> np.ndarray:
+def average_radar_power(recording: Any, frames: list[int], polar: PolarGrid) -> np.ndarray:
     """Mean polar FFT power (Hann in azimuth) of the given radar frames of a static sequence."""
     acc = np.zeros(polar.shape, dtype=np.float64)
     for i in frames:
@@ -269,10 +274,6 @@ def average_radar_power(recording, frames: list[int], polar: PolarGrid) -> np.nd
 
 def _components(pts: np.ndarray, eps: float) -> np.ndarray:
     """Single-linkage clusters: points closer than eps are connected (labels 0..n-1)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
-
     pairs = cKDTree(pts).query_pairs(eps, output_type="ndarray")
     g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(pts), len(pts)))
     return connected_components(g, directed=False)[1]
@@ -292,7 +293,7 @@ def lidar_reflector_clusters(points: np.ndarray, ground_z: float,
     centres = []
     order = np.argsort(labels, kind="stable")
     bounds = np.r_[0, np.flatnonzero(np.diff(labels[order])) + 1, len(labels)]
-    for a, b in zip(bounds[:-1], bounds[1:]):
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
         if b - a < config.cluster_min_points:
             continue
         p = pts[order[a:b]]
@@ -316,7 +317,8 @@ def _spread(indices: list[int], n: int) -> list[int]:
     return [indices[i] for i in pick]
 
 
-def calibrate(sequence, meta: dict, config: CalibrationConfig = CalibrationConfig()) -> CalibrationResult:
+def calibrate(sequence: SequenceInputs, meta: dict,
+              config: CalibrationConfig = CalibrationConfig()) -> CalibrationResult:
     """Fit T_radar_lidar from a calibration sequence.
 
     `sequence` is an autolabel.inputs.SequenceInputs (damaged frames and sweeps already left

@@ -11,7 +11,7 @@ import dataclasses
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import yaml
@@ -77,7 +77,7 @@ _SECTIONS = {"geometric": GeometricDetectorConfig, "fusion": FusionConfig,
              "radar_filter": RadarFilterConfig, "lidar_bev": LidarBEVConfig, "pipeline": PipelineConfig}
 
 
-def _section(cls, values, where: str):
+def _section(cls: type, values: Any, where: str) -> Any:
     if values is None:
         return cls()
     if not isinstance(values, dict):

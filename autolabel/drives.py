@@ -11,17 +11,25 @@ human boxes are never changed (autolabel.buildup.commit_frames).
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 from sqlalchemy import func, select
+from sqlalchemy.engine import Engine
+from sqlalchemy.orm import Session
+from tqdm import tqdm
+
+from autolabel.buildup import BuildOptions, build_drive
+from autolabel.sync import SyncConfig
+from db.engine import run_write, session_scope
+from db.ingest import count_human_labels, delete_drive, get_drive, set_drive_override
+from db.models import Drive, Frame
+from store.data_folder import remove_drive_dir
 
 
 def _options_of(meta: dict):
     """The BuildOptions a drive was built with (so a re-derivation reuses its estimates)."""
-    from autolabel.buildup import BuildOptions
-    from autolabel.sync import SyncConfig
-
     o = (meta or {}).get("build_options") or {}
     kw = {k: o[k] for k in ("rate_hz", "resolution_m", "sweep_margin_m") if k in o}
     if "sync_window_s" in o:
@@ -29,12 +37,8 @@ def _options_of(meta: dict):
     return BuildOptions(**kw)
 
 
-def list_drives(engine) -> list[dict]:
+def list_drives(engine: Engine) -> list[dict]:
     """One summary per drive: state, frames, calibration, clock offset, overrides, data folder."""
-    from db.engine import session_scope
-    from db.ingest import count_human_labels
-    from db.models import Drive, Frame
-
     out = []
     with session_scope(engine) as s:
         counts = dict(s.execute(select(Frame.drive_id, func.count()).group_by(Frame.drive_id)).all())
@@ -61,18 +65,12 @@ def list_drives(engine) -> list[dict]:
     return out
 
 
-def _drive(session, name: str):
-    from db.ingest import get_drive
-
+def _drive(session: Session, name: str) -> Drive:
     return get_drive(session, name)
 
 
-def rederive(engine, name: str, log: Callable[[str], None] | None = None, progress: bool = True) -> dict:
+def rederive(engine: Engine, name: str, log: Callable[[str], None] | None = None, progress: bool = True) -> dict:
     """Build the drive again from its source folder with its stored overrides."""
-    from autolabel.buildup import build_drive
-    from db.engine import session_scope
-    from db.models import Frame
-
     with session_scope(engine) as s:
         d = _drive(s, name)
         source, meta, drive_id = d.source_path, dict(d.meta or {}), d.id
@@ -83,9 +81,7 @@ def rederive(engine, name: str, log: Callable[[str], None] | None = None, progre
         raise ValueError(f"drive {name!r} has no data folder recorded; build it first")
     bar = None
     if progress:
-        import sys
 
-        from tqdm import tqdm
         bar = tqdm(total=0, unit="frame", desc=f"re-derive {name}", file=sys.stderr, dynamic_ncols=True)
 
     def step(n: int) -> None:
@@ -108,16 +104,13 @@ def rederive(engine, name: str, log: Callable[[str], None] | None = None, progre
     return rep
 
 
-def set_offset(engine, name: str, offset_s: float | None, note: str | None = None,
+def set_offset(engine: Engine, name: str, offset_s: float | None, note: str | None = None,
                log: Callable[[str], None] | None = None, progress: bool = True) -> dict:
     """Store (or clear, with None) the manual clock offset, then re-derive the drive."""
-    from db.engine import run_write
-    from db.ingest import set_drive_override
-
     if offset_s is not None and not (math.isfinite(offset_s) and abs(offset_s) < 10.0):
         raise ValueError(f"clock offset must be a finite number of seconds below 10 s, got {offset_s}")
 
-    def write(session):
+    def write(session: Session) -> Any:
         d = _drive(session, name)
         set_drive_override(session, d.id, clock_offset_s=offset_s, note=note)
 
@@ -125,19 +118,16 @@ def set_offset(engine, name: str, offset_s: float | None, note: str | None = Non
     return rederive(engine, name, log, progress)
 
 
-def set_calibration(engine, name: str, xyyaw: tuple[float, float, float] | None, note: str | None = None,
+def set_calibration(engine: Engine, name: str, xyyaw: tuple[float, float, float] | None, note: str | None = None,
                     log: Callable[[str], None] | None = None, progress: bool = True) -> dict:
     """Store (or clear, with None) the manual calibration (x, y, yaw: LiDAR -> radar), re-derive."""
-    from db.engine import run_write
-    from db.ingest import set_drive_override
-
     if xyyaw is not None:
         x, y, yaw = (float(v) for v in xyyaw)
         if not all(math.isfinite(v) for v in (x, y, yaw)) or abs(x) > 20 or abs(y) > 20:
             raise ValueError(f"calibration must be finite with |x|, |y| <= 20 m, got x={x}, y={y}, yaw={yaw}")
         xyyaw = (x, y, yaw)
 
-    def write(session):
+    def write(session: Session) -> Any:
         d = _drive(session, name)
         set_drive_override(session, d.id, calibration=xyyaw, note=note)
 
@@ -145,17 +135,13 @@ def set_calibration(engine, name: str, xyyaw: tuple[float, float, float] | None,
     return rederive(engine, name, log, progress)
 
 
-def remove_drive(engine, name: str, force: bool = False) -> dict:
+def remove_drive(engine: Engine, name: str, force: bool = False) -> dict:
     """Delete a drive, its frames, boxes and truth, and its data folder.
 
     Refused while the drive holds human labels (human boxes, or auto boxes a person reviewed)
     unless `force`: labels are exported by the label tool before a drive goes.
     """
-    from db.engine import run_write
-    from db.ingest import count_human_labels, delete_drive
-    from store.data_folder import remove_drive_dir
-
-    def write(session):
+    def write(session: Session) -> Any:
         d = _drive(session, name)
         n_human = count_human_labels(session, d.id)
         data_dir = d.data_dir

@@ -103,18 +103,18 @@ class FusedDetections:
 
     def provenance(self, i: int) -> dict:
         """Object i's provenance as plain JSON-able values (for the DB)."""
-        return {"detectors": [d for d, c in zip(self.detectors, self.support[i]) if c > 0],
-                "variants": {d: int(c) for d, c in zip(self.detectors, self.support[i])},
+        return {"detectors": [d for d, c in zip(self.detectors, self.support[i], strict=True) if c > 0],
+                "variants": {d: int(c) for d, c in zip(self.detectors, self.support[i], strict=True)},
                 "n_sets": int(self.n_sets[i]), "n_total_sets": self.n_total_sets,
                 "n_members": int(self.n_members[i]), "fused_score": float(self.score[i]),
                 "soft_nms_score": float(self.soft_nms_score[i]),
-                "detector_scores": {d: float(v) for d, v in zip(self.detectors, self.detector_score[i])}}
+                "detector_scores": {d: float(v) for d, v in zip(self.detectors, self.detector_score[i], strict=True)}}
 
-    def select(self, mask) -> "FusedDetections":
+    def select(self, mask: np.ndarray) -> FusedDetections:
         m = np.asarray(mask, dtype=bool)
         return FusedDetections(self.boxes[m], self.score[m], self.soft_nms_score[m], self.n_sets[m],
                                self.n_members[m], self.support[m], self.detectors,
-                               self.sets_per_detector, [x for x, k in zip(self.members, m) if k],
+                               self.sets_per_detector, [x for x, k in zip(self.members, m, strict=True) if k],
                                self.detector_score[m])
 
 
@@ -124,7 +124,7 @@ def _empty(detectors: tuple[str, ...], per: tuple[int, ...]) -> FusedDetections:
                            detectors, per, [])
 
 
-def _as_set(arr, what: str) -> np.ndarray:
+def _as_set(arr: np.ndarray, what: str) -> np.ndarray:
     a = np.asarray(arr, dtype=np.float64)
     if a.size == 0:
         return np.zeros((0, 6))
@@ -167,7 +167,7 @@ def fuse_detections(sets: Mapping[str, Sequence[np.ndarray]], config: FusionConf
         return _empty(detectors, per)
     rows, set_of = [], []
     set_detector = np.repeat(np.arange(len(detectors)), per)    # detector of each set
-    for s_idx, (d, vi) in enumerate((d, vi) for d in detectors for vi in range(len(sets[d]))):
+    for s_idx, (d, vi) in enumerate((det, vi) for det in detectors for vi in range(len(sets[det]))):
         a = _as_set(sets[d][vi], f"detection set {vi} of {d}")
         rows.append(a)
         set_of.append(np.full(len(a), s_idx))
@@ -188,7 +188,7 @@ def fuse_detections(sets: Mapping[str, Sequence[np.ndarray]], config: FusionConf
                                      score_threshold=cfg.soft_nms_score_threshold)
     iou = rotated_iou(ub, ub)
     seeds, seed_scores = [], []
-    for i, sc in zip(kept, decayed):
+    for i, sc in zip(kept, decayed, strict=True):
         if seeds and (iou[i, seeds] > cfg.merge_iou).any():
             continue
         seeds.append(int(i))

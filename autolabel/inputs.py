@@ -56,7 +56,7 @@ class SequenceInputs:
         ts, loc, vnums = [], [], []
         self.skipped_chunks: list[str] = []
         frame0, chunk_len = 0, None
-        for num, f in _numbered(self.base / RADAR_DIR, CHUNK_RE).items():
+        for f in _numbered(self.base / RADAR_DIR, CHUNK_RE).values():
             t = None
             if f.resolve() not in bad_files:
                 try:

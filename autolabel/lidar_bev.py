@@ -40,7 +40,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from autolabel.tta import TTA_VARIANTS, unaugment_boxes
+from autolabel.tta import TTA_VARIANTS, augment_points, unaugment_boxes
+from detector.config import DetectorConfig
 from geometry.boxes import mirror_boxes_y, normalize_boxes, rotate_boxes_90
 from radar.grid import BEVGrid
 from store.atomic import atomic_replace
@@ -84,12 +85,12 @@ class BEVRaster:
         """The BEVGrid of the grid frame (LiDAR frame shifted by +half_extent along x)."""
         return BEVGrid(self.resolution, 2 * self.half_extent, self.half_extent)
 
-    def contains(self, x, y) -> np.ndarray:
+    def contains(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         h = self.half_extent
         x, y = np.asarray(x), np.asarray(y)
         return (np.abs(x) < h) & (np.abs(y) < h)
 
-    def rasterize(self, points) -> np.ndarray:
+    def rasterize(self, points: np.ndarray) -> np.ndarray:
         """(3, N, N) uint8 BEV image of a sweep (P, >=3; column 3 intensity, else 0).
 
         Empty, non-finite rows and points outside the square or the height band are dropped;
@@ -124,12 +125,12 @@ class BEVRaster:
         out[2] = strongest.reshape(n, n)
         return out
 
-    def to_grid_frame(self, boxes) -> np.ndarray:
+    def to_grid_frame(self, boxes: np.ndarray) -> np.ndarray:
         b = np.array(boxes, dtype=np.float64, copy=True).reshape(-1, np.shape(boxes)[-1] if np.size(boxes) else 5)
         b[:, 0] += self.half_extent
         return b
 
-    def from_grid_frame(self, boxes) -> np.ndarray:
+    def from_grid_frame(self, boxes: np.ndarray) -> np.ndarray:
         b = np.array(boxes, dtype=np.float64, copy=True).reshape(-1, np.shape(boxes)[-1] if np.size(boxes) else 5)
         b[:, 0] -= self.half_extent
         return b
@@ -148,7 +149,7 @@ def augment_bev(image: np.ndarray, variant: tuple[int, bool]) -> np.ndarray:
     return np.ascontiguousarray(np.rot90(img, k=k, axes=(-2, -1)))
 
 
-def augment_boxes(boxes, variant: tuple[int, bool]) -> np.ndarray:
+def augment_boxes(boxes: np.ndarray, variant: tuple[int, bool]) -> np.ndarray:
     """Boxes (M, >=5) of the original sweep expressed in variant (k, mirrored)'s frame (the
     forward map; autolabel.tta.unaugment_boxes is its inverse)."""
     arr = np.asarray(boxes, dtype=np.float64)
@@ -180,10 +181,8 @@ class LidarBEVConfig:
         return p if p.is_absolute() else REPO_ROOT / p
 
 
-def lidar_bev_detector_config(raster: BEVRaster | None = None, **overrides: Any):
+def lidar_bev_detector_config(raster: BEVRaster | None = None, **overrides: Any) -> DetectorConfig:
     """The detector.config.DetectorConfig of the LiDAR BEV network (narrow, 2 anchors)."""
-    from detector.config import DetectorConfig
-
     r = raster or BEVRaster()
     fields = dict(name="lidar-bev", data_format="lidar-bev", in_channels=3, bev_resolution=r.resolution,
                   x_max=2 * r.half_extent, y_half=r.half_extent, base_channels=12, bottleneck_expansion=2,
@@ -196,8 +195,11 @@ def lidar_bev_detector_config(raster: BEVRaster | None = None, **overrides: Any)
 
 # ----------------------------------------------------------------------------- checkpoints
 
-def save_checkpoint(path: str | os.PathLike, net, cfg, raster: BEVRaster, anchors, meta: dict | None = None) -> Path:
+def save_checkpoint(path: str | os.PathLike, net: Any, cfg: DetectorConfig, raster: BEVRaster, anchors: Any,
+                    meta: dict | None = None) -> Path:
     """Write the weights (float32 state dict), the configs and `meta` atomically."""
+    # torch loads here, not at the top: autolabel.config imports this module and the review layer
+    # reads that config without ever running a network
     import torch
 
     path = Path(path)
@@ -217,6 +219,8 @@ def save_checkpoint(path: str | os.PathLike, net, cfg, raster: BEVRaster, anchor
 
 def load_checkpoint(path: str | os.PathLike) -> dict:
     """Read a checkpoint written by save_checkpoint; FileNotFoundError / ValueError naming it."""
+    # torch loads here, not at the top: autolabel.config imports this module and the review layer
+    # reads that config without ever running a network
     import torch
 
     p = Path(path)
@@ -236,7 +240,7 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
 class LidarBEVDetector:
     """The trained network with its raster and anchors; boxes (M, 6) in the LiDAR frame."""
 
-    def __init__(self, net, cfg, raster: BEVRaster, anchors, score_threshold: float = 0.3,
+    def __init__(self, net: Any, cfg: DetectorConfig, raster: BEVRaster, anchors: Any, score_threshold: float = 0.3,
                  nms_iou: float = 0.1, meta: dict | None = None, checkpoint: str | None = None):
         self.net = net.eval()
         self.cfg = cfg
@@ -250,8 +254,9 @@ class LidarBEVDetector:
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike | None = None, config: LidarBEVConfig | None = None
                         ) -> "LidarBEVDetector":
+        # torch loads here, not at the top: autolabel.config imports this module and the review layer
+        # reads that config without ever running a network
         from detector.anchors import AnchorSet
-        from detector.config import DetectorConfig
         from detector.net import build_network
 
         c = config or LidarBEVConfig()
@@ -270,6 +275,8 @@ class LidarBEVDetector:
     # -- inference
     def _forward(self, images: np.ndarray) -> list[np.ndarray]:
         """uint8 (B, 3, N, N) -> per image (M, 6) boxes in the LiDAR frame (of that image)."""
+        # torch loads here, not at the top: autolabel.config imports this module and the review layer
+        # reads that config without ever running a network
         import torch
 
         from detector.decode import decode_outputs
@@ -288,13 +295,13 @@ class LidarBEVDetector:
             res.append(normalize_boxes(np.c_[b, d.scores]))
         return res
 
-    def detect(self, points) -> np.ndarray:
+    def detect(self, points: np.ndarray) -> np.ndarray:
         """(M, 6) cx, cy, length, width, yaw, score of one sweep, LiDAR frame."""
         return self._forward(self.raster.rasterize(points)[None])[0]
 
     __call__ = detect
 
-    def detect_tta(self, points, batched: bool = True,
+    def detect_tta(self, points: np.ndarray, batched: bool = True,
                    variants: Sequence[tuple[int, bool]] = TTA_VARIANTS) -> list[np.ndarray]:
         """The detection sets of the TTA variants, each mapped back to the original frame.
 
@@ -303,11 +310,9 @@ class LidarBEVDetector:
         rasterise and run each variant alone), the reference the tests compare with.
         """
         if not batched:
-            from autolabel.tta import augment_points
-
             pts = np.asarray(points, dtype=np.float64)
             return [unaugment_boxes(self.detect(augment_points(pts, v)), v) for v in variants]
         base = self.raster.rasterize(points)
         stack = np.stack([augment_bev(base, v) for v in variants])
         found = self._forward(stack)
-        return [unaugment_boxes(f, v) if len(f) else np.zeros((0, 6)) for f, v in zip(found, variants)]
+        return [unaugment_boxes(f, v) if len(f) else np.zeros((0, 6)) for f, v in zip(found, variants, strict=True)]

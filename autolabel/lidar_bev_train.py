@@ -25,9 +25,13 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
+import torch
 
 from autolabel.lidar_bev import BEVRaster, augment_bev, augment_boxes, lidar_bev_detector_config, save_checkpoint
 from autolabel.tta import TTA_VARIANTS
+from detector.anchors import AnchorSet, build_targets
+from detector.loss import detection_loss
+from detector.net import build_network
 
 __all__ = ["Sample", "TrainResult", "train_lidar_bev", "anchors_from_samples"]
 
@@ -50,10 +54,8 @@ class TrainResult:
     history: list[dict]
 
 
-def anchors_from_samples(samples: Sequence[Sample], yaws=(-0.5 * math.pi, 0.0)):
+def anchors_from_samples(samples: Sequence[Sample], yaws: Sequence[float] = (-0.5 * math.pi, 0.0)) -> AnchorSet:
     """Anchor size = mean positive box size; yaws fixed to a set closed under the TTA group."""
-    from detector.anchors import AnchorSet
-
     b = np.concatenate([s.boxes for s in samples if len(s.boxes)] or [np.zeros((0, 5))])
     if len(b) == 0:
         raise ValueError("no positive boxes in the training samples")
@@ -73,11 +75,6 @@ def train_lidar_bev(samples: Sequence[Sample], out: str | Path, iterations: int 
                     ignore_iou: float = 0.4, meta: dict | None = None,
                     progress: Callable[[dict], None] | None = None) -> TrainResult:
     """Train from scratch and write the checkpoint to `out`; returns a summary."""
-    import torch
-
-    from detector.anchors import build_targets
-    from detector.loss import detection_loss
-    from detector.net import build_network
 
     if not samples:
         raise ValueError("no training samples")

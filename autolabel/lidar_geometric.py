@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import logging
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -115,7 +116,7 @@ class GeometricDetector:
     def detect(self, points: ArrayLike) -> np.ndarray:
         cfg = self.config
         ncol = 8 if self.with_height else 6
-        diag = {"clusters": 0, "boxes": 0, **{r: 0 for r in REASONS}, "plane": None}
+        diag: dict[str, Any] = {"clusters": 0, "boxes": 0, **{r: 0 for r in REASONS}, "plane": None}
         self.last_diagnostics = diag
         pts = _clean(points)
         if pts is None:

@@ -9,6 +9,7 @@ Samples can be cached in one .npz so a second training run skips the preparation
 """
 from __future__ import annotations
 
+import json
 import os
 import sys
 import tempfile
@@ -16,9 +17,13 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from tqdm import tqdm
 
 from autolabel.lidar_bev import BEVRaster
 from autolabel.lidar_bev_train import Sample
+from sim.lidar_truth import LidarTimeTruth
+from sim.truth import open_truth
+from store.drive import open_drive
 
 __all__ = ["build_samples", "save_samples", "load_samples"]
 
@@ -26,10 +31,6 @@ __all__ = ["build_samples", "save_samples", "load_samples"]
 def build_samples(drives: Sequence[str | os.PathLike], every: int = 2, min_points: int = 10,
                   raster: BEVRaster | None = None, progress: bool = True) -> tuple[list[Sample], dict]:
     """Samples of the drives and a summary (drives with their seeds, counts)."""
-    from sim.lidar_truth import LidarTimeTruth
-    from sim.truth import open_truth
-    from store.drive import open_drive
-
     if every < 1:
         raise ValueError(f"--every must be a positive integer, got {every}")
     raster = raster or BEVRaster()
@@ -47,11 +48,10 @@ def build_samples(drives: Sequence[str | os.PathLike], every: int = 2, min_point
     total = sum(len(j[4]) for j in jobs)
     bar = None
     if progress:
-        from tqdm import tqdm
         bar = tqdm(total=total, unit="sweep", desc="prepare", file=sys.stderr, dynamic_ncols=True)
     n_pos = n_ign = 0
     try:
-        for d, drv, truth, sweeps, idx in jobs:
+        for _d, _drv, truth, sweeps, idx in jobs:
             lt = LidarTimeTruth(truth)
             for j in idx:
                 sw = sweeps[j]
@@ -73,8 +73,6 @@ def build_samples(drives: Sequence[str | os.PathLike], every: int = 2, min_point
 
 def save_samples(path: str | os.PathLike, samples: Sequence[Sample], info: dict) -> Path:
     """One .npz with the images, the boxes (concatenated, with per-sample counts) and info."""
-    import json
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {"images": np.stack([s.image for s in samples]),
@@ -96,8 +94,6 @@ def save_samples(path: str | os.PathLike, samples: Sequence[Sample], info: dict)
 
 
 def load_samples(path: str | os.PathLike) -> tuple[list[Sample], dict]:
-    import json
-
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"sample cache not found: {p}")

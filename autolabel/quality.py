@@ -44,13 +44,26 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
+from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from sqlalchemy import or_, select
 
+from autolabel.config import DEFAULT_CONFIG_PATH, load_autolabel_config
+from autolabel.fusion import FusionConfig, fuse_detections
+from autolabel.radar_response import f1_curve, radar_response_auc
+from autolabel.run import stage_path
+from db.engine import open_db, session_scope
+from db.eval_truth import is_scored, iter_truth
+from db.models import Box, Drive, Frame, ModelRun
 from detector.metrics import RANGE_BANDS, evaluate_pr, match_frame, precision_recall_iou, threshold_key
+from geometry.boxes import rotated_iou
+from radar.grid import BEVGrid
+from store.data_folder import load_array
 
 __all__ = ["IOU_THRESHOLDS", "STAGES", "quality_report", "format_report", "markdown_tables",
            "choose_thresholds", "write_thresholds", "load_eval_frames"]
@@ -87,12 +100,6 @@ def _seed_of(source_path: str | None) -> int | None:
 
 def load_eval_frames(db_url: str, drives: Sequence[str] | None = None, need_stages: bool = True) -> list[dict]:
     """Per auto-labelled frame: truth (gt, ignore, invisible), DB auto boxes, stage arrays, scene."""
-    from sqlalchemy import or_, select
-
-    from autolabel.run import stage_path
-    from db.engine import open_db, session_scope
-    from db.eval_truth import is_scored, iter_truth
-    from db.models import Box, Drive, Frame
 
     engine = open_db(db_url)
     out = []
@@ -135,7 +142,8 @@ def load_eval_frames(db_url: str, drives: Sequence[str] | None = None, need_stag
                 out.append({"frame_id": int(f.id), "index": int(f.index), "drive": f.name, "scene": scene,
                             "seed": _seed_of(f.source_path),
                             "data_dir": f.data_dir, "img_music_path": f.img_music_path,
-                            "img_fft_path": f.img_fft_path, "sweep_path": f.sweep_path, "gt": arr[vis], "ignore": arr[~vis],
+                            "img_fft_path": f.img_fft_path, "sweep_path": f.sweep_path, "gt": arr[vis],
+                            "ignore": arr[~vis],
                             "invisible": arr[inv], "auto": np.array(auto[int(f.id)]).reshape(-1, 6), "stages": st})
     finally:
         engine.dispose()
@@ -149,14 +157,12 @@ def _shape(pr: dict) -> tuple[dict, dict]:
     return vals, cnts
 
 
-def _pr(gts, preds, ign) -> dict:
+def _pr(gts: list[np.ndarray], preds: list[np.ndarray], ign: list[np.ndarray]) -> dict:
     return {threshold_key(t): precision_recall_iou(gts, preds, t, ign) for t in IOU_THRESHOLDS}
 
 
-def _stage_sets(fr: dict, fusion_cfg, min_score: float, auc_threshold: float) -> dict[str, np.ndarray]:
+def _stage_sets(fr: dict, fusion_cfg: FusionConfig, min_score: float, auc_threshold: float) -> dict[str, np.ndarray]:
     """The boxes (M, 6) of every stage of one frame; ensemble stages carry the label score."""
-    from autolabel.fusion import fuse_detections
-
     st = fr["stages"]
     geo = st.get("geometric", np.zeros((0, 6))).reshape(-1, 6)
     bev = st.get("bev", np.zeros((0, 6))).reshape(-1, 6)
@@ -177,14 +183,7 @@ def _stage_sets(fr: dict, fusion_cfg, min_score: float, auc_threshold: float) ->
 def _run_config(db_url: str) -> tuple:
     """(fusion config, min label score, AUC threshold) of the newest auto-labelling run (else
     of the committed config)."""
-    from dataclasses import replace
 
-    from sqlalchemy import select
-
-    from autolabel.config import load_autolabel_config
-    from autolabel.fusion import FusionConfig
-    from db.engine import open_db, session_scope
-    from db.models import ModelRun
 
     engine = open_db(db_url)
     try:
@@ -203,8 +202,6 @@ def _run_config(db_url: str) -> tuple:
 
 def quality_report(db_url: str, drives: Sequence[str] | None = None) -> dict:
     """The report object (module docstring); NaN where a ratio is undefined (JSON null)."""
-    from geometry.boxes import rotated_iou
-
     frames = load_eval_frames(db_url, drives)
     if not frames:
         raise ValueError("no auto-labelled frame with a stage file in the database; run `radarlabel autolabel` first")
@@ -253,7 +250,7 @@ def quality_report(db_url: str, drives: Sequence[str] | None = None) -> dict:
             "drives": sorted({f["drive"] for f in frames}), "iou_thresholds": list(IOU_THRESHOLDS)}
 
 
-def _fmt(v) -> str:
+def _fmt(v: float | None) -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.3f}"
 
 
@@ -317,8 +314,6 @@ WEIGHT_GRID = tuple(round(0.1 * k, 1) for k in range(0, 11))
 
 def _best_cut(score: np.ndarray, auc: np.ndarray, true: np.ndarray, missed: int) -> dict | None:
     """Best F1 of "score >= s and AUC >= t" over s (score quantiles) and every t."""
-    from autolabel.radar_response import f1_curve
-
     levels = np.unique(np.quantile(score, np.linspace(0.0, 0.95, 77)))
     best = None
     for s_min in levels:
@@ -338,15 +333,10 @@ def _best_cut(score: np.ndarray, auc: np.ndarray, true: np.ndarray, missed: int)
     return best
 
 
-def choose_thresholds(db_url: str, config_path=None, formats=("img-music", "img-fft")) -> dict:
+def choose_thresholds(db_url: str, config_path: str | os.PathLike | None = None,
+                      formats: Sequence[str] = ("img-music", "img-fft")) -> dict:
     """The F1-maximising (radar format, geometric weight, minimum label score, AUC threshold)
     on held-out drives (module docstring)."""
-    from dataclasses import replace
-
-    from autolabel.config import load_autolabel_config
-    from autolabel.radar_response import f1_curve, radar_response_auc
-    from radar.grid import BEVGrid
-    from store.data_folder import load_array
 
     cfg = load_autolabel_config(config_path)
     rf = cfg.radar_filter
@@ -395,11 +385,9 @@ def choose_thresholds(db_url: str, config_path=None, formats=("img-music", "img-
             "floor_reference": rf.floor_reference, "noise_offset_db": rf.noise_offset_db}
 
 
-def write_thresholds(rep: dict, config_path=None, command: str = "") -> Path:
+def write_thresholds(rep: dict, config_path: str | os.PathLike | None = None, command: str = "") -> Path:
     """Rewrite the config's auc_threshold, min_score, weight_geometric and radar_format lines in place
     (comments and the rest of the file kept), with a comment naming the drives and command."""
-    from autolabel.config import DEFAULT_CONFIG_PATH, load_autolabel_config
-
     p = Path(config_path) if config_path else DEFAULT_CONFIG_PATH
     text = p.read_text()
     b = rep["best"]

@@ -43,7 +43,7 @@ class RadarFilterConfig:
     floor_reference: str = "peak"
     noise_offset_db: float = 0.0
 
-    def frame_floor_db(self, image_db) -> float:
+    def frame_floor_db(self, image_db: np.ndarray) -> float:
         """The floor (dB, below the frame maximum) that maps to 0 for this frame's image."""
         if self.floor_reference == "peak":
             return self.floor_db
@@ -63,7 +63,7 @@ class RadarFilterConfig:
             raise ValueError(f"radar filter auc_threshold must be in [0, 1], got {self.auc_threshold!r}")
 
 
-def normalise_db(image_db, floor_db: float = DEFAULT_FLOOR_DB) -> np.ndarray:
+def normalise_db(image_db: np.ndarray, floor_db: float = DEFAULT_FLOOR_DB) -> np.ndarray:
     """Map a dB image (0 dB = frame maximum) to [0, 1]: floor_db -> 0, 0 dB -> 1, linear in dB.
     Non-finite pixels count as the floor."""
     if not floor_db < 0:
@@ -73,7 +73,7 @@ def normalise_db(image_db, floor_db: float = DEFAULT_FLOOR_DB) -> np.ndarray:
     return np.clip(np.nan_to_num(v, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
 
 
-def sorted_response_auc(values) -> float:
+def sorted_response_auc(values: np.ndarray) -> float:
     """Area under the descending-sorted values in [0, 1] with x normalised to [0, 1].
 
     The curve is a step function with n steps of width 1/n, so the area is sum(v) / n; this
@@ -87,7 +87,7 @@ def sorted_response_auc(values) -> float:
     return float(np.dot(y, widths))
 
 
-def box_pixel_values(image, grid: BEVGrid, box, enlarge: float = 1.2) -> np.ndarray:
+def box_pixel_values(image: np.ndarray, grid: BEVGrid, box: np.ndarray, enlarge: float = 1.2) -> np.ndarray:
     """Values of `image` (grid.shape) at the pixels whose centres lie in `box` (5,) enlarged by
     `enlarge` in length and width (edges count in). Only the box's bounding window is tested."""
     b = validate_boxes(np.asarray(box, dtype=np.float64).reshape(1, -1)[:, :5])
@@ -103,7 +103,7 @@ def box_pixel_values(image, grid: BEVGrid, box, enlarge: float = 1.2) -> np.ndar
     return np.asarray(image)[rr.ravel()[inside], cc.ravel()[inside]]
 
 
-def radar_response_auc(image_db, grid: BEVGrid, boxes, enlarge: float = 1.2,
+def radar_response_auc(image_db: np.ndarray, grid: BEVGrid, boxes: np.ndarray, enlarge: float = 1.2,
                        floor_db: float = DEFAULT_FLOOR_DB) -> np.ndarray:
     """(M,) radar response strength in [0, 1] of each box (M, >=5, radar frame) on a BEV dB
     image of shape grid.shape; see the module docstring."""
@@ -119,7 +119,7 @@ def radar_response_auc(image_db, grid: BEVGrid, boxes, enlarge: float = 1.2,
 
 # ----------------------------------------------------------------------------- the threshold
 
-def f1_curve(strengths, is_true, n_missed: int = 0) -> dict[str, np.ndarray]:
+def f1_curve(strengths: np.ndarray, is_true: np.ndarray, n_missed: int = 0) -> dict[str, np.ndarray]:
     """Precision, recall and F1 of the rule "keep a box when strength >= t" for every distinct
     strength t (ascending). `is_true` marks the boxes that match truth; `n_missed` counts truth
     objects no box matched (they lower recall at every t and leave the best t unchanged)."""
@@ -145,7 +145,7 @@ def f1_curve(strengths, is_true, n_missed: int = 0) -> dict[str, np.ndarray]:
             "tp": tp, "fp": fp}
 
 
-def pick_threshold(strengths, is_true, n_missed: int = 0) -> float:
+def pick_threshold(strengths: np.ndarray, is_true: np.ndarray, n_missed: int = 0) -> float:
     """The strength threshold that maximises F1 of the kept boxes (keep when strength >= thr).
 
     Procedure (run on held-out drives, docs/autolabel.md): pool the fused boxes of all held-out

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -42,7 +43,7 @@ class RawSweep:
     t_start: float          # time of the sweep's first column (LiDAR clock)
 
     @classmethod
-    def from_recorded(cls, sweep) -> "RawSweep":
+    def from_recorded(cls, sweep: Any) -> RawSweep:
         """From a store.drive.LidarSweep (or anything with points, t, column, t_start)."""
         return cls(sweep.points, sweep.t, sweep.column, float(sweep.t_start))
 
@@ -73,7 +74,7 @@ class ScanGeometry:
     def column_of(self, azimuth: float) -> int:
         return int(round(self.fraction(azimuth) * self.n_columns)) % self.n_columns
 
-    def azimuth_of(self, column) -> np.ndarray:
+    def azimuth_of(self, column: np.ndarray) -> np.ndarray:
         return self.start_azimuth + self.spin * TWO_PI * np.asarray(column, dtype=np.float64) / self.n_columns
 
     def as_dict(self) -> dict:
@@ -98,11 +99,12 @@ def scan_geometry(points: np.ndarray, column: np.ndarray, n_columns: int | None 
     idx = np.flatnonzero(ok)[::step]
     az = np.arctan2(pts[idx, 1], pts[idx, 0]).astype(np.float64)
     n = int(n_columns) if n_columns else int(col.max()) + 1
-    best = None
+    best: tuple[int, float, float] | None = None
     for spin in (1, -1):
         start, strength = _circ_mean(az - spin * TWO_PI * col[idx] / n)
         if best is None or strength > best[2]:
             best = (spin, start, strength)
+    assert best is not None
     spin, start, strength = best
     if strength < 0.9:
         raise ValueError(f"LiDAR columns do not map to scan angles consistently (coherence {strength:.2f}); "

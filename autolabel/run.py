@@ -35,23 +35,37 @@ import hashlib
 import json
 import logging
 import math
+import multiprocessing as mp
 import os
-import signal
 import sys
 import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
+from sqlalchemy import and_, or_, select
+from sqlalchemy.engine import Engine
+from sqlalchemy.orm import Session
+from tqdm import tqdm
 
 from autolabel.config import AutolabelConfig, load_autolabel_config
-from autolabel.fusion import fuse_detections
+from autolabel.fusion import FusedDetections, fuse_detections
+from autolabel.lidar_bev import LidarBEVDetector
+from autolabel.lidar_geometric import GeometricDetector
+from autolabel.radar_response import radar_response_auc
 from autolabel.tta import run_tta
+from autolabel.workers import init_worker_process
+from db.engine import normalize_url, open_db, run_write, session_scope, sqlite_path
+from db.ingest import replace_pending_auto_boxes, upsert_model_run
+from db.models import Box, Drive, Frame
 from geometry.boxes import points_in_boxes, rotated_iou, transform_boxes
 from geometry.frames import Pose2D, apply, invert
 from radar.grid import DEFAULT_RESOLUTION, BEVGrid
-from store.data_folder import array_kind
+from store.checksum import sha256_file
+from store.data_folder import array_kind, npz_bytes, write_atomic
 from store.frame_files import frame_array_path, read_radar_array, read_sweep_arrays, resolve_data_dir
 
 __all__ = ["Detectors", "FrameLabels", "load_detectors", "sweep_problem", "label_sweep", "label_frame",
@@ -67,15 +81,14 @@ DETECTOR_NAMES = ("geometric", "bev")
 class Detectors:
     """The two LiDAR detectors of one process (the BEV network is loaded once per worker)."""
 
-    geometric: object
-    bev: object
+    geometric: GeometricDetector
+    bev: LidarBEVDetector
 
 
 def load_detectors(cfg: AutolabelConfig) -> Detectors:
+    # torch stays out of autolabel's imports (autolabel.config, read by the review layer, imports
+    # autolabel.lidar_bev, which defers it too): it loads where a network is made.
     import torch
-
-    from autolabel.lidar_bev import LidarBEVDetector
-    from autolabel.lidar_geometric import GeometricDetector
 
     torch.set_num_threads(1)
     return Detectors(GeometricDetector(cfg.geometric, with_height=True),
@@ -103,7 +116,7 @@ class FrameLabels:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def sweep_problem(points, min_points: int = 100) -> tuple[np.ndarray | None, str | None]:
+def sweep_problem(points: ArrayLike, min_points: int = 100) -> tuple[np.ndarray | None, str | None]:
     """(clean points, None) or (None, reason) for a sweep (P, >=3) that cannot be labelled.
 
     Non-finite rows are dropped (the reason then says so only when too few remain).
@@ -129,7 +142,8 @@ def sweep_problem(points, min_points: int = 100) -> tuple[np.ndarray | None, str
     return pts, None
 
 
-def _rows(boxes_r, fused, keep, auc, label, n_pts, zs, run_id: int | None, fmt: str) -> list[dict]:
+def _rows(boxes_r: np.ndarray, fused: FusedDetections, keep: np.ndarray, auc: np.ndarray, label: np.ndarray,
+          n_pts: np.ndarray, zs: np.ndarray | None, run_id: int | None, fmt: str) -> list[dict]:
     rows = []
     for i in np.flatnonzero(keep):
         prov = fused.provenance(int(i))
@@ -147,12 +161,11 @@ def _rows(boxes_r, fused, keep, auc, label, n_pts, zs, run_id: int | None, fmt: 
     return rows
 
 
-def label_sweep(points_lidar, T_radar_lidar, radar_image_db, detectors: Detectors, cfg: AutolabelConfig,
-                grid: BEVGrid | None = None, run_id: int | None = None, name: str = "sweep") -> FrameLabels:
+def label_sweep(points_lidar: ArrayLike, T_radar_lidar: ArrayLike, radar_image_db: np.ndarray, detectors: Detectors,
+                cfg: AutolabelConfig, grid: BEVGrid | None = None, run_id: int | None = None,
+                name: str = "sweep") -> FrameLabels:
     """Auto labels of one frame: sweep (P, >=3; LiDAR frame), the calibration it came with,
     the radar BEV image (dB, grid.shape). See the module docstring. `name` goes into the warning."""
-    from autolabel.radar_response import radar_response_auc
-
     t0 = time.perf_counter()
     grid = grid or BEVGrid()
     pts, problem = sweep_problem(points_lidar, cfg.pipeline.min_sweep_points)
@@ -160,6 +173,7 @@ def label_sweep(points_lidar, T_radar_lidar, radar_image_db, detectors: Detector
         problem = f"{name}: {problem}"
         log.warning("degenerate sweep, no boxes: %s", problem)
         return FrameLabels(np.zeros((0, 5)), [], {}, problem)
+    assert pts is not None
     t1 = time.perf_counter()
     geo = detectors.geometric(pts)                       # (M, 8): box, score, z_min, z_max
     geo_sets = run_tta(lambda _p: geo[:, :6], pts, invariant=True)
@@ -187,7 +201,7 @@ def label_sweep(points_lidar, T_radar_lidar, radar_image_db, detectors: Detector
         kb = fused.boxes[kept_idx]
         reach = 0.5 * np.hypot(kb[:, 2], kb[:, 3])
         near = np.zeros(len(pts), bool)
-        for b, r in zip(kb, reach):          # cheap bounding-circle pre-selection
+        for b, r in zip(kb, reach, strict=True):          # cheap bounding-circle pre-selection
             near |= (pts[:, 0] - b[0]) ** 2 + (pts[:, 1] - b[1]) ** 2 <= r * r
         sub = pts[near]
         sub = sub[(sub[:, 2] > ground + cfg.geometric.ground_threshold) & (sub[:, 2] < ground + 4.6)]
@@ -221,8 +235,6 @@ def stage_path(data_dir: str | os.PathLike, index: int) -> Path:
 
 
 def _write_stages(path: Path, stages: dict, meta: dict) -> None:
-    from store.data_folder import npz_bytes, write_atomic
-
     arrays = {k: np.asarray(v) for k, v in stages.items()}
     arrays["meta"] = np.array(json.dumps(meta, sort_keys=True))
     write_atomic(path, npz_bytes(arrays))
@@ -272,12 +284,7 @@ REVIEWED_IOU = 0.3   # a new auto box this close to a reviewed box is that box a
 
 
 def _init_worker(parent_pid: int, cfg_path: str | None, quiet: bool) -> None:
-    from autolabel.runner import set_parent_death_signal
-
-    set_parent_death_signal(signal.SIGKILL)
-    if os.getppid() != parent_pid:
-        os._exit(1)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    init_worker_process(parent_pid)
     if quiet:  # the parent logs the warnings the worker returns
         logging.getLogger("autolabel").setLevel(logging.ERROR)
     _WORKER.clear()
@@ -287,8 +294,6 @@ def _init_worker(parent_pid: int, cfg_path: str | None, quiet: bool) -> None:
 def _worker_state(cfg_path: str | None, url: str):
     key = (cfg_path, url)
     if _WORKER.get("key") != key:
-        from db.engine import open_db
-
         cfg = load_autolabel_config(cfg_path)
         _WORKER.update(key=key, cfg=cfg, detectors=load_detectors(cfg), engine=open_db(url))
     return _WORKER["cfg"], _WORKER["detectors"], _WORKER["engine"]
@@ -296,9 +301,6 @@ def _worker_state(cfg_path: str | None, url: str):
 
 def _label_batch(frames: list[dict], url: str, cfg_path: str | None, run_id: int) -> dict:
     """Label frames and write their boxes (one transaction); returns counts and warnings."""
-    from db.engine import run_write
-    from db.ingest import replace_pending_auto_boxes
-
     cfg, detectors, engine = _worker_state(cfg_path, url)
     results, warnings, errors = [], [], []
     seconds = 0.0
@@ -318,7 +320,7 @@ def _label_batch(frames: list[dict], url: str, cfg_path: str | None, run_id: int
 
     on_reviewed = [0]
 
-    def write(session):
+    def write(session: Session) -> list:
         out = []
         on_reviewed[0] = 0
         for fid, res in results:
@@ -338,15 +340,11 @@ def _label_batch(frames: list[dict], url: str, cfg_path: str | None, run_id: int
     return out
 
 
-def _off_reviewed_labels(session, frame_id: int, rows: list[dict]) -> list[dict]:
+def _off_reviewed_labels(session: Session, frame_id: int, rows: list[dict]) -> list[dict]:
     """The rows that do not lie on a box a human already decided on this frame (a live human box,
     an accepted or a rejected auto box) at rotated IoU >= REVIEWED_IOU: a re-run (after a killed
     run, or with a new config) must not put a new pending copy of a vehicle on top of its reviewed
     label, nor ask again about a box the reviewer rejected. Read in the write transaction."""
-    from sqlalchemy import and_, or_, select
-
-    from db.models import Box
-
     if not rows:
         return rows
     reviewed = session.execute(
@@ -358,15 +356,10 @@ def _off_reviewed_labels(session, frame_id: int, rows: list[dict]) -> list[dict]
         return rows
     new = np.array([[r[k] for k in ("cx", "cy", "length", "width", "yaw")] for r in rows], dtype=np.float64)
     iou = rotated_iou(new, np.array(reviewed, dtype=np.float64))
-    return [r for r, m in zip(rows, iou.max(axis=1)) if m < REVIEWED_IOU]
+    return [r for r, m in zip(rows, iou.max(axis=1), strict=True) if m < REVIEWED_IOU]
 
 
-def _select_frames(engine, drives: Sequence[str] | None, run_name: str) -> list[dict]:
-    from sqlalchemy import select
-
-    from db.engine import session_scope, sqlite_path
-    from db.models import Drive, Frame
-
+def _select_frames(engine: Engine, drives: Sequence[str] | None, run_name: str) -> list[dict]:
     with session_scope(engine) as s:
         q = (select(Frame.id, Frame.index, Frame.sweep_path, Frame.img_music_path, Frame.img_fft_path,
                     Frame.sweep_sha256, Frame.img_music_sha256, Frame.img_fft_sha256,
@@ -388,7 +381,8 @@ def _select_frames(engine, drives: Sequence[str] | None, run_name: str) -> list[
     for r in rows:
         meta = r.meta if isinstance(r.meta, dict) else {}
         data_dir = resolve_data_dir(r.data_dir, base)
-        out.append({"id": int(r.id), "index": int(r.index), "sweep_path": r.sweep_path,
+        # r[1] is Frame.index (to a type checker, r.index is the tuple method)
+        out.append({"id": int(r.id), "index": int(r[1]), "sweep_path": r.sweep_path,
                     "img_music_path": r.img_music_path, "img_fft_path": r.img_fft_path,
                     "sweep_sha256": r.sweep_sha256, "img_music_sha256": r.img_music_sha256,
                     "img_fft_sha256": r.img_fft_sha256, "data_dir": str(data_dir) if data_dir else None,
@@ -401,11 +395,6 @@ def run_autolabel(db_url: str, workers: int = 1, config_path: str | os.PathLike 
                   drives: Sequence[str] | None = None, batch: int = 6, progress: bool = True,
                   log_fn: Callable[[str], None] | None = None) -> dict:
     """Auto-label every unverified frame with a stored sweep (of `drives`, or all); returns a report."""
-    from db.engine import normalize_url, open_db, run_write
-    from db.ingest import upsert_model_run
-    from store.checksum import sha256_file
-
-    say = log_fn or (lambda m: None)
     t0 = time.perf_counter()
     cfg_path = None if config_path is None else str(Path(config_path).resolve())
     cfg = load_autolabel_config(cfg_path)
@@ -414,9 +403,32 @@ def run_autolabel(db_url: str, workers: int = 1, config_path: str | os.PathLike 
         raise FileNotFoundError(f"LiDAR BEV checkpoint not found: {ckpt} (train one with `radarlabel train-lidar`)")
     sha = sha256_file(ckpt)
     url = normalize_url(db_url)
+    run_name = f"autolabel-{config_key(cfg, sha)}"
+    run, frames = _open_run(url, cfg, run_name, ckpt, sha, drives)
+    chunks = [frames[i:i + batch] for i in range(0, len(frames), batch)]
+    n_workers = max(1, min(int(workers), len(chunks) or 1))
+    tally = _Tally(len(frames), log_fn or (lambda m: None), progress)
+    try:
+        if n_workers == 1:
+            for c in chunks:
+                tally.add(_label_batch(c, url, cfg_path, run), True)
+        else:
+            _label_in_workers(chunks, n_workers, url, cfg_path, run, tally)
+    finally:
+        tally.close()
+    wall = time.perf_counter() - t0
+    return {"db": url, "model_run": run_name, "model_run_id": run, "checkpoint": str(ckpt), "workers": n_workers,
+            **tally.totals, "warnings": len(tally.warnings), "warning_messages": tally.warnings[:50],
+            "errors": len(tally.errors), "error_messages": tally.errors[:50],
+            "auc_threshold": cfg.radar_filter.auc_threshold, "radar_format": cfg.pipeline.radar_format,
+            "wall_s": wall, "frames_per_s": tally.totals["labelled"] / wall if wall > 0 else math.nan}
+
+
+def _open_run(url: str, cfg: AutolabelConfig, run_name: str, ckpt: Path, sha: str,
+              drives: Sequence[str] | None) -> tuple[int, list[dict]]:
+    """The labels' model run (created once per config and checkpoint) and the frames to label."""
     engine = open_db(url)
     try:
-        run_name = f"autolabel-{config_key(cfg, sha)}"
         run = run_write(engine, lambda s: upsert_model_run(
             s, run_name, kind="autolabel", config=cfg.to_dict(), checkpoint_path=str(ckpt),
             checkpoint_sha256=sha, data_format="lidar-bev",
@@ -424,63 +436,59 @@ def run_autolabel(db_url: str, workers: int = 1, config_path: str | os.PathLike 
         frames = _select_frames(engine, drives, run_name)
     finally:
         engine.dispose()
-    totals = {"frames": len(frames), "labelled": 0, "added": 0, "removed": 0, "retired": 0, "kept_reviewed": 0,
-              "skipped_verified": 0, "fused": 0, "dropped_by_filter": 0, "dropped_on_reviewed": 0,
-              "label_seconds": 0.0}
-    warnings: list[str] = []
-    errors: list[str] = []
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(frames), unit="frame", desc="autolabel", file=sys.stderr, dynamic_ncols=True)
-    chunks = [frames[i:i + batch] for i in range(0, len(frames), batch)]
+    return run, frames
 
-    def merge(r: dict, in_process: bool) -> None:
-        for k in totals:
+
+class _Tally:
+    """The run's counts, warnings and errors, summed over the batches as they come back."""
+
+    def __init__(self, n_frames: int, say: Callable[[str], None], progress: bool):
+        self.totals: dict[str, float] = {
+            "frames": n_frames, "labelled": 0, "added": 0, "removed": 0, "retired": 0, "kept_reviewed": 0,
+            "skipped_verified": 0, "fused": 0, "dropped_by_filter": 0, "dropped_on_reviewed": 0,
+            "label_seconds": 0.0}
+        self.warnings: list[str] = []
+        self.errors: list[str] = []
+        self.say = say
+        self.bar = (tqdm(total=n_frames, unit="frame", desc="autolabel", file=sys.stderr, dynamic_ncols=True)
+                    if progress else None)
+
+    def add(self, r: dict, in_process: bool) -> None:
+        """One batch's report; a worker's warnings are logged here (the worker's logging is quiet)."""
+        for k in self.totals:
             if k != "frames":
-                totals[k] += r[k]
+                self.totals[k] += r[k]
         if not in_process:
             for w in r["warnings"]:
-                logging.getLogger(__name__).warning("degenerate sweep, no boxes: %s", w)
-        warnings.extend(r["warnings"])
-        errors.extend(r["errors"])
+                log.warning("degenerate sweep, no boxes: %s", w)
+        self.warnings.extend(r["warnings"])
+        self.errors.extend(r["errors"])
         for e in r["errors"]:
-            say(f"warning: {e}")
-        if bar is not None:
-            bar.update(r["frames"])
+            self.say(f"warning: {e}")
+        if self.bar is not None:
+            self.bar.update(r["frames"])
 
-    n_workers = max(1, min(int(workers), len(chunks) or 1))
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _label_in_workers(chunks: list[list[dict]], n_workers: int, url: str, cfg_path: str | None, run: int,
+                      tally: _Tally) -> None:
+    """The batches on spawned worker processes that die with this one."""
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    ex = ProcessPoolExecutor(max_workers=n_workers, mp_context=mp.get_context("spawn"),
+                             initializer=_init_worker, initargs=(os.getpid(), cfg_path, True))
     try:
-        if n_workers == 1:
-            for c in chunks:
-                merge(_label_batch(c, url, cfg_path, run), True)
-        else:
-            import multiprocessing as mp
-            from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
-            for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-                os.environ.setdefault(var, "1")
-            ex = ProcessPoolExecutor(max_workers=n_workers, mp_context=mp.get_context("spawn"),
-                                     initializer=_init_worker, initargs=(os.getpid(), cfg_path, True))
-            try:
-                pending = {ex.submit(_label_batch, c, url, cfg_path, run) for c in chunks}
-                while pending:
-                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for f in done:
-                        merge(f.result(), False)
-            except BaseException:
-                for p in list(getattr(ex, "_processes", {}).values()):
-                    p.kill()
-                ex.shutdown(wait=False, cancel_futures=True)
-                raise
-            ex.shutdown(wait=True)
-    finally:
-        if bar is not None:
-            bar.close()
-    wall = time.perf_counter() - t0
-    out = {"db": url, "model_run": run_name, "model_run_id": run, "checkpoint": str(ckpt), "workers": n_workers,
-           **totals, "warnings": len(warnings), "warning_messages": warnings[:50], "errors": len(errors),
-           "error_messages": errors[:50], "auc_threshold": cfg.radar_filter.auc_threshold,
-           "radar_format": cfg.pipeline.radar_format, "wall_s": wall,
-           "frames_per_s": totals["labelled"] / wall if wall > 0 else math.nan}
-    return out
+        pending = {ex.submit(_label_batch, c, url, cfg_path, run) for c in chunks}
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in done:
+                tally.add(f.result(), False)
+    except BaseException:
+        for p in list(getattr(ex, "_processes", {}).values()):
+            p.kill()
+        ex.shutdown(wait=False, cancel_futures=True)
+        raise
+    ex.shutdown(wait=True)

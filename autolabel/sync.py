@@ -350,6 +350,8 @@ def _cluster_curves(pb: _Problem, offsets: np.ndarray) -> np.ndarray:
     out = np.zeros((len(offsets), pb.n_clusters))
     if len(pb.xy) == 0:
         return out
+    norm = pb.norm
+    assert norm is not None, "_normalisers first"
     rt = pb.radar_t
     counts = np.maximum(np.bincount(pb.cid, minlength=pb.n_clusters), 1)
     for i, off in enumerate(offsets):
@@ -364,7 +366,7 @@ def _cluster_curves(pb: _Problem, offsets: np.ndarray) -> np.ndarray:
                 continue
             r, c = _apparent_rc(pb, pb.xy[ok], pb.v[ok], rt[kk[ok]] - tau[ok])
             got = map_coordinates(pb.cube, np.vstack([layer[ok], r, c]), order=1, mode="constant", cval=0.0)
-            vals[ok] += w[ok] * got / pb.norm[pb.cid[ok], layer[ok]]
+            vals[ok] += w[ok] * got / norm[pb.cid[ok], layer[ok]]
         out[i] = np.bincount(pb.cid, weights=vals, minlength=pb.n_clusters) / counts
     return out
 
@@ -377,10 +379,10 @@ def _votes(curves: np.ndarray, lo: np.ndarray, span: np.ndarray, sharpen: float)
 def _parabola(offsets: np.ndarray, s: np.ndarray, k: int) -> float:
     off = float(offsets[k])
     if 0 < k < len(s) - 1:
-        l, m, r = s[k - 1:k + 2]
-        den = l - 2 * m + r
+        left, mid, right = s[k - 1:k + 2]
+        den = left - 2 * mid + right
         if den < 0:
-            off += float(offsets[k + 1] - offsets[k]) * float(np.clip(0.5 * (l - r) / den, -0.5, 0.5))
+            off += float(offsets[k + 1] - offsets[k]) * float(np.clip(0.5 * (left - right) / den, -0.5, 0.5))
     return off
 
 
@@ -420,7 +422,8 @@ def estimate_offset(objects: Sequence[ObjectPoints], radar_t: np.ndarray,
     frame_ids = np.array(sorted(need), dtype=np.int64)
     row_of = np.full(len(radar_t), -1, dtype=np.int64)
     row_of[frame_ids] = np.arange(len(frame_ids))
-    cube = np.stack([response(int(i)) for i in frame_ids]) if len(frame_ids) else np.zeros((1,) + polar.shape, np.float32)
+    cube = (np.stack([response(int(i)) for i in frame_ids]) if len(frame_ids)
+            else np.zeros((1,) + polar.shape, np.float32))
     base, cids = 0, []
     for o in used:
         cids.append(o.cid + base)
@@ -462,9 +465,9 @@ def estimate_offset(objects: Sequence[ObjectPoints], radar_t: np.ndarray,
     conf = confidence_of(n_moving, sigma)
     offs = np.concatenate([coarse, fine])
     sc = np.concatenate([s, fs])
-    o = np.argsort(offs, kind="stable")
+    by_offset = np.argsort(offs, kind="stable")
     return SyncResult(float(off), conf, conf >= CONFIDENT, sigma, n_moving, int(len(pb.xy)), len(objects),
-                      float(np.median(speed)), len(frame_ids), offs[o], sc[o])
+                      float(np.median(speed)), len(frame_ids), offs[by_offset], sc[by_offset])
 
 
 # ----------------------------------------------------------------------------- a whole drive
@@ -475,7 +478,8 @@ def run_starts(valid: Sequence[int], run_length: int, max_runs: int) -> list[int
     starts = [j for j in sorted(ok) if all(j + d in ok for d in range(-1, run_length + 1))]
     if not starts:
         return []
-    order, seen = [], set()
+    order: list[int] = []
+    seen: set[int] = set()
     n = len(starts)
     denom = 2
     while len(order) < min(max_runs, n) and denom <= 4 * n:

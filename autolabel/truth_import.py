@@ -13,12 +13,18 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from sqlalchemy import select
+from sqlalchemy.engine import Engine
+from sqlalchemy.orm import Session
 
-from sim.truth import open_truth
+from db.engine import run_write, session_scope
+from db.eval_truth import replace_truth_boxes
+from db.models import Frame
+from sim.truth import Truth, open_truth
 from sim.world import VEHICLE_CLASSES
 
 
-def truth_rows_at(truth, radar_t: float) -> list[dict]:
+def truth_rows_at(truth: Truth, radar_t: float) -> list[dict]:
     """Truth boxes (radar frame, canonical) of the radar frame recorded at `radar_t`."""
     frames_t = truth.ego["radar_t_true"]
     k = int(np.argmin(np.abs(frames_t - radar_t)))
@@ -37,13 +43,8 @@ def truth_rows_at(truth, radar_t: float) -> list[dict]:
     return out
 
 
-def import_truth(engine, drive_id: int, drive_path: str | Path) -> int:
+def import_truth(engine: Engine, drive_id: int, drive_path: str | Path) -> int:
     """Replace the truth of every frame of the drive; returns the number of truth boxes stored."""
-    from sqlalchemy import select
-
-    from db.engine import run_write, session_scope
-    from db.eval_truth import replace_truth_boxes
-    from db.models import Frame
 
     truth = open_truth(drive_path)
     with session_scope(engine) as s:
@@ -51,7 +52,7 @@ def import_truth(engine, drive_id: int, drive_path: str | Path) -> int:
                            .order_by(Frame.index)).all()
     batch = [(fid, truth_rows_at(truth, float(t))) for fid, t in frames]
 
-    def write(session):
+    def write(session: Session) -> int:
         return sum(replace_truth_boxes(session, fid, rows) for fid, rows in batch)
 
     return run_write(engine, write)

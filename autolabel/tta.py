@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 TTA_VARIANTS: tuple[tuple[int, bool], ...] = tuple((k, m) for m in (False, True) for k in range(4))
 
 
-def augment_points(points, variant: tuple[int, bool]) -> np.ndarray:
+def augment_points(points: np.ndarray, variant: tuple[int, bool]) -> np.ndarray:
     """The points (P, >=2) of one variant: mirrored (y -> -y) if asked, then rotated k * 90 deg."""
     k, mirrored = variant
     pts = np.asarray(points, dtype=np.float64)
@@ -37,7 +37,7 @@ def augment_points(points, variant: tuple[int, bool]) -> np.ndarray:
     return rotate_points_90(pts, k)
 
 
-def unaugment_boxes(boxes, variant: tuple[int, bool]) -> np.ndarray:
+def unaugment_boxes(boxes: np.ndarray, variant: tuple[int, bool]) -> np.ndarray:
     """Boxes (M, >=5) found in a variant's frame, mapped back to the original frame
     (rotated by -k * 90 deg, then mirrored) and normalised. Extra columns pass through."""
     k, mirrored = variant
@@ -50,7 +50,7 @@ def unaugment_boxes(boxes, variant: tuple[int, bool]) -> np.ndarray:
     return out
 
 
-def run_tta(detector_fn: Callable[[np.ndarray], np.ndarray], points, invariant: bool = False
+def run_tta(detector_fn: Callable[[np.ndarray], np.ndarray], points: np.ndarray, invariant: bool = False
             ) -> list[np.ndarray]:
     """The 8 detection sets of `detector_fn` over the TTA variants, all in the original frame.
 

@@ -11,6 +11,8 @@ import sys
 
 import typer
 
+import radarlabel.commands as pkg
+
 try:  # typer >= 0.29 vendors its own copy of click
     from typer._click.exceptions import ClickException
 except ImportError:  # pragma: no cover - older typer uses click itself
@@ -21,8 +23,6 @@ from radarlabel.app import app
 
 def load_commands() -> None:
     """Import every module in radarlabel.commands; each registers its subcommands on `app`."""
-    import radarlabel.commands as pkg
-
     for mod in sorted(m.name for m in pkgutil.iter_modules(pkg.__path__)):
         importlib.import_module(f"radarlabel.commands.{mod}")
 
@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     except (typer.Abort, KeyboardInterrupt):
         print("radarlabel: interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:  # noqa: BLE001 - the one place that turns errors into a message
+    except Exception as exc:  # the one place that turns errors into a message
         if debug:
             raise
         name = type(exc).__name__

@@ -6,9 +6,13 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from geometry.boxes import box_corners
+from radar.formats import RadarImage
+from radar.grid import BEVGrid
 from store.atomic import atomic_replace
 
 FORMAT_TITLES = {"data-fft": "data-fft (polar)", "img-fft": "img-fft (BEV)",
@@ -34,7 +38,7 @@ def display_window(image_db: np.ndarray, span_db: float = 45.0) -> tuple[float, 
     return lo, min(0.0, lo + span_db)
 
 
-def draw_format(ax, img, fmt: str, boxes: np.ndarray | None = None,
+def draw_format(ax: Any, img: RadarImage, fmt: str, boxes: np.ndarray | None = None,
                 box_color: str = "lime") -> None:
     """Draw one radar image with metric axes; polar formats show azimuth (deg) x range (m)."""
     vmin, vmax = display_window(img.image)
@@ -52,8 +56,6 @@ def draw_format(ax, img, fmt: str, boxes: np.ndarray | None = None,
         ax.set_xlabel("y (m, + left)")
         ax.set_ylabel("x (m, forward)")
         if boxes is not None and len(boxes):
-            from geometry.boxes import box_corners
-
             for poly in box_corners(np.asarray(boxes)[:, :5]):
                 p = np.vstack([poly, poly[:1]])
                 ax.plot(p[:, 1], p[:, 0], color=box_color, lw=0.8)
@@ -62,11 +64,12 @@ def draw_format(ax, img, fmt: str, boxes: np.ndarray | None = None,
     ax.set_title(FORMAT_TITLES.get(fmt, fmt), fontsize=9)
 
 
-def four_formats_png(images: dict, out: str | os.PathLike, title: str = "", truth_boxes: np.ndarray | None = None) -> Path:
+def four_formats_png(images: dict, out: str | os.PathLike, title: str = "",
+                     truth_boxes: np.ndarray | None = None) -> Path:
     """One PNG with the four formats of a frame side by side (written atomically)."""
     plt = _mpl()
     fig, axes = plt.subplots(1, 4, figsize=(18, 4.2), gridspec_kw={"width_ratios": [1, 1.6, 1, 1.6]})
-    for ax, fmt in zip(axes, ("data-fft", "img-fft", "data-music", "img-music")):
+    for ax, fmt in zip(axes, ("data-fft", "img-fft", "data-music", "img-music"), strict=True):
         draw_format(ax, images[fmt], fmt, boxes=truth_boxes if fmt.startswith("img") else None)
     if title:
         fig.suptitle(title)
@@ -79,8 +82,8 @@ def scenes_grid_png(rows: list[tuple[str, dict, np.ndarray | None]], out: str | 
     plt = _mpl()
     fig, axes = plt.subplots(len(rows), 4, figsize=(18, 4.0 * len(rows)),
                              gridspec_kw={"width_ratios": [1, 1.6, 1, 1.6]}, squeeze=False)
-    for (label, images, boxes), axrow in zip(rows, axes):
-        for ax, fmt in zip(axrow, ("data-fft", "img-fft", "data-music", "img-music")):
+    for (label, images, boxes), axrow in zip(rows, axes, strict=True):
+        for ax, fmt in zip(axrow, ("data-fft", "img-fft", "data-music", "img-music"), strict=True):
             draw_format(ax, images[fmt], fmt, boxes=boxes if fmt.startswith("img") else None)
         axrow[0].annotate(label, xy=(-0.32, 0.5), xycoords="axes fraction", rotation=90,
                           va="center", ha="center", fontsize=13, weight="bold")
@@ -88,7 +91,7 @@ def scenes_grid_png(rows: list[tuple[str, dict, np.ndarray | None]], out: str | 
     return _save(fig, out)
 
 
-def _save(fig, out) -> Path:
+def _save(fig: Any, out: str | os.PathLike) -> Path:
     plt = _mpl()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -101,9 +104,7 @@ def _save(fig, out) -> Path:
     return out
 
 
-def _outline(ax, boxes, color: str, lw: float = 1.0, ls: str = "-") -> None:
-    from geometry.boxes import box_corners
-
+def _outline(ax: Any, boxes: np.ndarray, color: str, lw: float = 1.0, ls: str = "-") -> None:
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, np.shape(boxes)[-1] if np.size(boxes) else 5)
     if len(b) == 0:
         return
@@ -112,7 +113,7 @@ def _outline(ax, boxes, color: str, lw: float = 1.0, ls: str = "-") -> None:
         ax.plot(p[:, 1], p[:, 0], color=color, lw=lw, ls=ls)
 
 
-def autolabel_filter_png(images: dict, grid, points_radar: np.ndarray, fused: np.ndarray,
+def autolabel_filter_png(images: dict, grid: BEVGrid, points_radar: np.ndarray, fused: np.ndarray,
                          kept: np.ndarray, auc: np.ndarray, out: str | os.PathLike, truth: np.ndarray | None = None,
                          title: str = "", threshold: str | None = None, filter_format: str = "img-fft",
                          scores: np.ndarray | None = None) -> Path:
@@ -152,7 +153,7 @@ def autolabel_filter_png(images: dict, grid, points_radar: np.ndarray, fused: np
                 _outline(ax, fused[~kept], "red", 1.2)
                 if c == 0:
                     sc = fused[:, 5] if scores is None else np.asarray(scores)
-                    for b, a, v in zip(fused[~kept], np.asarray(auc)[~kept], sc[~kept]):
+                    for b, a, v in zip(fused[~kept], np.asarray(auc)[~kept], sc[~kept], strict=True):
                         if 0 <= b[0] < grid.x_max - 2.5 and abs(b[1]) < grid.y_half:
                             ax.text(b[1], b[0] + 2.2, f"{v:.2f} | {a:.3f}", color="red", fontsize=6, ha="center",
                                     clip_on=True)
@@ -163,6 +164,7 @@ def autolabel_filter_png(images: dict, grid, points_radar: np.ndarray, fused: np
             ax.set_aspect("equal")
     thr = f" ({threshold})" if threshold else ""
     fig.suptitle((title + "\n" if title else "") + "green: kept, red: dropped by the false-positive filter" + thr
-                 + f"; red numbers: label score | AUC on {filter_format}; cyan dashed: truth (radar-visible)", fontsize=10)
+                 + f"; red numbers: label score | AUC on {filter_format}; cyan dashed: truth (radar-visible)",
+                 fontsize=10)
     fig.tight_layout()
     return _save(fig, out)

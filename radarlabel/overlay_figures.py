@@ -10,20 +10,26 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from sqlalchemy import select
+from sqlalchemy.engine import Engine
 
+from autolabel.calibration import nominal_mounts, nominal_radar_lidar
+from autolabel.inputs import open_inputs
+from autolabel.repack import RawSweep, ScanGeometry, reference_time, repack_pair
+from db.engine import session_scope
+from db.ingest import get_drive
+from db.models import Frame
+from geometry.frames import apply
+from radar.formats import compute_format
 from radarlabel.figures import _mpl, _outline, _save, display_window
+from sim.truth import open_truth
 
 
 def overlay_views(drive_path: str | Path, meta: dict, sweep_j: int, offset_s: float) -> dict:
     """Arrays of the before and after views of re-packed sweep j of a built drive."""
-    from autolabel.calibration import nominal_radar_lidar
-    from autolabel.inputs import open_inputs
-    from autolabel.repack import RawSweep, ScanGeometry, reference_time, repack_pair
-    from geometry.frames import apply
-    from radar.formats import compute_format
-
     inputs = open_inputs(drive_path)
     scan = meta["scan"]
     geom = ScanGeometry(int(scan["n_columns"]), float(scan["start_azimuth"]), int(scan["spin"]))
@@ -51,16 +57,15 @@ def overlay_views(drive_path: str | Path, meta: dict, sweep_j: int, offset_s: fl
                       "radar_t": float(radar_t[i_after]), "lidar_t": rp.t_ref, "seam": cut, "T": T}}
 
 
-def _seam_line(ax, T_radar_lidar: np.ndarray, azimuth: float, color: str) -> None:
+def _seam_line(ax: Any, T_radar_lidar: np.ndarray, azimuth: float, color: str) -> None:
     """The seam direction (LiDAR frame azimuth) drawn from the LiDAR origin in radar coordinates."""
-    from geometry.frames import apply
-
     ray = np.array([[0.0, 0.0, 0.0], [80.0 * math.cos(azimuth), 80.0 * math.sin(azimuth), 0.0]])
     p = apply(T_radar_lidar, ray)
     ax.plot(p[:, 1], p[:, 0], color=color, lw=1.2, ls="--")
 
 
-def _panel(ax, v: dict, truth, ground_z: float, title: str, window=None) -> None:
+def _panel(ax: Any, v: dict, truth: np.ndarray | None, ground_z: float, title: str,
+           window: tuple[float, ...] | None = None) -> None:
     img = v["image"]
     res = abs(img.x_m[0] - img.x_m[1])
     extent = (img.y_m[0] + res / 2, img.y_m[-1] - res / 2, img.x_m[-1] - res / 2, img.x_m[0] + res / 2)
@@ -104,7 +109,7 @@ def overlay_png(views: dict, out: str | Path, truth_before: np.ndarray | None = 
                                           [4.6, 7.0 * (zoom[1] - zoom[0]) / max(zoom[3] - zoom[2], 1e-6)]})
     names = {"before": "before: raw sweep, nominal mount, clocks as recorded",
              "after": "after: re-packed sweep, reflector calibration, estimated offset"}
-    for col, (key, truth) in enumerate(zip(("before", "after"), (truth_before, truth_after))):
+    for col, (key, truth) in enumerate(zip(("before", "after"), (truth_before, truth_after), strict=True)):
         v = views[key]
         _panel(axes[0][col], v, truth, ground_z,
                f"{names[key]}\nradar t={v['radar_t']:.3f} s, LiDAR t={v['lidar_t']:.3f} s")
@@ -116,14 +121,9 @@ def overlay_png(views: dict, out: str | Path, truth_before: np.ndarray | None = 
     return _save(fig, out)
 
 
-def buildup_overlay(engine, drive_name: str, out: str | Path, frame: int | None = None, sweep: int | None = None,
-                    truth: bool = True, zoom=None) -> dict:
+def buildup_overlay(engine: Engine, drive_name: str, out: str | Path, frame: int | None = None,
+                    sweep: int | None = None, truth: bool = True, zoom: tuple[float, ...] | None = None) -> dict:
     """Draw the overlay of one frame (or re-packed sweep) of a built drive; returns what was drawn."""
-    from sqlalchemy import select
-
-    from db.engine import session_scope
-    from db.ingest import get_drive
-    from db.models import Frame
 
     with session_scope(engine) as s:
         d = get_drive(s, drive_name)
@@ -137,13 +137,9 @@ def buildup_overlay(engine, drive_name: str, out: str | Path, frame: int | None 
     views = overlay_views(source, meta, int(sweep), offset)
     tb = ta = None
     if truth and (Path(source) / "truth" / "meta.json").is_file():
-        from sim.truth import open_truth  # oracle: only for the picture's truth outlines
-
         tr = open_truth(source)
         tb = tr.boxes_at(views["before"]["radar_t"], clock="radar")["radar_box"]
         ta = tr.boxes_at(views["after"]["radar_t"], clock="radar")["radar_box"]
-    from autolabel.calibration import nominal_mounts
-    from autolabel.inputs import open_inputs
 
     t_er, _ = nominal_mounts(open_inputs(source).meta)
     path = overlay_png(views, out, tb, ta, ground_z=-float(t_er[2, 3]),

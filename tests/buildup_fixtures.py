@@ -14,10 +14,19 @@ from __future__ import annotations
 import math
 import os
 import shutil
+import sqlite3
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from radarlabel.cli import main
+from sim.calibration import build_calibration
+from sim.radar_model import RadarConfig, RadarModel
+from sim.rig import Clocks, Rig
+from sim.simulate import CALIB_T0, DRIVE_T0, SimOptions, _sequence, drive_metadata, simulate_drive
+from sim.world import BUILDING, CAR, METAL_POLE, POLE, VEHICLE, WALL, ObjectTable, StaticWorld
+from store.drive import DriveWriter
 
 MOVING = dict(seconds=3.0, scene="local", seed=2, calib_seconds=1.0)
 STATIC_SECONDS = 2.0
@@ -28,13 +37,6 @@ __all__ = ["MOVING", "STATIC_SECONDS", "moving_drive", "static_drive", "built_mo
 
 def write_static_drive(out: Path, seconds: float = STATIC_SECONDS, seed: int = 77) -> Path:
     """A drive in which nothing moves: ego parked, parked cars, poles and a wall around it."""
-    from sim.calibration import build_calibration
-    from sim.radar_model import RadarConfig, RadarModel
-    from sim.rig import Clocks, Rig
-    from sim.simulate import CALIB_T0, DRIVE_T0, _sequence, drive_metadata
-    from sim.world import BUILDING, CAR, METAL_POLE, POLE, VEHICLE, WALL, ObjectTable, StaticWorld
-    from store.drive import DriveWriter
-
     cfg = RadarConfig()
     rig = Rig.from_id(f"static-rig-{seed}", cfg)
     clocks = Clocks.draw(seed)
@@ -70,14 +72,10 @@ def damaged_copy(src: Path, dst: Path, damage) -> Path:
 
 
 def run_cli(args: list[str]) -> int:
-    from radarlabel.cli import main
-
     return main([str(a) for a in args])
 
 
 def frame_rows(db_path: Path) -> list[dict]:
-    import sqlite3
-
     con = sqlite3.connect(str(db_path))
     con.row_factory = sqlite3.Row
     try:
@@ -90,8 +88,6 @@ def frame_rows(db_path: Path) -> list[dict]:
 
 @pytest.fixture(scope="session")
 def moving_drive(tmp_path_factory) -> Path:
-    from sim.simulate import SimOptions, simulate_drive
-
     out = tmp_path_factory.mktemp("buildup_drives") / "moving"
     simulate_drive(out, SimOptions(progress=False, **MOVING))
     return out

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+import shapely
 
 from autolabel.config import DEFAULT_CONFIG_PATH, load_autolabel_config
 from autolabel.fusion import FusionConfig, fuse_detections
@@ -281,7 +282,7 @@ def test_tta_maps_a_non_invariant_detectors_outputs_back():
     pts = np.random.default_rng(0).normal(size=(50, 4))
     sets = run_tta(fake, pts)
     assert len(sets) == 8 == len(TTA_VARIANTS)
-    for (k, m), s in zip(TTA_VARIANTS, sets):
+    for (k, m), s in zip(TTA_VARIANTS, sets, strict=True):
         assert s.shape == (1, 8)
         assert np.allclose(s[0, :2], _expected_inverse(fixed[:2], k, m), atol=1e-12)
         # the length axis is mapped the same way as a point
@@ -302,7 +303,7 @@ def test_tta_point_and_box_round_trip_for_an_equivariant_detector():
         return np.array([[c[0], c[1], 4.0, 2.0, yaw, 1.0]])
 
     ref = centroid_box(pts)
-    for variant, s in zip(TTA_VARIANTS, run_tta(centroid_box, pts)):
+    for variant, s in zip(TTA_VARIANTS, run_tta(centroid_box, pts), strict=True):
         assert np.allclose(s[0, :2], ref[0, :2], atol=1e-9)
         assert yaw_err(s[0, 4], ref[0, 4]) < 1e-9
         as_boxes = np.c_[augment_points(pts, variant)[:, :2], np.ones((300, 2)), np.zeros(300)]
@@ -333,7 +334,7 @@ OBJECTS = np.array([[10.0, 3.0, 4.5, 1.8, 0.2], [25.0, -6.0, 4.8, 1.9, -1.0],
 
 
 def _noisy_sets(rng, n_sets=8, objects=OBJECTS):
-    sets, truth = [], []
+    sets = []
     for _ in range(n_sets):
         b = objects + rng.normal(0, 1, objects.shape) * [0.1, 0.1, 0.05, 0.03, 0.02]
         b[:, 4] = (b[:, 4] + math.pi / 2) % math.pi - math.pi / 2
@@ -454,7 +455,7 @@ def test_auc_is_monotone_in_return_strength():
     box = np.array([[20.0, 5.0, 4.5, 1.8, 0.4]])
     strengths = [radar_response_auc(_image(lv, box), GRID, box, floor_db=-40.0)[0] for lv in (-50, -30, -15, -5, 0)]
     assert strengths[0] == 0.0 and strengths[-1] == pytest.approx(1.0)
-    assert all(a < b for a, b in zip(strengths, strengths[1:]))
+    assert all(a < b for a, b in zip(strengths, strengths[1:], strict=False))
     assert strengths[2] == pytest.approx(25 / 40)
     # a return on the boundary ring (between the box and its 20 % enlargement) counts
     ring = _image(0.0, box) - _image(0.0, box, enlarge=1.0) - 60.0   # 0 dB only on the ring
@@ -464,8 +465,6 @@ def test_auc_is_monotone_in_return_strength():
 
 
 def test_box_pixels_match_polygon_and_quarter_turn():
-    import shapely
-
     box = np.array([20.06, 5.03, 4.5, 1.8, 0.0])
     turned = np.array([20.06, 5.03, 4.5, 1.8, math.pi / 2])
     same = np.array([20.06, 5.03, 1.8, 4.5, 0.0])                  # the turned box, other labelling

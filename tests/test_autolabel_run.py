@@ -13,19 +13,32 @@ import sys
 import time
 from pathlib import Path
 
+import buildup_fixtures
 import numpy as np
 import pytest
-from buildup_fixtures import *  # noqa: F401,F403
 from buildup_fixtures import run_cli
 
+from autolabel.config import DEFAULT_CONFIG_PATH, PipelineConfig, load_autolabel_config
+from autolabel.fusion import fuse_detections
+from autolabel.quality import choose_thresholds, write_thresholds
+from autolabel.radar_response import RadarFilterConfig
+from autolabel.run import label_sweep, load_detectors, run_autolabel, stage_path, sweep_problem
+from db import queries as q
+from db.engine import open_db, run_write
+from db.ingest import upsert_drive
+from geometry.boxes import enlarge_boxes, points_in_boxes, rotated_iou
+from geometry.frames import apply, invert
+from radar.grid import BEVGrid
+from store.data_folder import load_array, load_sweep_arrays, npz_bytes, write_atomic
+
+# The session fixtures of tests/buildup_fixtures.py this module uses (built_moving needs moving_drive).
+moving_drive = buildup_fixtures.moving_drive
+built_moving = buildup_fixtures.built_moving
 REPO = Path(__file__).resolve().parent.parent
 
 
 def _copy_built(src: dict, dst: Path) -> dict:
     """A private copy of a built DB: the DB copied (sqlite backup), the arrays hard-linked, data_dir moved."""
-    from db.engine import open_db, run_write
-    from db.ingest import upsert_drive
-
     dst.mkdir(parents=True)
     db = dst / "db.sqlite"
     with sqlite3.connect(src["db"]) as a, sqlite3.connect(db) as b:   # WAL-safe copy
@@ -56,8 +69,6 @@ def _auto_boxes(db: Path) -> list[dict]:
 @pytest.fixture(scope="session")
 def labelled(tmp_path_factory, built_moving) -> dict:
     """built_moving copied and auto-labelled once (one worker); read-only for the tests below."""
-    from autolabel.run import run_autolabel
-
     d = _copy_built(built_moving, tmp_path_factory.mktemp("autolabel_run") / "labelled")
     d["report"] = run_autolabel(str(d["db"]), workers=1, progress=False)
     return d
@@ -70,7 +81,6 @@ def test_autolabel_fills_db_with_provenance(labelled):
     assert len(boxes) == rep["added"] > 0
     frames_with = {b["frame_id"] for b in boxes}
     assert len(frames_with) >= rep["frames"] // 2
-    from autolabel.config import load_autolabel_config
 
     cfg = load_autolabel_config()
     thr = cfg.radar_filter.auc_threshold
@@ -89,7 +99,6 @@ def test_autolabel_fills_db_with_provenance(labelled):
     # boxes are in the radar frame: their centres lie in front of the radar
     assert all(b["cx"] > -5 for b in boxes)
     # a stage file per frame, matching what was written
-    from autolabel.run import stage_path
 
     con = sqlite3.connect(labelled["db"])
     rows = con.execute("SELECT frames.id, frame_index, drives.data_dir FROM frames JOIN drives "
@@ -109,10 +118,6 @@ def test_pipeline_modules_read_no_truth():
 
 
 def test_rerun_leaves_reviewed_boxes_alone(tmp_path, labelled):
-    from autolabel.run import run_autolabel
-    from db import queries as q
-    from db.engine import open_db, run_write
-
     d = _copy_built(labelled, tmp_path / "rerun")
     before = _auto_boxes(d["db"])
     assert len(before) >= 3
@@ -127,7 +132,8 @@ def test_rerun_leaves_reviewed_boxes_alone(tmp_path, labelled):
         engine.dispose()
     reviewed = {r["id"]: r for r in _auto_boxes(d["db"]) if r["id"] in (a["id"], b["id"], c["id"])}
     con = sqlite3.connect(d["db"])
-    human_before = con.execute("SELECT id, cx, cy, length, width, yaw, version FROM boxes WHERE source='human'").fetchall()
+    human_before = con.execute("SELECT id, cx, cy, length, width, yaw, version FROM boxes "
+                               "WHERE source='human'").fetchall()
     con.close()
     assert [reviewed[x]["review"] for x in (a["id"], b["id"], c["id"])] == ["accepted", "edited", "rejected"]
     rep = run_autolabel(str(d["db"]), workers=1, progress=False)
@@ -136,7 +142,8 @@ def test_rerun_leaves_reviewed_boxes_alone(tmp_path, labelled):
     for x, r in reviewed.items():                      # untouched: same row, same numbers, same version
         assert after[x] == r
     con = sqlite3.connect(d["db"])
-    human_after = con.execute("SELECT id, cx, cy, length, width, yaw, version FROM boxes WHERE source='human'").fetchall()
+    human_after = con.execute("SELECT id, cx, cy, length, width, yaw, version FROM boxes "
+                              "WHERE source='human'").fetchall()
     con.close()
     assert human_after == human_before and len(human_after) == 1
     old_pending = {r["id"] for r in before} - set(reviewed)
@@ -148,8 +155,6 @@ def test_rerun_leaves_reviewed_boxes_alone(tmp_path, labelled):
 def _replace_sweep(path: Path, points: np.ndarray) -> str:
     """A new file (new inode: the original is a hard link into the fixture) with other points;
     returns its sha256 for the frame row (the auto-labeller checks it)."""
-    from store.data_folder import load_sweep_arrays, npz_bytes, write_atomic
-
     arrays = load_sweep_arrays(path)
     arrays["points"] = points.astype(np.float32)
     arrays["dt"] = np.zeros(len(points), np.float32)
@@ -157,8 +162,6 @@ def _replace_sweep(path: Path, points: np.ndarray) -> str:
 
 
 def test_degenerate_sweeps_give_no_boxes_and_a_warning(tmp_path, labelled, caplog):
-    from autolabel.run import run_autolabel
-
     d = _copy_built(labelled, tmp_path / "degenerate")
     con = sqlite3.connect(d["db"])
     rows = con.execute("SELECT frames.id, sweep_path, drives.data_dir FROM frames JOIN drives ON drives.id = "
@@ -183,8 +186,6 @@ def test_degenerate_sweeps_give_no_boxes_and_a_warning(tmp_path, labelled, caplo
 
 
 def test_degenerate_sweep_unit(caplog):
-    from autolabel.run import sweep_problem
-
     assert sweep_problem(np.zeros((0, 4)))[1] == "sweep has no points"
     assert "no finite point" in sweep_problem(np.full((10, 4), np.nan))[1]
     assert "one spot" in sweep_problem(np.ones((300, 4)))[1]
@@ -198,13 +199,6 @@ def test_degenerate_sweep_unit(caplog):
 def test_filter_drops_a_box_over_empty_radar(labelled):
     """The same sweep with the radar image blanked (noise level) under one kept box: that box
     goes, the others stay."""
-    from autolabel.config import load_autolabel_config
-    from autolabel.run import label_sweep, load_detectors
-    from geometry.boxes import enlarge_boxes, points_in_boxes, rotated_iou
-    from geometry.frames import apply, invert
-    from radar.grid import BEVGrid
-    from store.data_folder import load_array, load_sweep_arrays
-
     con = sqlite3.connect(labelled["db"])
     rows = con.execute("SELECT sweep_path, img_music_path, drives.data_dir, frames.id FROM frames JOIN drives "
                        "ON drives.id = frames.drive_id ORDER BY frame_index").fetchall()
@@ -271,9 +265,6 @@ def test_report_json_shape_and_ranges(labelled, capsys):
 
 
 def test_threshold_procedure_writes_a_loadable_config(tmp_path, labelled):
-    from autolabel.config import DEFAULT_CONFIG_PATH, load_autolabel_config
-    from autolabel.quality import choose_thresholds, write_thresholds
-
     rep = choose_thresholds(str(labelled["db"]))
     b = rep["best"]
     assert rep["radar_format"] in ("img-music", "img-fft")
@@ -343,9 +334,6 @@ def test_killed_run_leaves_no_orphan_workers(tmp_path, labelled):
 
 
 def test_detector_scores_and_label_score():
-    from autolabel.config import PipelineConfig
-    from autolabel.fusion import fuse_detections
-
     car = np.array([[10.0, 0.0, 4.5, 1.8, 0.0, 0.9]])
     other = np.array([[30.0, 5.0, 4.5, 1.8, 0.0, 0.6]])
     bev_car = np.c_[car[:, :5] + [0.1, 0, 0, 0, 0], [[0.8]]]
@@ -364,8 +352,6 @@ def test_detector_scores_and_label_score():
 
 
 def test_noise_referenced_floor():
-    from autolabel.radar_response import RadarFilterConfig
-
     img = np.full((160, 320), -60.0)
     img[0, 0] = 0.0
     assert RadarFilterConfig(floor_reference="noise").frame_floor_db(img) == pytest.approx(-60.0)

@@ -4,13 +4,25 @@ from __future__ import annotations
 
 import math
 
+import buildup_fixtures
 import numpy as np
 import pytest
-from buildup_fixtures import moving_drive  # noqa: F401  (session fixture: a 3 s simulated drive)
 
 from autolabel.lidar_bev import REPO_ROOT, BEVRaster, LidarBEVDetector, augment_bev, augment_boxes, load_checkpoint
+from autolabel.lidar_bev_train import Sample, train_lidar_bev
+from autolabel.lidar_geometric import GeometricDetector
+from autolabel.lidar_training import build_samples, load_samples, save_samples
 from autolabel.tta import TTA_VARIANTS, augment_points, unaugment_boxes
+from detector.metrics import match_frame
+from geometry.boxes import normalize_boxes, rotated_iou
+from geometry.frames import pose_matrix
+from sim.lidar import LidarConfig, cast_sweep
+from sim.lidar_truth import LidarTimeTruth
+from sim.truth import open_truth
+from sim.world import BARRIER, CAR, GUARDRAIL, VEHICLE, ObjectTable, StaticWorld
+from store.drive import open_drive
 
+moving_drive = buildup_fixtures.moving_drive   # session fixture: a 3 s simulated drive
 CKPT = REPO_ROOT / "checkpoints" / "lidar-bev.pt"
 
 
@@ -21,14 +33,11 @@ def detector() -> LidarBEVDetector:
 
 def _street_points(seed: int = 0) -> np.ndarray:
     """A sweep of the simulator's LiDAR over parked cars (LiDAR frame, x, y, z, intensity)."""
-    from geometry.frames import pose_matrix
-    from sim.lidar import LidarConfig, cast_sweep
-    from sim.world import BARRIER, CAR, GUARDRAIL, VEHICLE, ObjectTable, StaticWorld
-
     rng = np.random.default_rng(seed)
     tab = ObjectTable()
     for i in range(6):
-        tab.add(6.0 + 7.5 * i, 5.0 + rng.uniform(-0.3, 0.3), 4.5, 1.85, rng.normal(0, 0.05), 0.0, 1.5, VEHICLE, 0.5, CAR)
+        tab.add(6.0 + 7.5 * i, 5.0 + rng.uniform(-0.3, 0.3), 4.5, 1.85, rng.normal(0, 0.05), 0.0, 1.5, VEHICLE, 0.5,
+                CAR)
     for i in range(3):
         tab.add(-12.0 + 8.0 * i, -6.5, 4.4, 1.8, math.pi / 2 + rng.normal(0, 0.05), 0.0, 1.5, VEHICLE, 0.5, CAR)
     tab.add_segmented(-40, -12, 50, -12, 0.3, 0.0, 0.75, BARRIER, 0.4, GUARDRAIL)
@@ -71,7 +80,6 @@ def test_augment_boxes_is_undone_by_unaugment_boxes():
     rng = np.random.default_rng(1)
     boxes = np.c_[rng.uniform(-40, 40, (20, 2)), rng.uniform(3.5, 5, 20), rng.uniform(1.6, 2, 20),
                   rng.uniform(-math.pi / 2, math.pi / 2, 20), rng.uniform(0, 1, 20)]
-    from geometry.boxes import normalize_boxes, rotated_iou
 
     for v in TTA_VARIANTS:
         back = unaugment_boxes(augment_boxes(boxes, v), v)
@@ -82,13 +90,11 @@ def test_augment_boxes_is_undone_by_unaugment_boxes():
 
 
 def test_tta_sets_map_back_to_the_original_frame(detector):
-    from geometry.boxes import rotated_iou
-
     pts = _street_points()
     batched = detector.detect_tta(pts, batched=True)
     plain = detector.detect_tta(pts, batched=False)
     assert len(batched) == len(plain) == 8
-    for a, b in zip(batched, plain):   # pixel permutation == transforming the points (up to points
+    for a, b in zip(batched, plain, strict=True):   # pixel permutation == transforming the points (up to points
         assert abs(len(a) - len(b)) <= 1  # lying exactly on a pixel edge, e.g. the azimuth-0 column at y = 0)
         if len(a) and len(b):
             iou = rotated_iou(a[:, :5], b[:, :5])
@@ -104,8 +110,6 @@ def test_tta_sets_map_back_to_the_original_frame(detector):
 
 
 def test_training_smoke_writes_a_loadable_checkpoint(tmp_path):
-    from autolabel.lidar_bev_train import Sample, train_lidar_bev
-
     raster = BEVRaster(half_extent=20.0, resolution=0.3125)
     pts = _street_points(1)
     boxes = np.array([[6.0 + 7.5 * i - 1.3, 5.0, 4.5, 1.85, 0.0] for i in range(2)])
@@ -122,13 +126,6 @@ def test_training_smoke_writes_a_loadable_checkpoint(tmp_path):
 def test_lidar_time_truth_and_training_samples(tmp_path, moving_drive):
     """Training labels: each vehicle's box at its own firing time holds its returns, and the
     geometric detector (no learning) finds them there; the sample cache round-trips."""
-    from autolabel.lidar_geometric import GeometricDetector
-    from autolabel.lidar_training import build_samples, load_samples, save_samples
-    from detector.metrics import match_frame
-    from sim.lidar_truth import LidarTimeTruth
-    from sim.truth import open_truth
-    from store.drive import open_drive
-
     sweeps = open_drive(moving_drive).lidar_sweeps()
     lt = LidarTimeTruth(open_truth(moving_drive))
     sw = sweeps[10]
@@ -146,5 +143,5 @@ def test_lidar_time_truth_and_training_samples(tmp_path, moving_drive):
     path = save_samples(tmp_path / "cache.npz", samples, info)
     back, info2 = load_samples(path)
     assert info2 == info and len(back) == len(samples)
-    for a, b in zip(samples, back):
+    for a, b in zip(samples, back, strict=True):
         assert np.array_equal(a.image, b.image) and np.allclose(a.boxes, b.boxes) and np.allclose(a.ignore, b.ignore)

@@ -7,18 +7,30 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import sqlite3
 from pathlib import Path
 
+import buildup_fixtures
 import numpy as np
 import pytest
-from buildup_fixtures import *  # noqa: F401,F403
+from buildup_fixtures import MOVING, frame_rows, run_cli
 
 from autolabel.calibration import calibrate, ransac_rigid_2d, rigid_fit_2d
 from autolabel.inputs import open_inputs
 from autolabel.repack import RawSweep, cut_and_reference, repack_pair, scan_geometry
+from geometry.boxes import points_in_boxes
 from geometry.frames import Pose2D, apply, invert
+from radar.formats import compute_all
 from radar.grid import BEVGrid
+from sim.lidar import LidarConfig, cast_sweep
+from sim.rig import NOMINAL_LIDAR_MOUNT
 from sim.truth import open_truth
+from sim.world import CAR, VEHICLE, WorldSnapshot
+from store.data_folder import load_array, load_sweep_arrays
+
+# The session fixtures of tests/buildup_fixtures.py this module uses (by parameter name).
+built_moving = buildup_fixtures.built_moving
+moving_drive = buildup_fixtures.moving_drive
 
 
 # ----------------------------------------------------------------------------- calibration
@@ -61,8 +73,6 @@ class _OneCar:
         self.x0, self.y0, self.vx, self.vy, self.v_ego, self.length = x0, y0, vx, vy, v_ego, length
 
     def snapshot(self, t):
-        from sim.world import CAR, VEHICLE, WorldSnapshot
-
         heading = math.atan2(self.vy, self.vx)
         cub = np.array([[self.x0 + self.vx * t, self.y0 + self.vy * t, self.length, 1.8, heading, 0.0, 1.5]])
         return WorldSnapshot(t=t, ego_pose=np.array([self.v_ego * t, 0.0, 0.0]),
@@ -73,9 +83,6 @@ class _OneCar:
 
 
 def _lengths(world, heading):
-    from sim.lidar import LidarConfig, cast_sweep
-    from sim.rig import NOMINAL_LIDAR_MOUNT
-
     cfg = LidarConfig()
     start = math.radians(45.0)   # the simulator's default: inside the radar's field of view
     sweeps = [cast_sweep(world, 0.1 * k, NOMINAL_LIDAR_MOUNT.matrix(), start, cfg, np.random.default_rng(k))
@@ -142,8 +149,6 @@ def test_cut_lies_outside_the_radar_view(moving_drive):
 
 # ----------------------------------------------------------------------------- built drive
 def _drive_row(db):
-    import sqlite3
-
     con = sqlite3.connect(str(db))
     con.row_factory = sqlite3.Row
     try:
@@ -173,9 +178,6 @@ def test_pairing_yields_2s_frames_at_2hz(built_moving):
 
 
 def test_arrays_on_disk_with_checksums_and_float16_precision(built_moving):
-    from radar.formats import compute_all
-    from store.data_folder import load_array, load_sweep_arrays
-
     rows = frame_rows(built_moving["db"])
     data_dir = Path(rows[0]["data_dir"])
     assert data_dir.is_dir() and str(data_dir).startswith(str(Path(built_moving["data"]).resolve()))
@@ -202,10 +204,6 @@ def test_arrays_on_disk_with_checksums_and_float16_precision(built_moving):
 
 def test_overlay_lines_up_with_truth(built_moving):
     """The LiDAR sweep in the radar frame falls on the imported truth boxes (the overlay lines up)."""
-    import sqlite3
-
-    from geometry.boxes import points_in_boxes
-    from store.data_folder import load_sweep_arrays
 
     rows = frame_rows(built_moving["db"])
     con = sqlite3.connect(str(built_moving["db"]))
@@ -228,8 +226,6 @@ def test_overlay_lines_up_with_truth(built_moving):
 
 
 def test_truth_imported_at_the_radar_timestamps(built_moving):
-    import sqlite3
-
     truth = open_truth(built_moving["drive"])
     con = sqlite3.connect(str(built_moving["db"]))
     try:
@@ -256,7 +252,6 @@ def test_rebuilding_creates_no_duplicates_and_rewrites_nothing(built_moving, cap
     assert [(r["id"], r["frame_index"], r["img_music_sha256"]) for r in after] == \
         [(r["id"], r["frame_index"], r["img_music_sha256"]) for r in before]
     assert {r["id"]: (Path(r["data_dir"]) / r["img_music_path"]).stat().st_mtime_ns for r in after} == mtimes
-    import sqlite3
 
     con = sqlite3.connect(str(built_moving["db"]))
     try:

@@ -6,13 +6,19 @@ import math
 import sqlite3
 from pathlib import Path
 
+import buildup_fixtures
 import pytest
-from buildup_fixtures import *  # noqa: F401,F403
+from buildup_fixtures import STATIC_SECONDS, frame_rows, run_cli
 from sqlalchemy import select
 
 from db import queries as q
 from db.engine import open_db, run_write, session_scope
 from db.models import Box, Drive, Frame
+from store.data_folder import load_sweep_arrays
+
+# The session fixtures of tests/buildup_fixtures.py this module uses (by parameter name).
+moving_drive = buildup_fixtures.moving_drive
+static_drive = buildup_fixtures.static_drive
 
 
 @pytest.fixture(scope="module")
@@ -69,8 +75,6 @@ def test_manual_offset_wins_rederives_and_keeps_human_work(fresh, capsys):
 
 
 def test_manual_calibration_wins_and_moves_every_sweep(fresh, capsys):
-    from store.data_folder import load_sweep_arrays
-
     eng = open_db(fresh["db"])
     try:
         before = _frames(eng)

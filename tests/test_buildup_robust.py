@@ -1,7 +1,9 @@
 """Bad input, a build killed half-way and resumed, no orphaned workers, a drive without motion."""
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import io
 import json
 import os
 import signal
@@ -11,11 +13,19 @@ import sys
 import time
 from pathlib import Path
 
+import buildup_fixtures
 import numpy as np
 import pytest
-from buildup_fixtures import *  # noqa: F401,F403
+from buildup_fixtures import MOVING, STATIC_SECONDS, damaged_copy, frame_rows, run_cli
 
+from autolabel.drives import list_drives
+from db.engine import open_db
+from radarlabel.cli import main
 from store.drive import write_json, write_npz
+
+# The session fixtures of tests/buildup_fixtures.py this module uses (by parameter name).
+moving_drive = buildup_fixtures.moving_drive
+static_drive = buildup_fixtures.static_drive
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -64,10 +74,6 @@ def mixed_bag(tmp_path_factory, moving_drive, static_drive):
     damaged = damaged_copy(moving_drive, root / "damaged", _damage)
     broken = damaged_copy(moving_drive, root / "broken", _break)
     db, data = root / "db.sqlite", root / "data"
-    import contextlib
-    import io
-
-    from radarlabel.cli import main
 
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
@@ -109,8 +115,6 @@ def test_offset_without_motion_is_not_confident(mixed_bag):
     assert r["state"] == "built" and r["frames"] == 2 * STATIC_SECONDS
     assert r["sync"]["confidence"] < 0.5 and r["sync"]["confident"] is False
     assert any("not confident" in n for n in r["notes"])
-    from autolabel.drives import list_drives
-    from db.engine import open_db
 
     eng = open_db(mixed_bag["db"])
     try:

@@ -2,12 +2,19 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
-from db_fixtures import *  # noqa: F401,F403
+import db_fixtures
+from db_fixtures import add_drive
 
 from db import queries as q
 from db.engine import current_revision, head_revision, make_engine, open_db, run_write, session_scope, upgrade
 from radarlabel.cli import main
+
+# The fixtures of tests/db_fixtures.py this module uses (by parameter name): the engine on each backend.
+pg_schema_template = db_fixtures.pg_schema_template
+db_url = db_fixtures.db_url
+engine = db_fixtures.engine
 
 TOP_KEYS = {"drives", "frames", "boxes", "review", "verification", "scenes"}
 
@@ -61,7 +68,6 @@ def test_db_upgrade_and_current(db_url, capsys):
     res = json.loads(capsys.readouterr().out)
     assert (res["before"], res["after"], res["changed"]) == ("0001", head_revision(), True)
     if not db_url.startswith("postgresql"):
-        from pathlib import Path
         assert res["backup"] and Path(res["backup"]).exists()
         assert current_revision(make_engine(res["backup"])) == "0001"  # the copy is the old DB
     assert main(["db", "upgrade", "--db", db_url]) == 0
