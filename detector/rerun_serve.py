@@ -20,6 +20,7 @@ Chromium (Debian's /usr/bin/chromium via playwright, never a downloaded browser)
 from __future__ import annotations
 
 import argparse
+import io
 import os
 import signal
 import socket
@@ -30,9 +31,14 @@ import time
 import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from types import FrameType
+from typing import Any, Callable
 
 import numpy as np
+import rerun_cli
+from rerun.chunk import RrdReader
+
+from detector.rerun_view import CLASS_TP, CLASSES
 
 __all__ = ["ViewerServer", "start_viewer", "serve", "viewer_url", "free_port", "check_port", "rerun_binary",
            "capture_screenshot", "CHROMIUM", "CHROMIUM_ARGS"]
@@ -74,8 +80,6 @@ def rerun_binary() -> Path:
     if "RERUN_CLI_PATH" in os.environ:
         path = Path(os.environ["RERUN_CLI_PATH"])
     else:
-        import rerun_cli
-
         path = Path(rerun_cli.__file__).parent / "rerun"
     if not path.is_file():
         raise FileNotFoundError(f"rerun executable not found at {path}; reinstall rerun-sdk")
@@ -116,17 +120,15 @@ class ViewerServer:
 
 def _check_recording(path: Path) -> None:
     """Fail early on a file rerun cannot read: the server would otherwise serve an empty viewer."""
-    from rerun.chunk import RrdReader
-
     try:
         stores = RrdReader(path).recordings()
-    except Exception as exc:  # rerun raises its own error types for damaged files
+    except Exception as exc:  # noqa: BLE001 - rerun raises its own error types for damaged files
         raise ValueError(f"{path} is not a readable rerun recording: {exc}") from None
     if not stores:
         raise ValueError(f"{path} holds no recording")
 
 
-def start_viewer(rrd_path, web_port: int = 9090, grpc_port: int = 9876,
+def start_viewer(rrd_path: str | os.PathLike, web_port: int = 9090, grpc_port: int = 9876,
                  ready_timeout_s: float = 30.0) -> ViewerServer:
     """Start serving `rrd_path` and return once both ports accept connections."""
     path = Path(rrd_path)
@@ -157,7 +159,7 @@ def start_viewer(rrd_path, web_port: int = 9090, grpc_port: int = 9876,
     return server
 
 
-def serve(rrd_path, web_port: int = 9090, grpc_port: int = 9876,
+def serve(rrd_path: str | os.PathLike, web_port: int = 9090, grpc_port: int = 9876,
           on_ready: Callable[[str], object] | None = print) -> str:
     """Serve `rrd_path` until Ctrl-C (or the server exits); `on_ready(url)` is called once the
     page is up. Returns the URL."""
@@ -176,7 +178,7 @@ def serve(rrd_path, web_port: int = 9090, grpc_port: int = 9876,
 # ----------------------------------------------------------------------------- screenshots
 
 
-def _local_only(route) -> None:
+def _local_only(route: Any) -> None:
     """Let loopback requests through and refuse everything else: proves the page is offline."""
     host = urllib.parse.urlsplit(route.request.url).hostname or ""
     if host in (LOOPBACK, "localhost") or route.request.url.startswith(("data:", "blob:")):
@@ -194,7 +196,8 @@ def _content_score(img: np.ndarray, colours: list[tuple[int, int, int]], tol: in
     return int(hits.sum())
 
 
-def capture_screenshot(url: str, out_png, timeout_s: float = 50.0, viewport: tuple[int, int] = (1600, 900),
+def capture_screenshot(url: str, out_png: str | os.PathLike, timeout_s: float = 50.0,
+                       viewport: tuple[int, int] = (1600, 900),
                        expect_colours: list[tuple[int, int, int]] | None = None, min_pixels: int = 200,
                        settle_s: float = 3.0, poll_s: float = 1.0) -> tuple[np.ndarray, dict]:
     """Load `url` in headless Chromium, wait until the viewer has drawn, save a PNG, return it.
@@ -206,8 +209,7 @@ def capture_screenshot(url: str, out_png, timeout_s: float = 50.0, viewport: tup
     {"seconds": load-to-drawn time, "page_s", "canvas_s": times to the page and to its canvas,
     "drawn": bool, "console_errors": [...]}.
     """
-    import io
-
+    # Screenshots only (the docs images, tests): playwright is a test extra, not a dependency.
     from PIL import Image
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
     from playwright.sync_api import sync_playwright
@@ -269,8 +271,6 @@ def main(argv: list[str] | None = None) -> int:
                     "screenshot of the recording here (.png) and stop (the docs images)")
     args = ap.parse_args(argv)
     if args.screenshot:
-        from detector.rerun_view import CLASS_TP, CLASSES
-
         try:
             with start_viewer(args.rrd, free_port(), free_port()) as server:
                 _, info = capture_screenshot(server.url, args.screenshot, timeout_s=120, settle_s=8.0,
@@ -281,7 +281,8 @@ def main(argv: list[str] | None = None) -> int:
         print(args.screenshot if info["drawn"] else f"{args.screenshot} (warning: the recording was not drawn yet)")
         return 0
 
-    def _stop(signum, frame):  # SIGTERM ends the server like Ctrl-C, so the child is reaped
+    # SIGTERM ends the server like Ctrl-C, so the child is reaped
+    def _stop(signum: int, frame: FrameType | None) -> None:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _stop)

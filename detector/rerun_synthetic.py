@@ -7,11 +7,13 @@ covariance, with one car missed and one false alarm per frame, so TP, FP and FN 
 """
 from __future__ import annotations
 
+import argparse
 import math
 
 import numpy as np
 
-from detector.rerun_view import FrameView
+from detector.rerun_serve import capture_screenshot, free_port, start_viewer
+from detector.rerun_view import CLASS_FN, CLASS_TP, CLASSES, FrameView, write_recording
 from radar.grid import BEVGrid
 from radar.scale import FLOOR_DB
 
@@ -108,10 +110,6 @@ def synthetic_frames(n_frames: int = 8, seed: int = 0, grid: BEVGrid | None = No
 def main(argv: list[str] | None = None) -> int:
     """`python -m detector.rerun_synthetic OUT.rrd [--frames N] [--screenshot PNG]`: write a
     synthetic recording and optionally a screenshot of it in the web viewer (the docs image)."""
-    import argparse
-
-    from detector.rerun_view import CLASS_FN, CLASS_TP, CLASSES, write_recording
-
     ap = argparse.ArgumentParser(prog="python -m detector.rerun_synthetic", description=main.__doc__)
     ap.add_argument("out", help="recording to write (.rrd)")
     ap.add_argument("--frames", type=int, default=8)
@@ -123,8 +121,6 @@ def main(argv: list[str] | None = None) -> int:
     path = write_recording(synthetic_frames(args.frames, args.seed), args.out)
     print(path)
     if args.screenshot:
-        from detector.rerun_serve import capture_screenshot, free_port, start_viewer
-
         with start_viewer(path, free_port(), free_port()) as server:
             _, info = capture_screenshot(server.url, args.screenshot, timeout_s=120,
                                          viewport=(args.width, args.height), settle_s=5.0,

@@ -24,11 +24,16 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
+import numpy.typing as npt
+import pyarrow as pa
+import rerun as rr
+import rerun.blueprint as rrb
+from rerun.chunk import RrdReader
 
-from detector.metrics import match_frame
+from detector.metrics import FrameMatch, match_frame
 from geometry.boxes import validate_boxes
 from geometry.uncertainty_shapes import closed_box_outlines, prediction_shapes, validate_uncertainty
 from radar.grid import BEVGrid
@@ -158,7 +163,7 @@ class FrameSummary:
 # ----------------------------------------------------------------------------- conversions
 
 
-def db_to_uint8(image_db, floor_db: float = -60.0) -> np.ndarray:
+def db_to_uint8(image_db: npt.ArrayLike, floor_db: float = -60.0) -> np.ndarray:
     """uint8 display image: floor_db (and below) -> 0, 0 dB (and above) -> 255, linear in dB."""
     if not (math.isfinite(floor_db) and floor_db < 0):
         raise ValueError(f"floor_db must be a finite negative number of dB, got {floor_db!r}")
@@ -171,7 +176,7 @@ def db_to_uint8(image_db, floor_db: float = -60.0) -> np.ndarray:
     return np.clip(np.rint(scaled), 0, 255).astype(np.uint8)
 
 
-def metres_to_pixels(grid: BEVGrid, xy) -> np.ndarray:
+def metres_to_pixels(grid: BEVGrid, xy: npt.ArrayLike) -> np.ndarray:
     """(..., 2) float32 rerun image coordinates (u, v) of radar-frame points (..., 2).
 
     u is the column and v the row from BEVGrid.xy_to_rc, plus 0.5: rerun puts pixel (r, c)'s
@@ -182,7 +187,7 @@ def metres_to_pixels(grid: BEVGrid, xy) -> np.ndarray:
     return np.stack([c + 0.5, r + 0.5], axis=-1).astype(np.float32)
 
 
-def pixels_to_metres(grid: BEVGrid, uv) -> np.ndarray:
+def pixels_to_metres(grid: BEVGrid, uv: npt.ArrayLike) -> np.ndarray:
     """Inverse of `metres_to_pixels`: (..., 2) float64 radar-frame (x, y)."""
     p = np.asarray(uv, dtype=np.float64)
     x, y = grid.rc_to_xy(p[..., 1] - 0.5, p[..., 0] - 0.5)
@@ -194,7 +199,7 @@ _HEIGHT_STOPS = np.array([[40, 40, 160], [0, 190, 220], [60, 200, 80], [250, 220
                          dtype=np.float64)
 
 
-def height_colours(z, lo: float | None = None, hi: float | None = None) -> np.ndarray:
+def height_colours(z: npt.ArrayLike, lo: float | None = None, hi: float | None = None) -> np.ndarray:
     """(P, 3) uint8 colours of heights z: lo -> blue ... hi -> red (defaults: 2nd / 98th percentile)."""
     z = np.asarray(z, dtype=np.float64)
     if len(z) == 0:
@@ -218,11 +223,9 @@ def _yaw_quaternions(yaw: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- layout
 
 
-def default_blueprint():
+def default_blueprint() -> rrb.Blueprint:
     """The default layout: the BEV view and the 3D view on top; the two time series and the frame
     text below; the timeline set to `frame`; side panels collapsed."""
-    import rerun.blueprint as rrb
-
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.Horizontal(
@@ -250,10 +253,8 @@ def default_blueprint():
 # ----------------------------------------------------------------------------- logging
 
 
-def log_static(rec, grid: BEVGrid) -> None:
+def log_static(rec: rr.RecordingStream, grid: BEVGrid) -> None:
     """Static parts of a recording: the annotation context, axes, series styles, the grid."""
-    import rerun as rr
-
     rec.log("/", rr.AnnotationContext([rr.AnnotationInfo(id=k, label=name, color=rgba)
                                        for k, (name, rgba) in CLASSES.items()]), static=True)
     rec.log(ENTITY["world"], rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -268,7 +269,8 @@ def log_static(rec, grid: BEVGrid) -> None:
         rec.log(ENTITY[key], rr.SeriesLines(colors=[rgb], names=[name]), static=True)
 
 
-def _check_frame(frame: FrameView):
+def _check_frame(frame: FrameView
+                 ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray | None, np.ndarray, np.ndarray | None]:
     """Validated arrays of a frame: (truth or None, preds (M, 6), unc (M, 6) or None, has_unc (M,)
     bool, ignore boxes or None). Rows of unc that are all NaN (no uncertainty) are kept as NaN and
     marked False in has_unc; every other row is validated."""
@@ -282,30 +284,34 @@ def _check_frame(frame: FrameView):
         if preds.size == 0:
             preds = np.zeros((0, 6))
         if preds.ndim != 2 or preds.shape[1] != 6:
-            raise ValueError(f"frame {frame.index}: predictions must have shape (M, 6) (cx, cy, length, width, yaw, score), got {preds.shape}")
+            raise ValueError(f"frame {frame.index}: predictions must have shape (M, 6) "
+                             f"(cx, cy, length, width, yaw, score), got {preds.shape}")
         validate_boxes(preds[:, :5], f"frame {frame.index} predictions")
         if not np.isfinite(preds[:, 5]).all():
             raise ValueError(f"frame {frame.index}: prediction scores are not finite")
-    unc, has_unc = None, np.zeros(len(preds), dtype=bool)
+    unc: np.ndarray | None = None
+    has_unc: np.ndarray = np.zeros(len(preds), dtype=bool)
     if frame.pred_unc is not None:
         raw = np.asarray(frame.pred_unc, dtype=np.float64)
         if raw.size == 0 and len(preds) == 0:
             raw = np.zeros((0, 6))
         what = f"frame {frame.index} prediction uncertainty"
         if raw.ndim == 2 and raw.shape[1] == 6 and len(raw) == len(preds):
-            has_unc = ~np.isnan(raw).all(axis=1)
+            has_unc = np.asarray(~np.isnan(raw).all(axis=1))
             unc = raw.copy()
             unc[has_unc] = validate_uncertainty(raw[has_unc], int(has_unc.sum()), what)
         else:
             validate_uncertainty(raw, len(preds), what)   # raises, naming the shape problem
-    ign = None if frame.ignore_boxes is None else validate_boxes(frame.ignore_boxes, f"frame {frame.index} ignore boxes")
+    ign = None if frame.ignore_boxes is None else validate_boxes(frame.ignore_boxes,
+                                                                 f"frame {frame.index} ignore boxes")
     if frame.radar_image_db is not None and np.shape(frame.radar_image_db) != frame.grid.shape:
         raise ValueError(f"frame {frame.index}: radar image shape {np.shape(frame.radar_image_db)} "
                          f"does not match the BEV grid {frame.grid.shape}")
     return gt, preds, unc, has_unc, ign
 
 
-def _strips(rr, outlines, grid: BEVGrid, class_ids, labels=None, show_labels=False, radius=1.5):
+def _strips(outlines: Iterable[np.ndarray], grid: BEVGrid, class_ids: npt.ArrayLike,
+            labels: Sequence[str] | None = None, show_labels: bool = False, radius: float = 1.5) -> rr.LineStrips2D:
     """LineStrips2D of closed polylines in metres, drawn in pixel coordinates."""
     strips = [metres_to_pixels(grid, o) for o in outlines]
     return rr.LineStrips2D(strips, class_ids=np.asarray(class_ids, dtype=np.uint16),
@@ -313,8 +319,8 @@ def _strips(rr, outlines, grid: BEVGrid, class_ids, labels=None, show_labels=Fal
                            radii=rr.Radius.ui_points(radius), draw_order=20.0)
 
 
-def _boxes_3d(rr, boxes: np.ndarray, ground_z: float, height: float, class_ids, labels=None,
-              show_labels: bool = False):
+def _boxes_3d(boxes: np.ndarray, ground_z: float, height: float, class_ids: npt.ArrayLike,
+              labels: Sequence[str] | None = None, show_labels: bool = False) -> rr.Boxes3D:
     n = len(boxes)
     centres = np.column_stack([boxes[:, 0], boxes[:, 1], np.full(n, ground_z + 0.5 * height)])
     half = np.column_stack([0.5 * boxes[:, 2], 0.5 * boxes[:, 3], np.full(n, 0.5 * height)])
@@ -350,93 +356,115 @@ def _prediction_table(preds: np.ndarray, pred_cls: np.ndarray, unc: np.ndarray |
     return rows
 
 
-def log_frame(rec, frame: FrameView, iou_threshold: float = 0.5,
-              options: ViewOptions | None = None) -> FrameSummary:
-    """Log one frame into recording stream `rec` (a rerun.RecordingStream); returns its counts.
-
-    Every entity is logged on every frame (empty when there is nothing), so nothing from an
-    earlier frame lingers on the timeline.
-    """
-    import rerun as rr
-
-    opt = options or ViewOptions()
-    gt, preds, unc, has_unc, ign = _check_frame(frame)
-    grid = frame.grid
-    rec.set_time("frame", sequence=int(frame.index))
-    rec.set_time("sensor_time", duration=float(frame.sensor_time))
-
-    # Radar image.
+def _log_radar_image(rec: rr.RecordingStream, frame: FrameView, opt: ViewOptions) -> None:
     if frame.radar_image_db is None:
         rec.log(ENTITY["radar"], rr.Clear(recursive=False))
     else:
         img = rr.Image(db_to_uint8(frame.radar_image_db, opt.floor_db), color_model="L", draw_order=0.0)
         rec.log(ENTITY["radar"], img.compress(jpeg_quality=opt.jpeg_quality) if opt.jpeg_quality else img)
 
-    # Matching.
+
+@dataclass(frozen=True)
+class _Classified:
+    """A frame's boxes with their class ids after matching (m None: the frame has no truth)."""
+
+    m: FrameMatch | None
+    pred_cls: np.ndarray
+    scores: list[str]
+    gt_boxes: np.ndarray
+    gt_cls: np.ndarray
+
+
+def _classify(frame: FrameView, gt: np.ndarray | None, preds: np.ndarray, ign: np.ndarray | None,
+              iou_threshold: float) -> _Classified:
+    """TP / FP / ignored predictions and FN / matched truth (detector.metrics.match_frame)."""
     m = match_frame(gt, preds, iou_threshold, ign) if gt is not None else None
     if m is None:
         pred_cls = np.full(len(preds), CLASS_PRED)
     else:
         pred_cls = np.where(m.tp, CLASS_TP, np.where(m.ignored, CLASS_IGNORED, CLASS_FP))
-    scores = [f"{s:.2f}" for s in preds[:, 5]]
-    rec.log(ENTITY["pred"], _strips(rr, closed_box_outlines(preds), grid, pred_cls, scores, True, 1.5))
-
     gt_boxes = gt if gt is not None else np.zeros((0, 5))
     gt_cls = np.where(m.fn_mask, CLASS_FN, CLASS_TRUTH) if m is not None else np.zeros(0, int)
+    return _Classified(m, pred_cls, [f"{s:.2f}" for s in preds[:, 5]], gt_boxes, gt_cls)
+
+
+def _log_bev_boxes(rec: rr.RecordingStream, frame: FrameView, preds: np.ndarray, ign: np.ndarray | None,
+                   c: _Classified) -> None:
+    grid = frame.grid
+    rec.log(ENTITY["pred"], _strips(closed_box_outlines(preds), grid, c.pred_cls, c.scores, True, 1.5))
     kind = "truth" if frame.gt_is_truth else "label"
-    gt_labels = [f"FN ({kind})" if c == CLASS_FN else kind for c in gt_cls]
-    rec.log(ENTITY["gt"], _strips(rr, closed_box_outlines(gt_boxes), grid, gt_cls, gt_labels, False, 1.5))
-    # Ignore boxes that reach into the image (all of them take part in the matching above; the
+    gt_labels = [f"FN ({kind})" if k == CLASS_FN else kind for k in c.gt_cls]
+    rec.log(ENTITY["gt"], _strips(closed_box_outlines(c.gt_boxes), grid, c.gt_cls, gt_labels, False, 1.5))
+    # Ignore boxes that reach into the image (all of them take part in the matching; the
     # others, behind the radar or far outside, would only zoom the view out).
-    ign_boxes = ign if (ign is not None and gt is not None) else np.zeros((0, 5))
+    ign_boxes = ign if (ign is not None and c.m is not None) else np.zeros((0, 5))
     if len(ign_boxes):
         corners = closed_box_outlines(ign_boxes)
         ign_boxes = ign_boxes[grid.contains(corners[..., 0], corners[..., 1]).any(axis=1)]
-    rec.log(ENTITY["ignore"], _strips(rr, closed_box_outlines(ign_boxes), grid,
+    rec.log(ENTITY["ignore"], _strips(closed_box_outlines(ign_boxes), grid,
                                       np.full(len(ign_boxes), CLASS_IGNORED), radius=0.8))
 
-    # Uncertainty shapes (empty when there is no uncertainty), for the predictions that have one.
-    sel = np.nonzero(has_unc)[0]
-    shapes = prediction_shapes(preds[sel], unc[sel], opt.ellipse_points, opt.wedge_points) if len(sel) else None
-    for key, cls, width in (("ellipse_1sigma", CLASS_ELLIPSE_1SIGMA, 1.2), ("ellipse_2sigma", CLASS_ELLIPSE_2SIGMA, 0.8),
+
+def _log_uncertainty(rec: rr.RecordingStream, grid: BEVGrid, preds: np.ndarray, unc: np.ndarray | None,
+                     sel: np.ndarray, opt: ViewOptions) -> None:
+    """The uncertainty shapes of the predictions `sel` that have one (every entity empty when none)."""
+    shapes = prediction_shapes(preds[sel], unc[sel], opt.ellipse_points, opt.wedge_points) \
+        if len(sel) and unc is not None else None
+    for key, cls, width in (("ellipse_1sigma", CLASS_ELLIPSE_1SIGMA, 1.2),
+                            ("ellipse_2sigma", CLASS_ELLIPSE_2SIGMA, 0.8),
                             ("yaw_wedge", CLASS_YAW_WEDGE, 0.8), ("size_inner", CLASS_SIZE_INNER, 0.6),
                             ("size_outer", CLASS_SIZE_OUTER, 0.6)):
         lines = getattr(shapes, key) if shapes is not None else []
-        rec.log(ENTITY[key], _strips(rr, lines, grid, np.full(len(lines), cls), radius=width))
+        rec.log(ENTITY[key], _strips(lines, grid, np.full(len(lines), cls), radius=width))
 
-    # 3D: LiDAR and boxes.
-    ground_z = opt.ground_z_m
+
+def _lidar_points(frame: FrameView, opt: ViewOptions) -> np.ndarray:
+    """(P, 3) finite float32 LiDAR points, stride-subsampled to opt.max_lidar_points."""
     if frame.lidar_xyz is None:
-        pts = np.zeros((0, 3), dtype=np.float32)
-    else:
-        pts = np.asarray(frame.lidar_xyz, dtype=np.float32)
-        if pts.ndim != 2 or pts.shape[1] not in (3, 4):
-            raise ValueError(f"frame {frame.index}: LiDAR points must have shape (P, 3) or (P, 4), got {pts.shape}")
-        pts = pts[:, :3][np.isfinite(pts[:, :3]).all(axis=1)]
-        if opt.max_lidar_points is not None and len(pts) > opt.max_lidar_points:
-            pts = pts[:: int(math.ceil(len(pts) / opt.max_lidar_points))]
+        return np.zeros((0, 3), dtype=np.float32)
+    pts = np.asarray(frame.lidar_xyz, dtype=np.float32)
+    if pts.ndim != 2 or pts.shape[1] not in (3, 4):
+        raise ValueError(f"frame {frame.index}: LiDAR points must have shape (P, 3) or (P, 4), got {pts.shape}")
+    pts = pts[:, :3][np.isfinite(pts[:, :3]).all(axis=1)]
+    if opt.max_lidar_points is not None and len(pts) > opt.max_lidar_points:
+        pts = pts[:: int(math.ceil(len(pts) / opt.max_lidar_points))]
+    return pts
+
+
+def _log_3d(rec: rr.RecordingStream, frame: FrameView, preds: np.ndarray, c: _Classified,
+            opt: ViewOptions) -> None:
+    pts = _lidar_points(frame, opt)
+    ground_z = opt.ground_z_m
     if ground_z is None:
         ground_z = float(np.percentile(pts[:, 2], 2)) if len(pts) else DEFAULT_GROUND_Z_M
     rec.log(ENTITY["lidar"], rr.Points3D(pts, colors=height_colours(pts[:, 2]), radii=rr.Radius.ui_points(1.0)))
-    rec.log(ENTITY["gt_3d"], _boxes_3d(rr, gt_boxes, ground_z, opt.box_height_m, gt_cls))
-    rec.log(ENTITY["pred_3d"], _boxes_3d(rr, preds, ground_z, opt.box_height_m, pred_cls, scores, True))
+    rec.log(ENTITY["gt_3d"], _boxes_3d(c.gt_boxes, ground_z, opt.box_height_m, c.gt_cls))
+    rec.log(ENTITY["pred_3d"], _boxes_3d(preds, ground_z, opt.box_height_m, c.pred_cls, c.scores, True))
 
-    # Time series.
-    summary_sigma = None
+
+def _log_series(rec: rr.RecordingStream, m: FrameMatch | None, unc: np.ndarray | None,
+                sel: np.ndarray) -> float | None:
+    """Per-frame counts and mean sigmas; returns the mean position sigma (None without one)."""
     if m is not None:
         rec.log(ENTITY["tp"], rr.Scalars(int(m.tp.sum())))
         rec.log(ENTITY["fp"], rr.Scalars(int(m.fp.sum())))
         rec.log(ENTITY["fn"], rr.Scalars(int(m.fn_mask.sum())))
-    if len(sel):
-        u = unc[sel]
-        pos = np.sqrt(0.5 * (u[:, 0] + u[:, 2]))   # RMS of the per-axis position sigmas
-        summary_sigma = float(pos.mean())
-        rec.log(ENTITY["sigma_position"], rr.Scalars(summary_sigma))
-        rec.log(ENTITY["sigma_length"], rr.Scalars(float(u[:, 3].mean())))
-        rec.log(ENTITY["sigma_width"], rr.Scalars(float(u[:, 4].mean())))
-        rec.log(ENTITY["sigma_yaw"], rr.Scalars(float(u[:, 5].mean())))
+    if not len(sel) or unc is None:
+        return None
+    u = unc[sel]
+    pos = np.sqrt(0.5 * (u[:, 0] + u[:, 2]))   # RMS of the per-axis position sigmas
+    mean_sigma = float(pos.mean())
+    rec.log(ENTITY["sigma_position"], rr.Scalars(mean_sigma))
+    rec.log(ENTITY["sigma_length"], rr.Scalars(float(u[:, 3].mean())))
+    rec.log(ENTITY["sigma_width"], rr.Scalars(float(u[:, 4].mean())))
+    rec.log(ENTITY["sigma_yaw"], rr.Scalars(float(u[:, 5].mean())))
+    return mean_sigma
 
-    # Frame text.
+
+def _frame_text(frame: FrameView, preds: np.ndarray, unc: np.ndarray | None, has_unc: np.ndarray,
+                ign: np.ndarray | None, c: _Classified, iou_threshold: float) -> str:
+    """The `info` document: what the frame is, its counts and its prediction table."""
+    m = c.m
     parts = [f"frame {frame.index}", f"sensor time {float(frame.sensor_time):.3f} s"]
     if frame.description:
         parts.append(frame.description)
@@ -449,17 +477,38 @@ def log_frame(rec, frame: FrameView, iou_threshold: float = 0.5,
         parts.append(f"reference: {'simulator truth' if frame.gt_is_truth else 'labels'}; "
                      f"TP {int(m.tp.sum())}, FP {int(m.fp.sum())}, FN {int(m.fn_mask.sum())}{ignored} "
                      f"at IoU {iou_threshold:g}")
-    text = "  \n".join(parts) + "\n" + "\n".join(_prediction_table(preds, pred_cls, unc, has_unc))
-    rec.log(ENTITY["info"], rr.TextDocument(text, media_type="text/markdown"))
+    return "  \n".join(parts) + "\n" + "\n".join(_prediction_table(preds, c.pred_cls, unc, has_unc))
 
+
+def log_frame(rec: rr.RecordingStream, frame: FrameView, iou_threshold: float = 0.5,
+              options: ViewOptions | None = None) -> FrameSummary:
+    """Log one frame into recording stream `rec`; returns its counts.
+
+    Every entity is logged on every frame (empty when there is nothing), so nothing from an
+    earlier frame lingers on the timeline.
+    """
+    opt = options or ViewOptions()
+    gt, preds, unc, has_unc, ign = _check_frame(frame)
+    rec.set_time("frame", sequence=int(frame.index))
+    rec.set_time("sensor_time", duration=float(frame.sensor_time))
+    _log_radar_image(rec, frame, opt)
+    c = _classify(frame, gt, preds, ign, iou_threshold)
+    _log_bev_boxes(rec, frame, preds, ign, c)
+    sel = np.nonzero(has_unc)[0]
+    _log_uncertainty(rec, frame.grid, preds, unc, sel, opt)
+    _log_3d(rec, frame, preds, c, opt)
+    mean_sigma = _log_series(rec, c.m, unc, sel)
+    text = _frame_text(frame, preds, unc, has_unc, ign, c, iou_threshold)
+    rec.log(ENTITY["info"], rr.TextDocument(text, media_type="text/markdown"))
+    m = c.m
     return FrameSummary(
         index=int(frame.index), n_preds=len(preds),
         tp=None if m is None else int(m.tp.sum()), fp=None if m is None else int(m.fp.sum()),
         fn=None if m is None else int(m.fn_mask.sum()), ignored=None if m is None else int(m.ignored.sum()),
-        mean_sigma_position_m=summary_sigma)
+        mean_sigma_position_m=mean_sigma)
 
 
-def write_recording(frames: Iterable[FrameView], out_path, iou_threshold: float = 0.5,
+def write_recording(frames: Iterable[FrameView], out_path: str | os.PathLike, iou_threshold: float = 0.5,
                     application_id: str = "radarlabel", options: ViewOptions | None = None,
                     recording_id: str | None = None,
                     on_frame: Callable[[FrameSummary], object] | None = None) -> Path:
@@ -469,8 +518,6 @@ def write_recording(frames: Iterable[FrameView], out_path, iou_threshold: float 
     (counts, for a caller's totals or a progress bar). Returns the resolved path. Raises
     ValueError for no frames or bad arrays (the message names the frame and the problem).
     """
-    import rerun as rr
-
     if not 0.0 < float(iou_threshold) <= 1.0:
         raise ValueError(f"IoU threshold must be in (0, 1], got {iou_threshold}")
     out = Path(out_path).resolve()
@@ -504,7 +551,7 @@ def write_recording(frames: Iterable[FrameView], out_path, iou_threshold: float 
 # ----------------------------------------------------------------------------- reading back
 
 
-def read_entity_rows(rrd_path, entity: str, timeline: str = "frame") -> list[dict]:
+def read_entity_rows(rrd_path: str | os.PathLike, entity: str, timeline: str = "frame") -> list[dict]:
     """Rows logged to `entity` in an .rrd, sorted by `timeline`: one dict per row, mapping each
     column name ("frame", "sensor_time" in integer ns, "LineStrips2D:strips", ...) to its Python
     value (timestamp and duration timelines come back as int64 nanoseconds).
@@ -512,11 +559,9 @@ def read_entity_rows(rrd_path, entity: str, timeline: str = "frame") -> list[dic
     Static rows come first with no timeline keys. Read with rerun's own reader
     (rerun.chunk.RrdReader), for tests and for checking a recording without a viewer.
     """
-    import pyarrow as pa
-    from rerun.chunk import RrdReader
-
     want = entity if entity.startswith("/") else "/" + entity
-    static, timed = [], []
+    static: list[dict[str, Any]] = []
+    timed: list[dict[str, Any]] = []
     for chunk in RrdReader(Path(rrd_path)).stream():
         if chunk.entity_path != want:
             continue

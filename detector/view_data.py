@@ -36,8 +36,16 @@ from sqlalchemy import select
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
+from db.engine import normalize_url, session_scope, sqlite_path
+from db.eval_truth import iter_truth, truth_and_ignore
+from db.models import Drive, Frame, TruthBox
+from db.queries import training_set
+from db.runs import covered_frames, get_run, run_predictions
+from detector.dataset import resolve_data_dir
+from detector.evaluate import frame_scene_lookup
 from detector.rerun_view import FrameView
 from radar.grid import BEVGrid
+from store.frame_files import FrameFiles, load_image, load_sweep
 
 __all__ = ["TRUTH_MODES", "ViewFrame", "ViewPlan", "parse_frame_spec", "plan_view", "iter_frame_views",
            "grid_of_image", "safe_name", "default_out_path"]
@@ -126,8 +134,6 @@ def parse_frame_spec(spec: str | None, n: int) -> list[int]:
 
 
 def _drives_with_truth(session: Session, drive_ids: Sequence[int]) -> set[int]:
-    from db.models import Frame, TruthBox
-
     if not drive_ids:
         return set()
     q = (select(Frame.drive_id).join(TruthBox, TruthBox.frame_id == Frame.id)
@@ -139,8 +145,6 @@ def plan_view(session: Session, run: str | int | None = None, frames: str | None
               truth: str = "auto") -> ViewPlan:
     """Choose the run (None: the newest radar_detector run; else a name or id), the frames and
     the reference (module docstring). Raises ValueError naming the problem."""
-    from db.runs import covered_frames, get_run
-
     if truth not in TRUTH_MODES:
         raise ValueError(f"--truth must be one of {', '.join(TRUTH_MODES)}, got {truth!r}")
     mrun = get_run(session, run)
@@ -171,8 +175,10 @@ def plan_view(session: Session, run: str | int | None = None, frames: str | None
 # ----------------------------------------------------------------------------- arrays
 
 
-def grid_of_image(x_m: np.ndarray, y_m: np.ndarray, what: str) -> BEVGrid:
+def grid_of_image(x_m: np.ndarray | None, y_m: np.ndarray | None, what: str) -> BEVGrid:
     """The BEVGrid whose pixel centres are the image axes x_m (rows) and y_m (columns)."""
+    if x_m is None or y_m is None:   # a polar image has no BEV axes
+        raise ValueError(f"{what}: the image has no BEV axes to define a grid")
     x_m, y_m = np.asarray(x_m, dtype=np.float64), np.asarray(y_m, dtype=np.float64)
     if len(x_m) < 2 or len(y_m) < 2:
         raise ValueError(f"{what}: image axes too short to define a grid")
@@ -189,8 +195,6 @@ def grid_of_image(x_m: np.ndarray, y_m: np.ndarray, what: str) -> BEVGrid:
 
 def _final_labels(session: Session, frames: Sequence[ViewFrame]) -> dict[int, np.ndarray]:
     """Final label boxes of the selected verified frames, via db.queries.training_set per drive."""
-    from db.queries import training_set
-
     want: dict[int, set[int]] = {}
     for f in frames:
         if f.verification == "verified":
@@ -205,8 +209,6 @@ def _final_labels(session: Session, frames: Sequence[ViewFrame]) -> dict[int, np
 
 def _truth(session: Session, frame_ids: Sequence[int]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """(truth, ignore) boxes per frame, split as `eval --truth` does."""
-    from db.eval_truth import iter_truth, truth_and_ignore
-
     return {fid: truth_and_ignore(rows) for fid, rows in iter_truth(session, list(frame_ids))}
 
 
@@ -218,13 +220,6 @@ def iter_frame_views(engine: Engine, plan: ViewPlan, db_url: str | None = None,
     unreadable or corrupt array file raises store.frame_files.FrameDataError (a
     RuntimeError) naming the file.
     """
-    from db.engine import normalize_url, session_scope
-    from db.models import Drive, Frame
-    from detector.dataset import resolve_data_dir
-    from db.runs import run_predictions
-    from detector.evaluate import frame_scene_lookup
-    from store.frame_files import FrameFiles, load_image, load_sweep
-
     url = normalize_url(db_url) if db_url else None
     with session_scope(engine) as s:
         drives = {d.id: (d.name, d.data_dir, d.meta) for d in s.scalars(select(Drive))}
@@ -276,8 +271,6 @@ def safe_name(name: str) -> str:
 
 def default_out_path(db_url: str, run_name: str) -> Path:
     """view-RUN.rrd next to a SQLite DB file, else in the working directory."""
-    from db.engine import normalize_url, sqlite_path
-
     db_file = sqlite_path(normalize_url(db_url))
     folder = db_file.parent if db_file is not None else Path.cwd()
     return (folder / f"view-{safe_name(run_name)}.rrd").resolve()

@@ -229,7 +229,7 @@ def _rows(path, entity):
 
 def test_recording_entities_and_timelines(recording):
     path, frames = recording
-    for key, entity in ENTITY.items():
+    for entity in ENTITY.values():
         rows = read_entity_rows(path, entity)
         assert rows, f"nothing logged at {entity}"
     radar = _rows(path, ENTITY["radar"])
@@ -409,7 +409,8 @@ def test_ignore_boxes_and_predictions_without_uncertainty(tmp_path):
     table = [line for line in text.splitlines() if line.startswith("| ") and not line.startswith("| #")]
     assert len(table) == len(preds)
     assert [float(line.split("|")[3]) for line in table] == sorted(np.round(preds[:, 5], 2), reverse=True)
-    assert {line.split("|")[2].strip() for line in table} <= {CLASSES[c][0] for c in (CLASS_TP, CLASS_FP, CLASS_IGNORED)}
+    assert ({line.split("|")[2].strip() for line in table}
+            <= {CLASSES[c][0] for c in (CLASS_TP, CLASS_FP, CLASS_IGNORED)})
     assert any("- | - | - | -" in line for line in table)
     bad = unc.copy()
     bad[1, 3] = np.nan                                # partly missing: an error, not a silent skip

@@ -66,7 +66,7 @@ def _along(box, d: float) -> list[float]:
 
 
 def _pred_row(box, score: float, k: int, with_unc: bool = True) -> dict:
-    row = dict(zip(("cx", "cy", "length", "width", "yaw"), map(float, box)), score=score)
+    row = dict(zip(("cx", "cy", "length", "width", "yaw"), map(float, box), strict=True), score=score)
     if with_unc:
         cov = _rotated_cov(0.6, 0.25, 0.3 + 0.5 * k)
         row.update(var_x=cov[0, 0], cov_xy=cov[0, 1], var_y=cov[1, 1], sigma_length=0.3, sigma_width=0.12,
@@ -89,7 +89,7 @@ def labelled(tmp_path_factory):
     engine = open_db(fx.db_url)
     expected: dict[int, dict] = {}
 
-    def review(s):  # noqa: ANN001, ANN202
+    def review(s):
         out = {}
         for pos, fid in enumerate(fx.frame_ids):
             boxes = q.frame_with_boxes(s, fid).boxes
@@ -112,7 +112,7 @@ def labelled(tmp_path_factory):
     expected = run_write(engine, review)
     max_id = max(fx.frame_ids)
 
-    def predict(s):  # noqa: ANN001, ANN202
+    def predict(s):
         older = q.upsert_model_run(s, "older-run", kind="radar_detector")
         run = q.upsert_model_run(s, "tiny-run", kind="radar_detector", data_format="img-music",
                                  metrics={"coverage": {"split": None, "frames": 6, "max_frame_id": max_id,
@@ -147,7 +147,7 @@ def simulated(tmp_path_factory):
     engine = open_db(sim.db)
     frames = {}
 
-    def predict(s):  # noqa: ANN001, ANN202
+    def predict(s):
         run = q.upsert_model_run(s, "sim-run", kind="radar_detector", data_format="img-music")
         for fid in ids:
             rows = truth_for_frame(s, fid)
@@ -292,7 +292,7 @@ def test_view_ellipses_match_the_stored_covariance(labelled, labelled_rrd):
             with_unc = [p for p in f["preds"] if "var_x" in p]
             strips = rows[i]["LineStrips2D:strips"]
             assert len(strips) == len(with_unc)
-            for p, strip in zip(with_unc, strips):
+            for p, strip in zip(with_unc, strips, strict=True):
                 cov = np.array([[p["var_x"], p["cov_xy"]], [p["cov_xy"], p["var_y"]]])
                 lam, vec = np.linalg.eigh(cov)
                 xy = _to_metres(grid, strip)[:-1] - [p["cx"], p["cy"]]
@@ -305,7 +305,7 @@ def test_view_ellipses_match_the_stored_covariance(labelled, labelled_rrd):
                 assert math.sqrt(lam[1]) == pytest.approx(0.6) and math.sqrt(lam[0]) == pytest.approx(0.25)
     wedges = _timed(labelled_rrd, ENTITY["yaw_wedge"])
     for i, f in enumerate(labelled["frames"]):
-        for p, w in zip([p for p in f["preds"] if "var_x" in p], wedges[i]["LineStrips2D:strips"]):
+        for p, w in zip([p for p in f["preds"] if "var_x" in p], wedges[i]["LineStrips2D:strips"], strict=True):
             arc = _to_metres(grid, w)[1:17] - [p["cx"], p["cy"]]
             ang = np.arctan2(arc[:, 1], arc[:, 0]) - p["yaw"]
             ang = (ang + math.pi / 2) % math.pi - math.pi / 2
