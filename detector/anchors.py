@@ -95,7 +95,7 @@ def default_anchors() -> AnchorSet:
 
 def _circular_mean_half(yaws: np.ndarray) -> float:
     """Mean of period-pi angles: the mean direction of the doubled angles, halved."""
-    return wrap_half_pi(0.5 * math.atan2(np.sin(2 * yaws).sum(), np.cos(2 * yaws).sum()))
+    return float(wrap_half_pi(0.5 * math.atan2(np.sin(2 * yaws).sum(), np.cos(2 * yaws).sum())))
 
 
 def periodic_kmeans(yaws: npt.ArrayLike, k: int = 3, n_init: int = 8, iters: int = 100, seed: int = 0) -> np.ndarray:
@@ -105,7 +105,7 @@ def periodic_kmeans(yaws: npt.ArrayLike, k: int = 3, n_init: int = 8, iters: int
     sum of squared periodic distances. With fewer distinct yaws than k, the missing centres
     are spread evenly over the period from the first one, so k centres always come back.
     """
-    y = wrap_half_pi(np.asarray(yaws, dtype=np.float64).reshape(-1))
+    y = np.asarray(wrap_half_pi(np.asarray(yaws, dtype=np.float64).reshape(-1)))
     if y.size == 0 or not np.isfinite(y).all():
         raise ValueError("periodic_kmeans needs a non-empty array of finite yaws")
     uniq = np.unique(np.round(y, 9))
@@ -116,11 +116,11 @@ def periodic_kmeans(yaws: npt.ArrayLike, k: int = 3, n_init: int = 8, iters: int
     rng = np.random.default_rng(seed)
     best, best_cost = None, math.inf
     for _ in range(n_init):
-        c = [y[rng.integers(len(y))]]
-        while len(c) < k:  # k-means++: next centre with probability ~ squared distance
-            d2 = np.min(wrap_half_pi(y[:, None] - np.asarray(c)[None]) ** 2, axis=1)
-            c.append(y[rng.choice(len(y), p=d2 / d2.sum())] if d2.sum() > 0 else y[rng.integers(len(y))])
-        c = np.asarray(c)
+        seeds = [y[rng.integers(len(y))]]
+        while len(seeds) < k:  # k-means++: next centre with probability ~ squared distance
+            d2 = np.min(np.asarray(wrap_half_pi(y[:, None] - np.asarray(seeds)[None])) ** 2, axis=1)
+            seeds.append(y[rng.choice(len(y), p=d2 / d2.sum())] if d2.sum() > 0 else y[rng.integers(len(y))])
+        c = np.asarray(seeds)
         for _ in range(iters):
             d = np.abs(wrap_half_pi(y[:, None] - c[None]))
             lab = d.argmin(axis=1)
@@ -138,6 +138,7 @@ def periodic_kmeans(yaws: npt.ArrayLike, k: int = 3, n_init: int = 8, iters: int
         cost = float((np.min(np.abs(wrap_half_pi(y[:, None] - c[None])), axis=1) ** 2).sum())
         if cost < best_cost - 1e-12:
             best, best_cost = c, cost
+    assert best is not None, "periodic_kmeans needs n_init >= 1"
     return np.sort(best)
 
 
@@ -266,8 +267,7 @@ def overlapping_anchors(box: npt.ArrayLike, anchors: AnchorSet, grid: BEVGrid) -
     if len(rows) == 0 or len(cols) == 0:
         z = np.zeros(0, dtype=np.int64)
         return z, z, z, np.zeros(0)
-    aa, rr, cc = np.meshgrid(np.arange(anchors.num), rows, cols, indexing="ij")
-    aa, rr, cc = aa.ravel(), rr.ravel(), cc.ravel()
+    aa, rr, cc = (g.ravel() for g in np.meshgrid(np.arange(anchors.num), rows, cols, indexing="ij"))
     cand = np.stack([grid.x_m[rr], grid.y_m[cc], np.full(len(aa), anchors.length),
                      np.full(len(aa), anchors.width), np.asarray(anchors.yaws)[aa]], axis=1)
     iou = rotated_iou(box[None], cand)[0]

@@ -94,7 +94,7 @@ def _ap_dict(gts: FrameArrays, preds: FrameArrays, ignore: FrameArrays | None,
 def calibration_report(gts: list[np.ndarray], preds: list[np.ndarray], beta: float,
                        iou: float = 0.3) -> dict[str, Any]:
     """Coverage of the predicted uncertainty (module docstring). preds rows use PREDICTION_COLUMNS."""
-    centre, pc, unc, raw, box_t, box_p = [], [], [], [], [], []
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("centre", "pc", "unc", "raw", "box_t", "box_p")}
     for g, p in zip(gts, preds, strict=True):
         if len(p) == 0 or len(g) == 0:
             continue
@@ -102,19 +102,19 @@ def calibration_report(gts: list[np.ndarray], preds: list[np.ndarray], beta: flo
         sel = m.tp & np.isfinite(p[:, 6])
         if not sel.any():
             continue
-        centre.append(g[m.matched_gt[sel], :2])
-        box_t.append(g[m.matched_gt[sel]])
-        box_p.append(p[sel, :5])
-        pc.append(p[sel, :2])
-        unc.append(p[sel, 6:12])
-        raw.append(p[sel, 12:18])
+        parts["centre"].append(g[m.matched_gt[sel], :2])
+        parts["box_t"].append(g[m.matched_gt[sel]])
+        parts["box_p"].append(p[sel, :5])
+        parts["pc"].append(p[sel, :2])
+        parts["unc"].append(p[sel, 6:12])
+        parts["raw"].append(p[sel, 12:18])
     out: dict[str, Any] = {"matched_iou": iou, "reference": "loss-implied density (implied_position_share)",
                            "gaussian_2d_expected": {"1": GAUSSIAN_2D_SHARE[1], "2": GAUSSIAN_2D_SHARE[2]}}
-    if not centre:
+    if not parts["centre"]:
         out.update({"n": 0, "position": None, "length": None, "width": None, "yaw": None})
         return out
-    centre, pc, unc, raw = (np.concatenate(a) for a in (centre, pc, unc, raw))
-    box_t, box_p = np.concatenate(box_t), np.concatenate(box_p)
+    centre, pc, unc, raw, box_t, box_p = (np.concatenate(parts[k]) for k in ("centre", "pc", "unc", "raw",
+                                                                              "box_t", "box_p"))
     d2 = mahalanobis2(centre, pc, unc[:, 0], unc[:, 1], unc[:, 2])
     pos = {"n": int(len(d2)), "median_mahalanobis": float(np.sqrt(np.median(d2)))}
     for k in (1, 2):

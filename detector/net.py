@@ -80,7 +80,7 @@ class Bottleneck(nn.Module):
             ConvNormReLU(mid, mid, 3, stride, norm),
             nn.Conv2d(mid, cout, 1, bias=False), _norm(norm, cout))
         # Zero-init the last norm's scale: each block starts as the identity (Goyal et al. 2017).
-        nn.init.zeros_(self.body[-1].weight)
+        nn.init.zeros_(self.body[-1].weight)  # type: ignore[arg-type]  # the norm layer's scale, a Parameter
         self.short = (nn.Identity() if cin == cout and stride == 1 else
                       nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), _norm(norm, cout)))
 
@@ -93,7 +93,7 @@ class Encoder(nn.Module):
         super().__init__()
         b, e, n = cfg.base_channels, cfg.bottleneck_expansion, cfg.norm
         self.widths = (b, 2 * b, 4 * b, 8 * b)
-        stem = [ConvNormReLU(cfg.in_channels, b, 7, min(cfg.output_stride, 2), n)]
+        stem: list[nn.Module] = [ConvNormReLU(cfg.in_channels, b, 7, min(cfg.output_stride, 2), n)]
         if cfg.output_stride == 4:
             stem.append(nn.MaxPool2d(3, 2, 1))
         self.stem = nn.Sequential(*stem)
@@ -117,7 +117,8 @@ class Decoder(nn.Module):
         super().__init__()
         c1, c2, c3, c4 = widths
         # laterals: encoder stage k -> channels of the decoder signal arriving at level k
-        self.lat = nn.ModuleList([nn.Conv2d(c1, c2, 1), nn.Conv2d(c2, c3, 1), nn.Conv2d(c3, c4, 1), nn.Conv2d(c4, c4, 1)])
+        self.lat = nn.ModuleList([nn.Conv2d(c1, c2, 1), nn.Conv2d(c2, c3, 1), nn.Conv2d(c3, c4, 1),
+                                  nn.Conv2d(c4, c4, 1)])
         self.convs = nn.ModuleList([
             nn.Sequential(ConvNormReLU(c2, c1, 3, 1, norm), ConvNormReLU(c1, c1, 3, 1, norm)),
             nn.Sequential(ConvNormReLU(c3, c2, 3, 1, norm), ConvNormReLU(c2, c2, 3, 1, norm)),
@@ -158,6 +159,7 @@ class DetectorNet(nn.Module):
         bias = torch.zeros(a, 1 + 2 * NUM_REG)
         bias[:, 0] = -torch.log(torch.tensor((1 - PRIOR_PROB) / PRIOR_PROB))
         bias[:, 1 + 4] = 1.0  # cos_o starts at 1: "anchor orientation is right"
+        assert self.head.bias is not None  # the head convolution has a bias
         with torch.no_grad():
             self.head.bias.copy_(bias.reshape(-1))
 

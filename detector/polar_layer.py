@@ -52,6 +52,8 @@ class PolarToBEV(nn.Module):
     in checkpoints, and moves with .to(device).
     """
 
+    grid: torch.Tensor   # the sampling grid, a non-persistent buffer
+
     def __init__(self, polar: PolarGrid, bev: BEVGrid, stride: int = 1, offset: float = 0.0) -> None:
         super().__init__()
         self.polar, self.bev, self.stride, self.offset = polar, bev, int(stride), float(offset)

@@ -23,9 +23,21 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+import torch
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+from tqdm import tqdm
 
+from db.engine import open_db, run_write
+from db.ingest import replace_predictions, upsert_model_run
+from db.models import SPLITS, Frame
+from detector.anchors import AnchorSet
 from detector.checkpoint import load_checkpoint, model_from_checkpoint
+from detector.config import DetectorConfig
+from detector.dataset import check_input, frame_records, load_input
 from detector.decode import RAW_SIGMA_COLUMNS, UNCERTAINTY_COLUMNS, Detections, decode_outputs
+from radar.formats import compute_format
+from radar.validate import load_adc
 from store.checksum import sha256_file
 
 __all__ = ["detection_rows", "predict", "detect", "run_network"]
@@ -51,28 +63,23 @@ def detection_rows(det: Detections) -> list[dict[str, Any]]:
     return rows
 
 
-def run_network(net, cfg, anchors, x: np.ndarray, device: Any = "cpu",
+def run_network(net: torch.nn.Module, cfg: DetectorConfig, anchors: AnchorSet, x: np.ndarray, device: Any = "cpu",
                 score_threshold: float | None = None, calibration: dict | None = None) -> list[Detections]:
     """Detections for a batch of inputs (B, C, H, W) float32; scores mapped by `calibration`
     (a checkpoint's score_calibration) when given."""
-    import torch
-
     with torch.inference_mode():
         out = net(torch.as_tensor(x, device=device))
     return decode_outputs(out, cfg, anchors, score_threshold=score_threshold, calibration=calibration)
 
 
-def _device(device: str | None):
-    import torch
-
+def _device(device: str | None) -> torch.device:
     return torch.device(device) if device else torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
-def load_model(model: str, threads: int | None = None, device: str | None = None):  # noqa: ANN201
+def load_model(model: str, threads: int | None = None, device: str | None = None
+               ) -> tuple[dict[str, Any], torch.nn.Module, DetectorConfig, AnchorSet, torch.device]:
     """(checkpoint dict, network in eval mode, config, anchors, torch device) of a checkpoint file,
     with torch's CPU threads set: what predict, detect and the score calibration start from."""
-    import torch
-
     if threads:
         torch.set_num_threads(int(threads))
     dev = _device(device)
@@ -88,14 +95,6 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
 
     score_threshold None: the config's (0.5, the paper's); a lower one keeps more boxes, e.g. to
     measure how well the scores rank detections independently of the operating point."""
-    from sqlalchemy import func, select
-    from tqdm import tqdm
-
-    from db.engine import open_db, run_write
-    from db.ingest import replace_predictions, upsert_model_run
-    from db.models import SPLITS, Frame
-    from detector.dataset import frame_records, load_input
-
     if split is not None and split not in SPLITS:
         raise ValueError(f"split {split!r} is not one of {', '.join(SPLITS)}")
     if score_threshold is not None and not 0.0 < float(score_threshold) < 1.0:
@@ -134,9 +133,9 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
             chunk = records[start:start + batch_size]
             x = np.stack([load_input(r, cfg) for r in chunk])
             dets = run_network(net, cfg, anchors, x, dev, thr, ckpt.get("score_calibration"))
-            rows = [(r.frame_id, detection_rows(d)) for r, d in zip(chunk, dets)]
+            rows = [(r.frame_id, detection_rows(d)) for r, d in zip(chunk, dets, strict=True)]
 
-            def write(s, rows=rows):  # noqa: ANN001, ANN202
+            def write(s: Session, rows: list[tuple[int, list[dict[str, Any]]]] = rows) -> int:
                 return sum(replace_predictions(s, run_id, fid, boxes) for fid, boxes in rows)
 
             n_pred += run_write(engine, write)
@@ -155,10 +154,6 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
 def detect(adc_path: str, model: str, *, threads: int | None = None, device: str | None = None) -> dict[str, Any]:
     """One raw ADC frame (.npy, complex (1024, 32)) end to end: DSP into the checkpoint's format,
     network, decoding; returns the boxes with uncertainty and the timings."""
-    from detector.dataset import check_input
-    from radar.formats import compute_format
-    from radar.validate import load_adc
-
     ckpt, net, cfg, anchors, dev = load_model(model, threads, device)
     adc = load_adc(adc_path)
     t0 = time.monotonic()

@@ -23,27 +23,27 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from sqlalchemy import select
+from tqdm import tqdm
 
+from db.engine import open_db, session_scope
+from db.models import SPLITS, Frame
+from detector.checkpoint import save_checkpoint
+from detector.dataset import frame_records, load_input
+from detector.evaluate import reference_boxes
+from detector.metrics import match_frame
 from detector.platt import apply_calibration, fit_platt
+from detector.predict import load_model, run_network
 
 __all__ = ["calibrate_checkpoint", "FLOOR_SCORE"]
 
 FLOOR_SCORE = 0.01   # raw scores kept for fitting: far below any operating point
+
+
 def calibrate_checkpoint(db: str, model: str, *, split: str = "val", truth: bool = False, iou: float = 0.5,
                          batch_size: int = 8, threads: int | None = None, device: str | None = None,
                          progress: bool = True) -> dict[str, Any]:
     """Fit (a, b) on `split` of `db` and store them in the checkpoint file `model` (atomically)."""
-    from sqlalchemy import select
-    from tqdm import tqdm
-
-    from db.engine import open_db, session_scope
-    from db.models import SPLITS, Frame
-    from detector.checkpoint import save_checkpoint
-    from detector.dataset import frame_records, load_input
-    from detector.evaluate import reference_boxes
-    from detector.metrics import match_frame
-    from detector.predict import load_model, run_network
-
     if split not in SPLITS:
         raise ValueError(f"split {split!r} is not one of {', '.join(SPLITS)}")
     if split == "test":
@@ -57,7 +57,8 @@ def calibrate_checkpoint(db: str, model: str, *, split: str = "val", truth: bool
         if not records:
             raise ValueError(f"the {split} split of {db} is empty; run `radarlabel split --db {db}` first")
         with session_scope(engine) as s:
-            frames = list(s.scalars(select(Frame).where(Frame.id.in_([r.frame_id for r in records])).order_by(Frame.id)))
+            frames = list(s.scalars(select(Frame).where(Frame.id.in_([r.frame_id for r in records]))
+                                    .order_by(Frame.id)))
             used, gts, ign = reference_boxes(s, frames, truth, what=f"of the {split} split")
         keep = {f.id for f in used}
         records = [r for r in records if r.frame_id in keep]
@@ -67,7 +68,7 @@ def calibrate_checkpoint(db: str, model: str, *, split: str = "val", truth: bool
             chunk = records[start:start + batch_size]
             x = np.stack([load_input(r, cfg) for r in chunk])
             dets = run_network(net, cfg, anchors, x, dev, FLOOR_SCORE, calibration=None)
-            for r, d in zip(chunk, dets):
+            for r, d in zip(chunk, dets, strict=True):
                 if len(d) == 0:
                     continue
                 m = match_frame(gts[r.frame_id], d.with_scores(), iou, ign.get(r.frame_id))

@@ -62,7 +62,7 @@ def test_drive_ids(session: Session) -> set[int]:
 def _report(session: Session, changed: list[str], warnings: list[str]) -> SplitReport:
     rep = SplitReport(changed=changed, warnings=warnings)
     rep.splits = {s: {"drives": 0, "frames": 0} for s in (*SPLITS, "none")}
-    for did, (name, counts) in sorted(drive_splits(session).items(), key=lambda kv: kv[1][0]):
+    for _did, (name, counts) in sorted(drive_splits(session).items(), key=lambda kv: kv[1][0]):
         assigned = [s for s in counts if s is not None]
         split = assigned[0] if len(assigned) == 1 and None not in counts else (
             "mixed" if len(assigned) > 1 else (assigned[0] + "+none" if assigned else "none"))
@@ -104,9 +104,9 @@ def make_splits(engine: Engine, *, seed: int = 0, shares: dict[str, float] | Non
         warnings: list[str] = []
         used = {p: False for _, p in patterns}
         target: dict[int, str] = {}
-        for did, (name, counts) in info.items():
+        for did, (name, _counts) in info.items():
             hits = {s for s, p in patterns if fnmatch.fnmatchcase(name, p)}
-            for s, p in patterns:
+            for _s, p in patterns:
                 if fnmatch.fnmatchcase(name, p):
                     used[p] = True
             if len(hits) > 1:
@@ -135,7 +135,7 @@ def make_splits(engine: Engine, *, seed: int = 0, shares: dict[str, float] | Non
             else:
                 pending.append((did, name, n))
         pending.sort(key=lambda t: _order_key(t[1], seed))
-        for did, name, n in pending:
+        for did, _name, n in pending:
             total = sum(have.values()) + n
             deficit = {s: shares[s] * total - have[s] for s in SPLITS}
             best = max(_TIE_ORDER, key=lambda s: (round(deficit[s], 9), -_TIE_ORDER.index(s)))

@@ -48,10 +48,10 @@ GAUSSIAN_2D_SHARE = {1: gaussian_2d_share(1.0), 2: gaussian_2d_share(2.0)}
 
 # ----------------------------------------------------------------------------- implied density
 
-def _parts(sigma: np.ndarray, beta: float):
+def _parts(sigma_in: npt.ArrayLike, beta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Pieces of p(e) ~ exp(-SL1_beta(e)/sigma): core |e| < beta is Gaussian (tau^2 = beta sigma),
-    tails are exponential of scale sigma. Returns tau, Z_core, tail weight 2 sigma exp(-beta/2sigma)."""
-    sigma = np.asarray(sigma, dtype=np.float64)
+    tails are exponential of scale sigma. Returns sigma, tau, Z_core, tail weight 2 sigma exp(-beta/2sigma)."""
+    sigma = np.asarray(sigma_in, dtype=np.float64)
     tau = np.sqrt(beta * sigma)
     z_core = math.sqrt(2 * math.pi) * tau * erf(np.sqrt(0.5 * beta / sigma))
     z_tail = 2.0 * sigma * np.exp(-0.5 * beta / sigma)
@@ -61,9 +61,9 @@ def _parts(sigma: np.ndarray, beta: float):
 def implied_variance(sigma: npt.ArrayLike, beta: float) -> np.ndarray:
     """Variance of the density ~ exp(-SL1_beta(e) / sigma): 2 sigma^2 when sigma >> beta
     (Laplace, scale sigma), beta * sigma when sigma << beta (Gaussian)."""
-    sigma, tau, z_core, z_tail = _parts(sigma, beta)
-    m_core = tau ** 2 * z_core - 2.0 * beta * tau ** 2 * np.exp(-0.5 * beta / sigma)
-    m_tail = z_tail * (2 * sigma ** 2 + 2 * beta * sigma + beta ** 2)
+    sig, tau, z_core, z_tail = _parts(sigma, beta)
+    m_core = tau ** 2 * z_core - 2.0 * beta * tau ** 2 * np.exp(-0.5 * beta / sig)
+    m_tail = z_tail * (2 * sig ** 2 + 2 * beta * sig + beta ** 2)
     return (m_core + m_tail) / (z_core + z_tail)
 
 

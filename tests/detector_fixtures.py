@@ -66,7 +66,7 @@ def build_sim_db(root: Path, seconds: float = 3.0, seed: int = 5) -> SimDB:
     rng = np.random.default_rng(seed)
     frame_ids: dict[str, list[int]] = {}
     try:
-        for name, radar_idx in zip(DRIVES, per_drive):
+        for name, radar_idx in zip(DRIVES, per_drive, strict=True):
             ddir = root / "data" / name
             rows, truths, autos = [], [], []
             for index, i in enumerate(radar_idx.tolist()):
@@ -96,12 +96,12 @@ def build_sim_db(root: Path, seconds: float = 3.0, seed: int = 5) -> SimDB:
                                   "yaw": rng.uniform(-1.5, 1.5), "score": 0.55, "auc": 0.2})
                 autos.append(boxes)
 
-            def work(s, name=name, ddir=ddir, rows=rows, truths=truths, autos=autos):  # noqa: ANN001, ANN202
+            def work(s, name=name, ddir=ddir, rows=rows, truths=truths, autos=autos):
                 d = q.upsert_drive(s, name, rig_id=drive.rig_id, source_path=str(rec), data_dir=str(ddir),
                                    build_state="built")
                 q.upsert_frames(s, d.id, rows)
                 ids = [f.id for f in q.iter_frames(s, drive_id=d.id)]
-                for fid, tr, au in zip(ids, truths, autos):
+                for fid, tr, au in zip(ids, truths, autos, strict=True):
                     replace_truth_boxes(s, fid, tr)
                     q.replace_pending_auto_boxes(s, fid, au)
                 return ids

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from detector_fixtures import *  # noqa: F401,F403
+from detector_fixtures import *  # noqa: F403
 from sqlalchemy import select
 
 from db import queries as q
@@ -412,7 +412,7 @@ def test_eval_of_truth_copied_as_predictions_is_perfect(reviewed, capsys):
     ids = reviewed.frame_ids["sim-c"] + reviewed.frame_ids["sim-a"]
     engine = open_db(reviewed.db)
     try:
-        def write(s):  # noqa: ANN001, ANN202
+        def write(s):
             run = q.upsert_model_run(s, "perfect", metrics={"coverage": {"split": None, "frame_ids": ids}})
             for fid in ids:
                 tb = [t for t in truth_for_frame(s, fid) if t.radar_visible and t.in_grid]

@@ -25,19 +25,19 @@ from detector.metrics import (
 )
 
 
-def box(cx, cy, l=4.0, w=2.0, yaw=0.0):
-    return [cx, cy, l, w, yaw]
+def box(cx, cy, length=4.0, w=2.0, yaw=0.0):
+    return [cx, cy, length, w, yaw]
 
 
-def pred(cx, cy, score, l=4.0, w=2.0, yaw=0.0):
-    return [cx, cy, l, w, yaw, score]
+def pred(cx, cy, score, length=4.0, w=2.0, yaw=0.0):
+    return [cx, cy, length, w, yaw, score]
 
 
 # ----------------------------------------------------------------------------- brute-force reference
 
 def _poly(b):
-    cx, cy, l, w, yaw = map(float, b[:5])
-    r = affinity.rotate(shapely.box(-l / 2, -w / 2, l / 2, w / 2), yaw, origin=(0, 0), use_radians=True)
+    cx, cy, length, w, yaw = map(float, b[:5])
+    r = affinity.rotate(shapely.box(-length / 2, -w / 2, length / 2, w / 2), yaw, origin=(0, 0), use_radians=True)
     return affinity.translate(r, cx, cy)
 
 
@@ -51,7 +51,7 @@ def brute_ap(gts, preds, thr, ignore=None):
     """Independent reference: shapely IoU, plain loops, VOC2010-style envelope integration."""
     records = []   # (score, is_tp) for non-ignored predictions
     n_gt = sum(len(g) for g in gts)
-    for f, (g, p) in enumerate(zip(gts, preds)):
+    for f, (g, p) in enumerate(zip(gts, preds, strict=True)):
         ig = [] if ignore is None else ignore[f]
         used = [False] * len(g)
         for j in sorted(range(len(p)), key=lambda j: -p[j][5]):
@@ -212,7 +212,7 @@ def test_any_yaw_and_width_greater_than_length():
 
 def test_ap_matches_brute_force_on_random_data():
     rng = np.random.default_rng(11)
-    for trial in range(3):
+    for _trial in range(3):
         gts, preds, ign = random_dataset(rng, n_frames=20)
         for t in (0.3, 0.5, 0.7):
             ref = brute_ap(gts, [p.tolist() for p in preds], t, ign)

@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 import torch
-from detector_fixtures import *  # noqa: F401,F403
+from detector_fixtures import *  # noqa: F403
 from sqlalchemy import select
 
 from db.engine import open_db, session_scope
@@ -47,7 +47,7 @@ def test_platt_fit_refuses_what_it_cannot_fit():
 
 
 @pytest.fixture(scope="module")
-def split_db(sim_db_template, tmp_path_factory):  # noqa: F405
+def split_db(sim_db_template, tmp_path_factory):
     root = tmp_path_factory.mktemp("calib")
     db = root / "radarlabel.db"
     shutil.copy(sim_db_template.db, db)
