@@ -214,7 +214,7 @@ def run_write(engine: Engine, fn: Callable[..., T], *args: Any, policy: RetryPol
 
 
 # --------------------------------------------------------------------------- migrations
-def alembic_config():  # -> alembic.config.Config (imported lazily: alembic is only for migrations)
+def alembic_config() -> Any:  # an alembic.config.Config (imported lazily: alembic is only for migrations)
     """An Alembic Config pointing at db/migrations inside the installed package (no alembic.ini)."""
     from alembic.config import Config
 

@@ -56,7 +56,8 @@ def truth_for_frame(session: Session, frame_id: int, *, radar_visible_only: bool
     return list(session.scalars(q.order_by(TruthBox.object_id)))
 
 
-def iter_truth(session: Session, frame_ids: Sequence[int], *, batch_size: int = 500) -> Iterator[tuple[int, list[TruthBox]]]:
+def iter_truth(session: Session, frame_ids: Sequence[int], *,
+               batch_size: int = 500) -> Iterator[tuple[int, list[TruthBox]]]:
     """(frame_id, truth boxes) for many frames, fetched in batches (bounded memory)."""
     ids = list(frame_ids)
     for i in range(0, len(ids), batch_size):

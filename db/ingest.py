@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from sqlalchemy import and_, bindparam, delete, exists, func, or_, select, update
 from sqlalchemy.orm import Session, aliased
@@ -28,7 +28,7 @@ MODEL_RUN_FIELDS = ("kind", "config", "checkpoint_path", "checkpoint_sha256", "d
 _CHUNK = 500
 
 
-def dialect_insert(session: Session):
+def dialect_insert(session: Session) -> Callable[..., Any]:
     """The dialect's INSERT construct with ON CONFLICT support (SQLite or PostgreSQL)."""
     name = session.get_bind().dialect.name
     if name == "sqlite":
@@ -43,7 +43,8 @@ def dialect_insert(session: Session):
 def plain(value: Any) -> Any:
     """numpy scalars -> Python scalars (sqlite3 cannot bind numpy.int64)."""
     item = getattr(value, "item", None)
-    return item() if callable(item) and not isinstance(value, (str, bytes)) and getattr(value, "ndim", 1) == 0 else value
+    scalar = callable(item) and not isinstance(value, (str, bytes)) and getattr(value, "ndim", 1) == 0
+    return item() if scalar else value
 
 
 def _chunks(seq: Sequence[Any], n: int = _CHUNK) -> Iterable[Sequence[Any]]:
@@ -122,7 +123,7 @@ def set_drive_override(session: Session, drive_id: int, *, clock_offset_s: float
             drive.override_calib_x = drive.override_calib_y = drive.override_calib_yaw = None
         else:
             x, y, yaw = (finite(n, v) for n, v in zip(("calibration x", "calibration y", "calibration yaw"),
-                                                      calibration))
+                                                      calibration, strict=True))
             drive.override_calib_x, drive.override_calib_y, drive.override_calib_yaw = x, y, yaw
     if note is not None:
         drive.override_note = note
@@ -219,7 +220,7 @@ def add_to_subset(session: Session, frame_ids: Sequence[int], priorities: Sequen
     """
     if priorities is not None and len(priorities) != len(frame_ids):
         raise ValueError("priorities must have one value per frame id")
-    prio = dict(zip(frame_ids, priorities)) if priorities is not None else {}
+    prio = dict(zip(frame_ids, priorities, strict=True)) if priorities is not None else {}
     already: set[int] = set()
     for chunk in _chunks(list(frame_ids), 1000):
         already.update(session.scalars(select(Frame.id).where(Frame.id.in_(chunk), Frame.in_subset.is_(True))))

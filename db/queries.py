@@ -177,12 +177,14 @@ def _neighbour(session: Session, frame_id: int, step: int, subset_only: bool, dr
     return session.scalars(other.order_by(*order).limit(1)).first()
 
 
-def next_frame(session: Session, frame_id: int, *, subset_only: bool = False, drive_id: int | None = None) -> Frame | None:
+def next_frame(session: Session, frame_id: int, *, subset_only: bool = False,
+               drive_id: int | None = None) -> Frame | None:
     """The frame after frame_id: by (drive, index), or by subset order with subset_only; None at the end."""
     return _neighbour(session, frame_id, +1, subset_only, drive_id)
 
 
-def prev_frame(session: Session, frame_id: int, *, subset_only: bool = False, drive_id: int | None = None) -> Frame | None:
+def prev_frame(session: Session, frame_id: int, *, subset_only: bool = False,
+               drive_id: int | None = None) -> Frame | None:
     """The frame before frame_id (see next_frame)."""
     return _neighbour(session, frame_id, -1, subset_only, drive_id)
 

@@ -22,14 +22,16 @@ PREDICTION_COLUMNS = ("cx", "cy", "length", "width", "yaw", "score", "var_x", "c
               "sigma_sin")
 
 
-def newest_run(session: Session, kind: str | None = "radar_detector"):
+def newest_run(session: Session, kind: str | None = "radar_detector") -> ModelRun | None:
+    """The newest model run (of `kind`; None: any), or None when there is none."""
     q = select(ModelRun).order_by(ModelRun.created_at.desc(), ModelRun.id.desc()).limit(1)
     if kind:
         q = q.where(ModelRun.kind == kind)
     return session.scalars(q).first()
 
 
-def get_run(session: Session, run: str | int | None):
+def get_run(session: Session, run: str | int | None) -> ModelRun:
+    """A model run by id or name, or the newest radar-detector run for None; ValueError if none."""
     if run is None:
         found = newest_run(session)
         if found is None:
@@ -45,7 +47,7 @@ def get_run(session: Session, run: str | int | None):
     return found
 
 
-def covered_frames(session: Session, run, split: str | None) -> list:
+def covered_frames(session: Session, run: ModelRun, split: str | None) -> list:
     cov = (run.metrics or {}).get("coverage") or {}
     q = select(Frame.id, Frame.drive_id, Frame.radar_t, Frame.scene, Frame.verification, Frame.split)
     if cov.get("frame_ids") is not None:

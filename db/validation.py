@@ -49,7 +49,8 @@ def finite(name: str, value: Any) -> float:
     return v
 
 
-def canonical_box(cx: float, cy: float, length: float, width: float, yaw: float) -> tuple[float, float, float, float, float]:
+def canonical_box(cx: float, cy: float, length: float, width: float,
+                  yaw: float) -> tuple[float, float, float, float, float]:
     """The same rectangle with length >= width and yaw in [-pi/2, pi/2)."""
     if width > length:
         length, width, yaw = width, length, yaw + math.pi / 2
@@ -59,14 +60,14 @@ def canonical_box(cx: float, cy: float, length: float, width: float, yaw: float)
 def validate_human_box(cx: Any, cy: Any, length: Any, width: Any, yaw: Any,
                        z: Any = None, height: Any = None) -> dict[str, float | None]:
     """Strict checks for a box a person drew or edited; returns the canonical values."""
-    vals = {k: finite(k, v) for k, v in zip(BOX_FIELDS, (cx, cy, length, width, yaw))}
+    vals = {k: finite(k, v) for k, v in zip(BOX_FIELDS, (cx, cy, length, width, yaw), strict=True)}
     for k in ("cx", "cy"):
         if abs(vals[k]) > MAX_ABS_POS_M:
             raise InvalidEditError(f"{k} = {vals[k]:.2f} m is outside +-{MAX_ABS_POS_M:.0f} m of the radar")
     for k in ("length", "width"):
         if not MIN_SIZE_M < vals[k] < MAX_SIZE_M:
             raise InvalidEditError(f"{k} = {vals[k]:.3g} m is outside the allowed {MIN_SIZE_M}..{MAX_SIZE_M:.0f} m")
-    out: dict[str, float | None] = dict(zip(BOX_FIELDS, canonical_box(*(vals[k] for k in BOX_FIELDS))))
+    out: dict[str, float | None] = dict(zip(BOX_FIELDS, canonical_box(*(vals[k] for k in BOX_FIELDS)), strict=True))
     out["z"] = None if z is None else finite("z", z)
     if out["z"] is not None and abs(out["z"]) > MAX_ABS_Z_M:
         raise InvalidEditError(f"z = {out['z']:.2f} m is outside +-{MAX_ABS_Z_M:.0f} m")
@@ -89,7 +90,7 @@ def validate_machine_box(box: Mapping[str, Any], *, prediction: bool = False) ->
     for k in ("length", "width"):
         if vals[k] <= 0:
             raise InvalidEditError(f"{k} = {vals[k]} m must be positive")
-    out: dict[str, Any] = dict(zip(BOX_FIELDS, canonical_box(*(vals[k] for k in BOX_FIELDS))))
+    out: dict[str, Any] = dict(zip(BOX_FIELDS, canonical_box(*(vals[k] for k in BOX_FIELDS)), strict=True))
     for k in ("z", "height", "score", "auc", *(PREDICTION_FIELDS if prediction else ())):
         if box.get(k) is not None:
             out[k] = finite(k, box[k])

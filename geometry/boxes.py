@@ -15,6 +15,7 @@ import math
 from typing import Iterable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from geometry.angles import HALF_PI, wrap_half_pi
 from geometry.frames import Pose2D, range_azimuth
@@ -34,7 +35,7 @@ _PREFILTER_BLOCK = 4_000_000
 
 # ----------------------------------------------------------------------------- validation
 
-def validate_boxes(boxes, what: str = "boxes", allow_extra: bool = False) -> np.ndarray:
+def validate_boxes(boxes: ArrayLike, what: str = "boxes", allow_extra: bool = False) -> np.ndarray:
     """Return `boxes` as a float64 (N, 5) array, or raise ValueError naming the problem.
 
     An empty input (`[]`, shape (0,)) is an empty (0, 5) array. With `allow_extra`, (N, >5)
@@ -58,7 +59,7 @@ def validate_boxes(boxes, what: str = "boxes", allow_extra: bool = False) -> np.
     return arr
 
 
-def normalize_boxes(boxes) -> np.ndarray:
+def normalize_boxes(boxes: ArrayLike) -> np.ndarray:
     """Canonical form: length >= width (swap and add pi/2 where not), yaw wrapped to [-pi/2, pi/2).
 
     The rectangle is unchanged. Extra columns (N, >5) pass through unchanged.
@@ -71,7 +72,7 @@ def normalize_boxes(boxes) -> np.ndarray:
     return arr
 
 
-def box_areas(boxes) -> np.ndarray:
+def box_areas(boxes: ArrayLike) -> np.ndarray:
     b = validate_boxes(boxes)
     return b[:, 2] * b[:, 3]
 
@@ -81,7 +82,7 @@ def box_areas(boxes) -> np.ndarray:
 _UNIT_CORNERS = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])  # CCW in box frame
 
 
-def box_corners(boxes) -> np.ndarray:
+def box_corners(boxes: ArrayLike) -> np.ndarray:
     """(N, 4, 2) corners, counter-clockwise, starting at the (-length/2, -width/2) corner."""
     b = validate_boxes(boxes)
     c, s = np.cos(b[:, 4])[:, None], np.sin(b[:, 4])[:, None]
@@ -92,7 +93,7 @@ def box_corners(boxes) -> np.ndarray:
     return np.stack([x, y], axis=-1)
 
 
-def box_polygons(boxes) -> list:
+def box_polygons(boxes: ArrayLike) -> list:
     """shapely Polygons of the boxes (for display and tests; the IoU here does not use shapely)."""
     import shapely
 
@@ -192,7 +193,7 @@ def _iou_from_inter(inter: np.ndarray, area_a: np.ndarray, area_b: np.ndarray) -
     return np.clip(inter / union, 0.0, 1.0)
 
 
-def rotated_iou(a, b) -> np.ndarray:
+def rotated_iou(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     """(N, M) float64 intersection-over-union of every box in `a` with every box in `b`.
 
     Exact up to float rounding (polygon clipping, see `_intersection_area_pairs`). Pairs whose
@@ -232,7 +233,7 @@ def rotated_iou(a, b) -> np.ndarray:
     return out
 
 
-def rotated_iou_pairs(a, b) -> np.ndarray:
+def rotated_iou_pairs(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     """(N,) IoU of aligned pairs a[i], b[i] (same method as `rotated_iou`)."""
     a = validate_boxes(a, "boxes a")
     b = validate_boxes(b, "boxes b")
@@ -252,7 +253,7 @@ def rotated_iou_pairs(a, b) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- NMS
 
-def _scores(scores, n: int) -> np.ndarray:
+def _scores(scores: ArrayLike, n: int) -> np.ndarray:
     s = np.asarray(scores, dtype=np.float64).reshape(-1)
     if len(s) != n:
         raise ValueError(f"need one score per box: {n} boxes, {len(s)} scores")
@@ -261,7 +262,7 @@ def _scores(scores, n: int) -> np.ndarray:
     return s
 
 
-def nms_rotated(boxes, scores, iou_threshold: float) -> np.ndarray:
+def nms_rotated(boxes: ArrayLike, scores: ArrayLike, iou_threshold: float) -> np.ndarray:
     """Greedy rotated NMS: indices of the kept boxes, in descending score.
 
     A box is suppressed when its IoU with an already kept, higher-scoring box is greater than
@@ -285,7 +286,7 @@ def nms_rotated(boxes, scores, iou_threshold: float) -> np.ndarray:
     return order[np.array(keep, dtype=np.int64)]
 
 
-def soft_nms_rotated(boxes, scores, iou_threshold: float = 0.9, sigma: float = 0.5,
+def soft_nms_rotated(boxes: ArrayLike, scores: ArrayLike, iou_threshold: float = 0.9, sigma: float = 0.5,
                      method: str = "gaussian", score_threshold: float = 1e-3
                      ) -> tuple[np.ndarray, np.ndarray]:
     """Soft-NMS (Bodla et al., 2017) on rotated IoU: decay overlapping scores instead of deleting.
@@ -329,7 +330,7 @@ def soft_nms_rotated(boxes, scores, iou_threshold: float = 0.9, sigma: float = 0
 
 # ----------------------------------------------------------------------------- points
 
-def points_in_boxes(points_xy, boxes, scale: float = 1.0) -> np.ndarray:
+def points_in_boxes(points_xy: ArrayLike, boxes: ArrayLike, scale: float = 1.0) -> np.ndarray:
     """(P, M) bool: point p lies in box m enlarged by `scale` in length and width (edges count in)."""
     pts = np.asarray(points_xy, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] < 2:
@@ -353,7 +354,7 @@ def points_in_boxes(points_xy, boxes, scale: float = 1.0) -> np.ndarray:
     return out
 
 
-def enlarge_boxes(boxes, factor_length: float, factor_width: float) -> np.ndarray:
+def enlarge_boxes(boxes: ArrayLike, factor_length: float, factor_width: float) -> np.ndarray:
     """Scale column 2 (length) and column 3 (width) about the centre; yaw and extras unchanged.
 
     Not re-normalised, so the factors always apply to the given columns.
@@ -383,7 +384,7 @@ def _transform_xy(xy: np.ndarray, lin: np.ndarray, t: Iterable[float]) -> np.nda
     return out
 
 
-def _transform(boxes, lin: np.ndarray, t: Iterable[float]) -> np.ndarray:
+def _transform(boxes: ArrayLike, lin: np.ndarray, t: Iterable[float]) -> np.ndarray:
     """The one box-transform path: x' = lin @ x + t for an orthogonal 2x2 `lin` (rotation or
     reflection). Sizes are kept, the length direction is mapped by `lin`, then normalised."""
     arr = validate_boxes(boxes, allow_extra=True)
@@ -393,7 +394,7 @@ def _transform(boxes, lin: np.ndarray, t: Iterable[float]) -> np.ndarray:
     return normalize_boxes(out)
 
 
-def _as_pose2d(pose) -> Pose2D:
+def _as_pose2d(pose: Pose2D | ArrayLike) -> Pose2D:
     if isinstance(pose, Pose2D):
         return pose
     m = np.asarray(pose, dtype=np.float64)
@@ -402,7 +403,7 @@ def _as_pose2d(pose) -> Pose2D:
     raise ValueError(f"pose must be a geometry.frames.Pose2D or a 4x4 matrix, got {type(pose).__name__} {m.shape}")
 
 
-def transform_boxes(boxes, pose) -> np.ndarray:
+def transform_boxes(boxes: ArrayLike, pose: Pose2D | ArrayLike) -> np.ndarray:
     """Boxes given in frame b, mapped into frame a by pose T_a_b (a Pose2D, or a 4x4 matrix whose
     ground-plane part is used). Centres go through `pose.apply_xy`, yaw gains pose.yaw, and the
     result is normalised. Extra columns (scores) pass through; they are not rotated."""
@@ -411,17 +412,17 @@ def transform_boxes(boxes, pose) -> np.ndarray:
     return _transform(boxes, np.array([[c, -s], [s, c]]), (p.x, p.y))
 
 
-def mirror_boxes_y(boxes) -> np.ndarray:
+def mirror_boxes_y(boxes: ArrayLike) -> np.ndarray:
     """Mirror about the x axis (y -> -y, yaw -> -yaw): the left-right flip used by augmentation."""
     return _transform(boxes, _MIRROR_Y, (0.0, 0.0))
 
 
-def rotate_boxes_90(boxes, k: int) -> np.ndarray:
+def rotate_boxes_90(boxes: ArrayLike, k: int) -> np.ndarray:
     """Rotate about the origin by k * 90 deg counter-clockwise (any integer k; exact)."""
     return _transform(boxes, _rot90_matrix(k), (0.0, 0.0))
 
 
-def mirror_points_y(points) -> np.ndarray:
+def mirror_points_y(points: ArrayLike) -> np.ndarray:
     """The point counterpart of `mirror_boxes_y` on (P, >=2) arrays; extra columns pass through."""
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] < 2:
@@ -429,7 +430,7 @@ def mirror_points_y(points) -> np.ndarray:
     return _transform_xy(pts, _MIRROR_Y, (0.0, 0.0))
 
 
-def rotate_points_90(points, k: int) -> np.ndarray:
+def rotate_points_90(points: ArrayLike, k: int) -> np.ndarray:
     """The point counterpart of `rotate_boxes_90` on (P, >=2) arrays; extra columns pass through."""
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] < 2:
@@ -437,7 +438,7 @@ def rotate_points_90(points, k: int) -> np.ndarray:
     return _transform_xy(pts, _rot90_matrix(k), (0.0, 0.0))
 
 
-def boxes_range_azimuth(boxes) -> tuple[np.ndarray, np.ndarray]:
+def boxes_range_azimuth(boxes: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Ground range and azimuth of the box centres (radar frame), via geometry.frames.range_azimuth."""
     b = validate_boxes(boxes, allow_extra=True)
     return range_azimuth(b[:, 0], b[:, 1])

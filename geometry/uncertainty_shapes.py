@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from geometry.boxes import box_corners, validate_boxes
 
@@ -42,7 +43,7 @@ def covariance_matrix(var_x: float, cov_xy: float, var_y: float) -> np.ndarray:
     return np.array([[var_x, cov_xy], [cov_xy, var_y]], dtype=np.float64)
 
 
-def validate_covariance(cov, what: str = "covariance") -> np.ndarray:
+def validate_covariance(cov: ArrayLike, what: str = "covariance") -> np.ndarray:
     """Return `cov` as a float64 (2, 2) symmetric PSD matrix, or raise ValueError naming the problem."""
     c = np.asarray(cov, dtype=np.float64)
     if c.shape != (2, 2):
@@ -80,7 +81,7 @@ def _check_count(n: int, what: str, least: int) -> int:
     return int(n)
 
 
-def _check_centre(center) -> np.ndarray:
+def _check_centre(center: ArrayLike) -> np.ndarray:
     c = np.asarray(center, dtype=np.float64)
     if c.shape != (2,):
         raise ValueError(f"ellipse centre must have shape (2,), got {c.shape}")
@@ -89,7 +90,7 @@ def _check_centre(center) -> np.ndarray:
     return c
 
 
-def covariance_ellipse(center, cov, k_sigma: float, n: int = 64) -> np.ndarray:
+def covariance_ellipse(center: ArrayLike, cov: ArrayLike, k_sigma: float, n: int = 64) -> np.ndarray:
     """(n + 1, 2) closed polyline of the k-sigma ellipse {p : (p - c)^T cov^-1 (p - c) = k^2}.
 
     Points are center + V diag(k sqrt(lambda)) [cos t, sin t] for n angles t evenly spaced over
@@ -108,7 +109,7 @@ def covariance_ellipse(center, cov, k_sigma: float, n: int = 64) -> np.ndarray:
     return np.vstack([pts, pts[:1]])
 
 
-def ellipse_axes(cov) -> tuple[float, float, float]:
+def ellipse_axes(cov: ArrayLike) -> tuple[float, float, float]:
     """(major, minor, angle) of the 1-sigma ellipse: semi-axes sqrt(eigenvalues), and the major
     axis direction counter-clockwise from +x, in [-pi/2, pi/2) (an axis has no sign).
 
@@ -126,12 +127,12 @@ def ellipse_axes(cov) -> tuple[float, float, float]:
     return major, minor, angle
 
 
-def _one_box(box) -> np.ndarray:
+def _one_box(box: ArrayLike) -> np.ndarray:
     b = validate_boxes(np.asarray(box, dtype=np.float64).reshape(1, -1)[:, :5], "box")
     return b[0]
 
 
-def yaw_wedge(box, sigma_yaw: float, radius: float | None = None, n: int = 16) -> np.ndarray:
+def yaw_wedge(box: ArrayLike, sigma_yaw: float, radius: float | None = None, n: int = 16) -> np.ndarray:
     """(2n + 3, 2) closed polyline of the +-1-sigma yaw fan around the box's length axis.
 
     From the box centre, out to an arc of `radius` spanning yaw - sigma_yaw .. yaw + sigma_yaw
@@ -153,7 +154,7 @@ def yaw_wedge(box, sigma_yaw: float, radius: float | None = None, n: int = 16) -
     return np.vstack(parts)
 
 
-def closed_box_outlines(boxes) -> np.ndarray:
+def closed_box_outlines(boxes: ArrayLike) -> np.ndarray:
     """(N, 5, 2) closed outlines of boxes (N, >=5): the four corners of geometry.boxes.box_corners
     and the first again."""
     b = validate_boxes(boxes, allow_extra=True)
@@ -161,7 +162,7 @@ def closed_box_outlines(boxes) -> np.ndarray:
     return np.concatenate([corners, corners[:, :1]], axis=1)
 
 
-def size_outlines(box, sigma_length: float, sigma_width: float) -> tuple[np.ndarray, np.ndarray]:
+def size_outlines(box: ArrayLike, sigma_length: float, sigma_width: float) -> tuple[np.ndarray, np.ndarray]:
     """(inner, outer): (5, 2) closed outlines of the box with length -/+ sigma_length and width
     -/+ sigma_width, same centre and yaw. Inner sides never go below MIN_SIZE_M."""
     b = _one_box(box)
@@ -175,7 +176,7 @@ def size_outlines(box, sigma_length: float, sigma_width: float) -> tuple[np.ndar
     return both[0], both[1]
 
 
-def validate_uncertainty(unc, n_boxes: int, what: str = "prediction uncertainty") -> np.ndarray:
+def validate_uncertainty(unc: ArrayLike, n_boxes: int, what: str = "prediction uncertainty") -> np.ndarray:
     """Return `unc` as float64 (M, 6) in UNCERTAINTY_COLUMNS order, or raise ValueError naming
     the problem (shape, row count, non-finite values, negative sigmas, non-PSD covariance)."""
     u = np.asarray(unc, dtype=np.float64)
@@ -208,7 +209,7 @@ class PredictionShapes:
     size_outer: list[np.ndarray]
 
 
-def prediction_shapes(boxes, unc, n_ellipse: int = 64, n_wedge: int = 16) -> PredictionShapes:
+def prediction_shapes(boxes: ArrayLike, unc: ArrayLike, n_ellipse: int = 64, n_wedge: int = 16) -> PredictionShapes:
     """Every display shape of M predictions: boxes (M, >=5), unc (M, 6) as validate_uncertainty."""
     b = validate_boxes(boxes, "prediction boxes", allow_extra=True)
     u = validate_uncertainty(unc, len(b))

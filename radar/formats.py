@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -74,7 +74,7 @@ def grids(resolution: float = DEFAULT_RESOLUTION) -> tuple[BEVGrid, PolarGrid]:
     return bev, PolarGrid.covering(bev)
 
 
-def _normalised(adc) -> np.ndarray:
+def _normalised(adc: np.ndarray) -> np.ndarray:
     """Checked frame divided by its largest magnitude: every output is scale-invariant, and
     this keeps float32 power far from overflow and underflow whatever the rig's ADC units."""
     adc = check_adc(adc)
@@ -85,7 +85,7 @@ def _normalised(adc) -> np.ndarray:
 class _Frame:
     """Lazily computed, shared intermediate results of one frame."""
 
-    def __init__(self, adc, resolution: float, music_config: MusicConfig,
+    def __init__(self, adc: np.ndarray, resolution: float, music_config: MusicConfig,
                  azimuth_window: str | None, music_impl: Callable[..., MusicResult]) -> None:
         self.bev, self.polar = grids(resolution)
         self.adc = _normalised(adc)
@@ -94,7 +94,7 @@ class _Frame:
         self.music_impl = music_impl
         self._cache: dict[str, object] = {}
 
-    def _get(self, key: str, fn):
+    def _get(self, key: str, fn: Callable[[], Any]):
         if key not in self._cache:
             self._cache[key] = fn()
         return self._cache[key]
@@ -144,7 +144,7 @@ def _check_format(fmt: str) -> str:
     return fmt
 
 
-def compute_format(adc, fmt: str, resolution: float = DEFAULT_RESOLUTION, *,
+def compute_format(adc: np.ndarray, fmt: str, resolution: float = DEFAULT_RESOLUTION, *,
                    music_config: MusicConfig = MusicConfig(),
                    azimuth_window: str | None = None,
                    music_impl: Callable[..., MusicResult] = music) -> RadarImage:
@@ -157,7 +157,7 @@ def compute_format(adc, fmt: str, resolution: float = DEFAULT_RESOLUTION, *,
     return _Frame(adc, resolution, music_config, azimuth_window, music_impl).image(fmt)
 
 
-def compute_all(adc, resolution: float = DEFAULT_RESOLUTION, *,
+def compute_all(adc: np.ndarray, resolution: float = DEFAULT_RESOLUTION, *,
                 music_config: MusicConfig = MusicConfig(),
                 azimuth_window: str | None = None,
                 music_impl: Callable[..., MusicResult] = music) -> dict[str, RadarImage]:

@@ -20,11 +20,12 @@ must appear at the reflector's true range and at positive azimuth.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from radar.validate import check_adc
 
 
-def adapt_adc(raw, reverse_channels: bool = False, conjugate: bool = False) -> np.ndarray:
+def adapt_adc(raw: ArrayLike, reverse_channels: bool = False, conjugate: bool = False) -> np.ndarray:
     """A rig's (1024, 32) complex frame mapped onto the ADC contract; checked like any frame."""
     adc = check_adc(raw)
     if conjugate:

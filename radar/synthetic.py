@@ -8,11 +8,12 @@ simulator lives in sim/ and follows the same contract.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from radar.params import N_CHANNELS, N_SAMPLES, RANGE_RESOLUTION
 
 
-def point_targets_adc(ranges_m, azimuths_rad, amplitudes=1.0, noise_std: float = 0.0,
+def point_targets_adc(ranges_m: ArrayLike, azimuths_rad: ArrayLike, amplitudes: ArrayLike = 1.0, noise_std: float = 0.0,
                       rng: np.random.Generator | None = None,
                       phase_centre: float = 0.0) -> np.ndarray:
     """complex64 (1024, 32) frame of point scatterers plus circular white noise.

@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from radar.params import ADC_DTYPE, ADC_SHAPE
 
@@ -16,11 +17,11 @@ _EXPECTED = f"expected {ADC_SHAPE} complex (samples x channels)"
 _NPY_MAGIC = b"\x93NUMPY"
 
 
-def check_adc(adc) -> np.ndarray:
+def check_adc(adc: ArrayLike) -> np.ndarray:
     """The frame as a C-contiguous complex64 (1024, 32) array, or ValueError naming the problem."""
     try:
         arr = np.asarray(adc)
-    except Exception as exc:  # ragged lists and the like
+    except (ValueError, TypeError) as exc:  # ragged lists and the like
         raise ValueError(f"ADC frame is not an array ({exc}); {_EXPECTED}") from None
     if arr.dtype == object or arr.dtype.kind in "USVMm":
         raise ValueError(f"ADC frame has dtype {arr.dtype}, not numbers; {_EXPECTED}")

@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
 
     fig, axes = plt.subplots(2, 3, figsize=(18, 7.2))
     with tempfile.TemporaryDirectory() as tmp:
-        for ax, scene in zip(axes.flat, list(SCENES) + ["calibration"]):
+        for ax, scene in zip(axes.flat, list(SCENES) + ["calibration"], strict=True):
             name = "local" if scene == "calibration" else scene
             out = Path(tmp) / name
             if not out.exists():
@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
                 ax.scatter(r[:, 1], r[:, 0], s=60, facecolors="none", edgecolors="red")
             else:
                 rows = tr.radar_frame(i)
-                for b, v in zip(rows["radar_box"], rows["radar_visible"]):
+                for b, v in zip(rows["radar_box"], rows["radar_visible"], strict=True):
                     c = box_corners(b[None])[0]
                     c = np.vstack([c, c[:1]])
                     ax.plot(c[:, 1], c[:, 0], "r-" if v else "c--", lw=1.0)

@@ -106,7 +106,7 @@ class LidarSweep:
 def count_points_per_object(sweep: LidarSweep) -> dict[int, int]:
     """Number of returns on each cuboid id (ground excluded): the truth's LiDAR visibility."""
     ids, counts = np.unique(sweep.hit_id[sweep.hit_id >= 0], return_counts=True)
-    return {int(i): int(c) for i, c in zip(ids, counts)}
+    return {int(i): int(c) for i, c in zip(ids, counts, strict=True)}
 
 
 @dataclass(frozen=True)
@@ -241,7 +241,7 @@ def _slab(cols: np.ndarray, b0: int, b1: int, rays: _Rays, rx: np.ndarray, ry: n
     return closer, tn, lx, ly, tnx, tny
 
 
-def _corner_interval(rx, ry, yaw, hl, hw):
+def _corner_interval(rx: np.ndarray, ry: np.ndarray, yaw: np.ndarray, hl: np.ndarray, hw: np.ndarray):
     """An oriented footprint seen from the origin (the LiDAR): its angular interval relative
     to the direction of its centre (lo, hi), whether the origin is inside it, and its nearest
     and farthest horizontal distances (bounds over every direction)."""

@@ -20,9 +20,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from geometry.boxes import enlarge_boxes, normalize_boxes, points_in_boxes, transform_boxes
 from geometry.frames import apply, invert
+from sim.truth import Truth
+from store.drive import LidarSweep
 
 __all__ = ["SweepTruth", "LidarTimeTruth", "MAX_Z"]
 
@@ -51,7 +54,7 @@ class SweepTruth:
 class LidarTimeTruth:
     """Per-vehicle truth tracks of one simulated drive, interpolated at any LiDAR-clock time."""
 
-    def __init__(self, truth):
+    def __init__(self, truth: Truth):
         self.truth = truth
         self.T_ego_lidar = truth.T_ego_lidar
         self.T_lidar_ego = invert(self.T_ego_lidar)
@@ -63,13 +66,13 @@ class LidarTimeTruth:
         order = np.lexsort((tab["t_true"], tab["id"]))
         ids, t, box, cls = tab["id"][order], tab["t_true"][order], tab["ego_box"][order, :5], tab["cls"][order]
         cuts = np.flatnonzero(np.diff(ids)) + 1
-        for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(ids)]):
+        for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(ids)], strict=True):
             yaw = np.unwrap(box[a:b, 4])
             bb = box[a:b].copy()
             bb[:, 4] = yaw
             self.tracks[int(ids[a])] = (t[a:b], bb, int(cls[a]))
 
-    def boxes_at(self, t_lidar: float, ids=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def boxes_at(self, t_lidar: float, ids: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(ids, boxes (M, 5) LiDAR frame, cls) of the vehicles tracked at that LiDAR-clock time."""
         t = float(t_lidar) - self.offset
         out_id, out_box, out_cls = [], [], []
@@ -88,7 +91,7 @@ class LidarTimeTruth:
         return (np.array(out_id, np.int64), normalize_boxes(transform_boxes(ego, self.T_lidar_ego)),
                 np.array(out_cls, np.int8))
 
-    def sweep(self, sweep, ground_clearance: float = 0.25, enlarge: float = 1.15,
+    def sweep(self, sweep: LidarSweep, ground_clearance: float = 0.25, enlarge: float = 1.15,
               max_time_spread: float = 0.05, max_range: float = 80.0) -> SweepTruth:
         """LiDAR-time boxes of the vehicles of one recorded sweep (store.drive.LidarSweep)."""
         pts = np.asarray(sweep.points, dtype=np.float64)

@@ -79,7 +79,7 @@ class RigArtefacts:
         leak_db = 30.0                            # per-sample power over thermal noise
         amps = np.array([1.0, 0.35, 0.15]) * math.sqrt(10 ** (leak_db / 10) * sig_c2)
         fixed = np.zeros((N_SAMPLES, N_CHANNELS), dtype=np.complex128)
-        for r, a in zip(self.LEAK_RANGES_M, amps):
+        for r, a in zip(self.LEAK_RANGES_M, amps, strict=True):
             ph = rng.uniform(0, 2 * np.pi)
             fixed += (a * np.exp(1j * ph) * np.exp(2j * np.pi * (r / RANGE_RESOLUTION) * n / N_SAMPLES)
                       * self.leak_profile[None, :])
@@ -164,8 +164,10 @@ class Clocks:
         off = float(rng.uniform(0.020, 0.080)) * (1.0 if rng.random() < 0.5 else -1.0)
         return cls(off, float(rng.uniform(0.0, 0.1)))
 
-    def radar_clock(self, t_true):
+    def radar_clock(self, t_true: np.ndarray | float) -> np.ndarray:
+        """Radar-clock times of true times (the radar clock is true time)."""
         return np.asarray(t_true, dtype=np.float64)
 
-    def lidar_clock(self, t_true):
+    def lidar_clock(self, t_true: np.ndarray | float) -> np.ndarray:
+        """LiDAR-clock times of true times: a constant offset."""
         return np.asarray(t_true, dtype=np.float64) + self.lidar_offset_s

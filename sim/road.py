@@ -51,7 +51,7 @@ class Path:
         return self
 
     @staticmethod
-    def _eval_piece(p: Piece, s: np.ndarray):
+    def _eval_piece(p: Piece, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         u = s - p.s0
         h = p.h0 + p.kappa * u
         if abs(p.kappa) < 1e-12:
@@ -59,7 +59,7 @@ class Path:
         return (p.x0 + (np.sin(h) - math.sin(p.h0)) / p.kappa,
                 p.y0 - (np.cos(h) - math.cos(p.h0)) / p.kappa, h)
 
-    def frame(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def frame(self, s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Centre-line x, y, heading and curvature at arc lengths s (extrapolated straight
         beyond both ends)."""
         s = np.asarray(s, dtype=np.float64)
@@ -84,7 +84,7 @@ class Path:
         y = np.where(straight, y0 + u * np.sin(h0), y0 - (np.cos(h) - np.cos(h0)) / ks)
         return x, y, h, k
 
-    def point(self, s, d=0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def point(self, s: np.ndarray | float, d: np.ndarray | float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """World x, y and the road heading at (s, d)."""
         x, y, h, _ = self.frame(s)
         d = np.asarray(d, dtype=np.float64)

@@ -16,7 +16,8 @@ from sim.radar_model import RadarConfig, RadarModel
 from sim.world import CAR, TRUCK, VEHICLE, WorldSnapshot
 
 
-def _car_snr_db(model: RadarModel, cls: int, size, r: float, az: float, aspect_deg: float) -> float:
+def _car_snr_db(model: RadarModel, cls: int, size: tuple[float, float, float], r: float, az: float,
+                aspect_deg: float) -> float:
     L, W, H = size
     cx, cy = r * math.cos(az), r * math.sin(az)
     yaw = az + math.pi - math.radians(aspect_deg)      # aspect 0: the car's front faces the radar

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -61,7 +62,8 @@ class Lane:
     stops: list[StopLine] = field(default_factory=list)
     spawn: bool = True
 
-    def s_of(self, u):
+    def s_of(self, u: np.ndarray) -> np.ndarray:
+        """Road arc length of lane positions u (a lane runs along or against the road)."""
         return self.direction * np.asarray(u, dtype=np.float64)
 
     def limit(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -107,13 +109,13 @@ class EgoPlan:
     width: float = 1.9
     rear_overhang: float = 1.05   # rear bumper behind the rear axle (ego origin)
 
-    def s_at(self, t) -> np.ndarray:
+    def s_at(self, t: np.ndarray | float) -> np.ndarray:
         x = (np.asarray(t, dtype=np.float64) - self.t0) / self.dt
         k = np.clip(np.floor(x).astype(np.int64), 0, self.s.size - 2)
         f = x - k
         return self.s[k] + f * (self.s[k + 1] - self.s[k])
 
-    def v_at(self, t) -> np.ndarray:
+    def v_at(self, t: np.ndarray | float) -> np.ndarray:
         x = (np.asarray(t, dtype=np.float64) - self.t0) / self.dt
         k = np.clip(np.floor(x).astype(np.int64), 0, self.s.size - 2)
         return (self.s[k + 1] - self.s[k]) / self.dt
@@ -124,7 +126,7 @@ class TrafficWorld(World):
 
     def __init__(self, road: Path, ego_lane_d: float, ego: EgoPlan, lanes: list[Lane],
                  statics: dict[str, np.ndarray], t_begin: float, t_end: float, seed: int,
-                 scene_of_s=None, window: float = 130.0, lookahead: float = 400.0,
+                 scene_of_s: Callable[[float], str] | None = None, window: float = 130.0, lookahead: float = 400.0,
                  min_spawn_distance: float = 110.0, cull_radius: float = 160.0):
         self.road = road
         self.ego_d = float(ego_lane_d)
@@ -188,7 +190,7 @@ class TrafficWorld(World):
         x, y, _ = self.road.point(self.ego.s_at(t), self.ego_d)
         return float(x), float(y)
 
-    def _lane_xy(self, lane: Lane, u) -> tuple[np.ndarray, np.ndarray]:
+    def _lane_xy(self, lane: Lane, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x, y, _ = lane.path.point(lane.s_of(u), lane.d)
         return x, y
 
@@ -270,7 +272,8 @@ class TrafficWorld(World):
         self._rec_u = np.concatenate(rec_u) if rec_u else np.zeros(0)
         self._rec_off = np.asarray(offs, dtype=np.int64)
 
-    def _populate(self, li, lane, ex, ey, s_e, occ, new_ids, new_u, new_v) -> None:
+    def _populate(self, li: int, lane: Lane, ex: float, ey: float, s_e: float, occ: np.ndarray, new_ids: list[int],
+                  new_u: list[float], new_v: list[float]) -> None:
         """Fill a lane's stretch inside the outer window at its target density, once, when the
         lane first comes within reach (at the drive's start, or far ahead)."""
         rng = self._rng
@@ -302,7 +305,8 @@ class TrafficWorld(World):
                 placed.append(pos)
             pos += 14.0 + rng.exponential(max(mean_gap - 14.0, 1.0))
 
-    def _spawn(self, li, lane, ex, ey, s_e, v_e, u, v, mask, new_ids, new_u, new_v) -> None:
+    def _spawn(self, li: int, lane: Lane, ex: float, ey: float, s_e: float, v_e: float, u: np.ndarray, v: np.ndarray,
+               mask: np.ndarray, new_ids: list[int], new_u: list[float], new_v: list[float]) -> None:
         """Poisson entries at the outer window's edges (rate = density x relative speed) and at
         a lane's upstream end (rate = density x speed)."""
         rng = self._rng

@@ -124,8 +124,8 @@ class ObjectTable:
 class StaticWorld(World):
     """A world where nothing moves (the calibration sequence, tests): fixed ego, fixed cuboids."""
 
-    def __init__(self, table: ObjectTable | dict, ego_pose=(0.0, 0.0, 0.0), first_id: int = 1,
-                 scene: str = "other"):
+    def __init__(self, table: ObjectTable | dict, ego_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                 first_id: int = 1, scene: str = "other"):
         arrays = table.freeze() if isinstance(table, ObjectTable) else dict(table)
         self._cub = np.asarray(arrays["cuboids"], dtype=np.float64).reshape(-1, 7)
         n = self._cub.shape[0]
@@ -144,7 +144,7 @@ class StaticWorld(World):
                              reflectivity=self._refl.copy(), material=self._mat.copy())
 
     def vehicle_class(self, ids: np.ndarray) -> np.ndarray:
-        lut = dict(zip(self._ids.tolist(), self._mat.tolist()))
+        lut = dict(zip(self._ids.tolist(), self._mat.tolist(), strict=True))
         out = np.array([lut.get(int(i), MAT_UNKNOWN) for i in np.ravel(ids)], dtype=np.int8)
         out[~np.isin(out, list(VEHICLE_CLASSES))] = MAT_UNKNOWN
         return out.reshape(np.shape(ids))

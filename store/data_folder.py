@@ -99,7 +99,7 @@ def sweep_arrays(points_radar: np.ndarray, dt: np.ndarray, T_radar_lidar: np.nda
     return {"points": np.ascontiguousarray(points_radar, dtype=np.float32),
             "dt": np.ascontiguousarray(dt, dtype=np.float32),
             "T_radar_lidar": np.asarray(T_radar_lidar, dtype=np.float64),
-            "t_ref": np.float64(t_ref), "source": np.asarray(source, dtype=np.int64)}
+            "t_ref": np.array(t_ref, dtype=np.float64), "source": np.asarray(source, dtype=np.int64)}
 
 
 def load_array(path: str | os.PathLike) -> np.ndarray:

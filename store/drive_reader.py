@@ -112,9 +112,10 @@ class Recording:
         adc = meta.get("radar", {}).get("adc", {})
         self.volts_per_lsb = float(adc.get("volts_per_lsb", 1.0))
 
-    def _build_index(self) -> None:
-        if self._index is not None:
-            return
+    def _build_index(self) -> tuple[list[tuple[int, int]], np.ndarray]:
+        """Per chunk (first frame, count), and every frame's timestamp; read once."""
+        if self._index is not None and self._t is not None:
+            return self._index, self._t
         ts, idx, first = [], [], 0
         for f in self._chunks:
             with _reading(f), np.load(f, allow_pickle=False) as z:
@@ -124,27 +125,26 @@ class Recording:
             first += t.size
         self._index = idx
         self._t = np.concatenate(ts) if ts else np.zeros(0)
+        return self._index, self._t
 
     def radar_timestamps(self) -> np.ndarray:
         """(F,) float64 radar-clock timestamps of every frame."""
-        self._build_index()
-        return self._t.copy()
+        return self._build_index()[1].copy()
 
     @property
     def n_radar_frames(self) -> int:
-        self._build_index()
-        return int(self._t.size)
+        return int(self._build_index()[1].size)
 
     def _locate(self, i: int) -> tuple[int, int]:
-        self._build_index()
-        n = self._t.size
+        index, t = self._build_index()
+        n = t.size
         if not -n <= i < n:
             raise IndexError(f"radar frame {i} out of range (0..{n - 1})")
         if i < 0:
             i += n
-        starts = np.array([a for a, _ in self._index])
+        starts = np.array([a for a, _ in index])
         c = int(np.searchsorted(starts, i, side="right") - 1)
-        return c, i - self._index[c][0]
+        return c, i - index[c][0]
 
     def read_radar_counts(self, i: int) -> np.ndarray:
         """Raw ADC codes of frame i: (1024, 32, 2) int16, I then Q."""

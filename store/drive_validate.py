@@ -289,9 +289,9 @@ def validate_drive(path: str | Path) -> list[Problem]:
     # Missing files are reported once: drop duplicates (listed-in-manifest and numbering gap).
     seen, out = set(), []
     for p in problems:
-        key = (p.code, p.path)
-        if key in seen:
+        once = (p.code, p.path)
+        if once in seen:
             continue
-        seen.add(key)
+        seen.add(once)
         out.append(p)
     return out

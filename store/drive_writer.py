@@ -11,8 +11,10 @@ import os
 import shutil
 import zipfile
 from pathlib import Path
+from typing import Any, Mapping
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from store.atomic import atomic_replace
 from store.drive_layout import (
@@ -32,7 +34,7 @@ __all__ = ["DriveWriter", "write_npz", "write_json"]
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 
-def write_npz(path: str | Path, arrays: dict[str, np.ndarray], compress: bool = False) -> int:
+def write_npz(path: str | Path, arrays: Mapping[str, ArrayLike], compress: bool = False) -> int:
     """Atomically write an .npz (readable by np.load) with fixed zip timestamps, so the same
     arrays give byte-identical files. Returns the file size in bytes."""
     path = Path(path)
@@ -51,7 +53,7 @@ def write_npz(path: str | Path, arrays: dict[str, np.ndarray], compress: bool = 
     return path.stat().st_size
 
 
-def write_json(path: str | Path, obj: dict, fsync: bool = False) -> None:
+def write_json(path: str | Path, obj: Any, fsync: bool = False) -> None:
     """Atomically write a JSON file (sorted keys, so it is deterministic)."""
     path = Path(path)
     tmp = path.with_name(path.name + TMP_SUFFIX)
@@ -92,7 +94,7 @@ class DriveWriter:
                     p.unlink()
         self.path.mkdir(parents=True, exist_ok=True)
         self.files: dict[str, int] = {}
-        self.counts = {seq: {"radar_frames": 0, "radar_chunks": 0, "lidar_sweeps": 0,
+        self.counts: dict[str, dict[str, Any]] = {seq: {"radar_frames": 0, "radar_chunks": 0, "lidar_sweeps": 0,
                              "radar_t": [None, None], "lidar_t": [None, None]} for seq in SEQUENCES}
 
     def _dir(self, seq: str, kind: str) -> Path:
@@ -120,7 +122,7 @@ class DriveWriter:
                           ring: np.ndarray, column: np.ndarray, t_start: float) -> None:
         """One sweep: points (P, 4) float32 x, y, z, intensity (LiDAR frame); t (P,) float64
         LiDAR-clock firing time per point; ring uint8; column int32; t_start the sweep start."""
-        arrays = {"points": np.ascontiguousarray(points, dtype=np.float32),
+        arrays: dict[str, ArrayLike] = {"points": np.ascontiguousarray(points, dtype=np.float32),
                   "t": np.ascontiguousarray(t, dtype=np.float64),
                   "ring": np.ascontiguousarray(ring, dtype=np.uint8),
                   "column": np.ascontiguousarray(column, dtype=np.int32),

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from typing import Any
 
 import numpy as np
 
@@ -22,7 +23,7 @@ def save_radar_image(path: str | os.PathLike, img: RadarImage) -> str:
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         raise FileNotFoundError(f"output folder does not exist: {folder}")
-    arrays = {"image": np.asarray(img.image, dtype=np.float32),
+    arrays: dict[str, Any] = {"image": np.asarray(img.image, dtype=np.float32),
               "format": np.array(img.format), "floor_db": np.float64(img.floor_db)}
     arrays.update({k: np.asarray(v, dtype=np.float64) for k, v in img.axes().items()})
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=folder)

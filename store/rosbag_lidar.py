@@ -7,6 +7,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pointcloud2
@@ -66,9 +67,12 @@ def bag_clouds(path: str | Path, topic: str) -> Iterator[BagCloud]:
         if bad:
             raise BagError(f"{p}: topic {topic!r} carries {bad[0]}, not sensor_msgs/PointCloud2")
         for conn, log_ns, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
+            msg: Any = reader.deserialize(raw, conn.msgtype)
             st = msg.header.stamp
-            stamp = float(st.sec) + 1e-9 * float(st.nanosec) if hasattr(st, "nanosec") else float(st.secs) + 1e-9 * float(st.nsecs)
+            if hasattr(st, "nanosec"):   # ROS 2 builtin_interfaces/Time
+                stamp = float(st.sec) + 1e-9 * float(st.nanosec)
+            else:                        # ROS 1 time
+                stamp = float(st.secs) + 1e-9 * float(st.nsecs)
             try:
                 pts = pointcloud2.read_points(msg)
             except (ValueError, KeyError, TypeError) as exc:

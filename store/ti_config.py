@@ -209,7 +209,8 @@ def parse_mmwave_json(data: dict[str, Any], source: str = "<mmwave.json>") -> Ti
     except (KeyError, IndexError, TypeError, ValueError) as exc:
         if isinstance(exc, ConfigError):
             raise
-        raise ConfigError(f"{source}: not a readable mmWave Studio configuration ({type(exc).__name__}: {exc})") from None
+        raise ConfigError(f"{source}: not a readable mmWave Studio configuration "
+                          f"({type(exc).__name__}: {exc})") from None
 
 
 def read_config(path: str | Path) -> TiCapture:

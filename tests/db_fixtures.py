@@ -27,7 +27,7 @@ __all__ = ["BACKENDS", "db_url", "engine", "add_drive", "auto_box", "PG_ENV", "p
 
 
 # --------------------------------------------------------------------------- PostgreSQL databases
-def _admin():  # noqa: ANN202
+def _admin():
     return create_engine(normalize_url(pg_server.url()), isolation_level="AUTOCOMMIT")
 
 

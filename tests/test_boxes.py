@@ -37,8 +37,8 @@ from geometry.frames import Pose2D
 def shapely_poly(b):
     """Independent rectangle construction (shapely affinity), not box_corners."""
     from shapely import affinity
-    cx, cy, l, w, yaw = map(float, b)
-    r = shapely.box(-l / 2, -w / 2, l / 2, w / 2)
+    cx, cy, ln, w, yaw = map(float, b)
+    r = shapely.box(-ln / 2, -w / 2, ln / 2, w / 2)
     r = affinity.rotate(r, yaw, origin=(0, 0), use_radians=True)
     return affinity.translate(r, cx, cy)
 
@@ -102,10 +102,10 @@ def test_rotated_iou_property_matches_shapely(a, b):
 def test_rotated_iou_degenerate_configurations(a, i, j, dyaw, scale):
     """Boxes offset by multiples of half their sizes along a's axes, rotated by multiples of
     90 deg: collinear edges, corners on edges, coincident vertices."""
-    cx, cy, l, w, yaw = a
+    cx, cy, ln, w, yaw = a
     c, s = math.cos(yaw), math.sin(yaw)
-    u, v = 0.5 * i * l, 0.5 * j * w
-    b = (cx + c * u - s * v, cy + s * u + c * v, l * scale, w, yaw + dyaw)
+    u, v = 0.5 * i * ln, 0.5 * j * w
+    b = (cx + c * u - s * v, cy + s * u + c * v, ln * scale, w, yaw + dyaw)
     got = rotated_iou(np.array([a]), np.array([b]))[0, 0]
     assert got == pytest.approx(shapely_iou(a, b), abs=1e-9)
 
@@ -235,7 +235,7 @@ def test_box_corners_ccw_and_polygons():
     x, y = c[..., 0], c[..., 1]
     signed = 0.5 * (x * np.roll(y, -1, 1) - np.roll(x, -1, 1) * y).sum(1)
     np.testing.assert_allclose(signed, b[:, 2] * b[:, 3], rtol=1e-12)    # positive: CCW
-    for poly, bb in zip(box_polygons(b), b):
+    for poly, bb in zip(box_polygons(b), b, strict=True):
         ref = shapely_poly(bb)
         assert poly.symmetric_difference(ref).area < 1e-9
     np.testing.assert_allclose(c.mean(1), b[:, :2], atol=1e-12)
@@ -270,7 +270,7 @@ def test_nms_hand_case():
 
 def test_nms_matches_brute_force():
     rng = np.random.default_rng(6)
-    for trial in range(5):
+    for _trial in range(5):
         boxes = random_boxes(rng, 40, spread=6.0, size_lo=0.5, size_hi=4.0)
         scores = rng.uniform(0, 1, 40)
         for thr in (0.0001, 0.3, 0.7):
@@ -386,7 +386,7 @@ def test_transform_round_trip_and_corners():
     # The transformed rectangle is the transformed corner set.
     corners = box_corners(b).reshape(-1, 2)
     moved = pose.apply_xy(corners).reshape(-1, 4, 2)
-    for poly, bb in zip(box_polygons(t), moved):
+    for poly, bb in zip(box_polygons(t), moved, strict=True):
         assert poly.symmetric_difference(shapely.Polygon(bb)).area < 1e-9
     np.testing.assert_allclose(transform_boxes(b, pose.matrix()), t, atol=1e-12)
     with pytest.raises(ValueError, match="Pose2D"):
@@ -402,7 +402,7 @@ def test_mirror_and_rotate_90():
     np.testing.assert_allclose(m[:, 1], -b[:, 1])
     np.testing.assert_allclose(mirror_boxes_y(m), b, atol=1e-12)
     mc = box_corners(b) * [1.0, -1.0]
-    for poly, cc in zip(box_polygons(m), mc):
+    for poly, cc in zip(box_polygons(m), mc, strict=True):
         assert poly.symmetric_difference(shapely.Polygon(cc[::-1])).area < 1e-9
     for k in (-3, -1, 1, 2, 5):
         r = rotate_boxes_90(b, k)

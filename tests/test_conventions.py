@@ -48,7 +48,8 @@ def test_polar_grid_covers_bev_corners_and_lookup_points_at_the_right_cell():
     r, c = bev.xy_to_rc(20.125, 0.125)
     rr, cc = int(round(float(r))), int(round(float(c)))
     assert row[rr, cc] == pytest.approx(math.hypot(20.125, 0.125) / 0.15, rel=1e-5)
-    assert pol.azimuth_rad[int(round(float(col[rr, cc])))] == pytest.approx(math.atan2(0.125, 20.125), abs=pol.azimuth_rad[1] - pol.azimuth_rad[0])
+    step = pol.azimuth_rad[1] - pol.azimuth_rad[0]
+    assert pol.azimuth_rad[int(round(float(col[rr, cc])))] == pytest.approx(math.atan2(0.125, 20.125), abs=step)
     # left edge pixel: azimuth positive (left)
     assert col[80, 0] > pol.n_azimuth / 2
 

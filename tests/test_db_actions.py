@@ -4,8 +4,9 @@ from __future__ import annotations
 import datetime as dt
 import math
 
+import db_fixtures
 import pytest
-from db_fixtures import *  # noqa: F401,F403
+from db_fixtures import add_drive, auto_box
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
@@ -13,6 +14,11 @@ from db import queries as q
 from db.engine import open_db, run_write, session_scope
 from db.errors import HumanLabelsExistError, InvalidEditError, LeaseHeldError, StaleEditError
 from db.models import Annotator, AuditLog, Box
+
+# The fixtures of tests/db_fixtures.py this module uses (by parameter name): the engine on each backend.
+pg_schema_template = db_fixtures.pg_schema_template
+db_url = db_fixtures.db_url
+engine = db_fixtures.engine
 
 
 def _audit_rows(engine, frame_id=None):
@@ -218,7 +224,7 @@ def test_concurrent_annotators_lose_no_update(engine, db_url):
     barrier = threading.Barrier(n_workers, timeout=30)
     engines = [open_db(db_url) for _ in range(n_workers)]
 
-    def act(eng, who: str, action: str, box, cx: float) -> None:  # noqa: ANN001
+    def act(eng, who: str, action: str, box, cx: float) -> None:
         if action == "edit_box":  # the edit lands on a new human box, which the audit row names
             audited = run_write(eng, q.edit_box, box.id, annotator=who, expected_version=box.version, cx=cx).id
         else:
@@ -270,7 +276,8 @@ def test_concurrent_annotators_lose_no_update(engine, db_url):
             else:
                 assert (box.review, box.deleted_reason) == ("edited", "superseded")
                 corr = s.scalars(select(Box).where(Box.corrects_box_id == bid)).one()
-                assert corr.id == audited and corr.cx == pytest.approx(cx) and corr.created_by_id == q.find_annotator_id(s, who)
+                assert corr.id == audited and corr.cx == pytest.approx(cx)
+                assert corr.created_by_id == q.find_annotator_id(s, who)
         n_edits = sum(a[1] == "edit_box" for a in acked)
         assert s.scalar(select(func.count()).select_from(Box).where(Box.source == "human")) == n_edits
         assert q.progress_summary(s) == q.progress_summary(s, exact=True)

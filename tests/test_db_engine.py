@@ -6,8 +6,9 @@ import threading
 import time
 from pathlib import Path
 
+import db_fixtures
 import pytest
-from db_fixtures import *  # noqa: F401,F403
+from db_fixtures import add_drive
 from sqlalchemy import text
 from sqlalchemy.exc import IntegrityError
 
@@ -25,6 +26,11 @@ from db.engine import (
 )
 from db.errors import DatabaseBusyError, NotARadarlabelDBError, SchemaVersionError
 from db.models import Box
+
+# The fixtures of tests/db_fixtures.py this module uses (by parameter name): the engine on each backend.
+pg_schema_template = db_fixtures.pg_schema_template
+db_url = db_fixtures.db_url
+engine = db_fixtures.engine
 
 
 def test_normalize_url(tmp_path):

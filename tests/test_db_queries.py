@@ -2,14 +2,20 @@
 navigation, and the truth table staying out of every label query."""
 from __future__ import annotations
 
+import db_fixtures
 import pytest
-from db_fixtures import *  # noqa: F401,F403
+from db_fixtures import add_drive, auto_box
 from sqlalchemy import func, select
 
 from db import eval_truth
 from db import queries as q
 from db.engine import run_write, session_scope
 from db.models import Box, Drive, Frame
+
+# The fixtures of tests/db_fixtures.py this module uses (by parameter name): the engine on each backend.
+pg_schema_template = db_fixtures.pg_schema_template
+db_url = db_fixtures.db_url
+engine = db_fixtures.engine
 
 
 def _count(engine, model) -> int:
@@ -99,7 +105,8 @@ def test_replace_pending_auto_boxes_never_touches_reviewed_boxes(engine):
     # Running it again with the same boxes is idempotent.
     res2 = run_write(engine, q.replace_pending_auto_boxes, fid, [auto_box(cx=7.0), auto_box(cx=9.0, cy=2.0)])
     assert (res2.removed, res2.added) == (2, 2)
-    assert len([r for r in _box_state(engine, fid).values() if r["review"] == "pending" and r["deleted_at"] is None]) == 2
+    pending = [r for r in _box_state(engine, fid).values() if r["review"] == "pending" and r["deleted_at"] is None]
+    assert len(pending) == 2
 
     # A verified frame's labels are final: a re-run changes nothing there.
     run_write(engine, q.accept_all, fid_verified, annotator="ann")

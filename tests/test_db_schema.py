@@ -4,16 +4,22 @@ from __future__ import annotations
 
 import datetime as dt
 
+import db_fixtures
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
-from db_fixtures import *  # noqa: F401,F403
+from db_fixtures import add_drive, auto_box
 from sqlalchemy import MetaData, select, text
 from sqlalchemy.exc import DBAPIError
 
 from db import queries as q
 from db.engine import head_revision, make_engine, open_db, run_write, session_scope, upgrade
 from db.models import AuditLog, Base
+
+# The fixtures of tests/db_fixtures.py this module uses (by parameter name): the engine on each backend.
+pg_schema_template = db_fixtures.pg_schema_template
+db_url = db_fixtures.db_url
+engine = db_fixtures.engine
 
 
 def test_migrations_build_exactly_the_models(engine):
@@ -59,13 +65,15 @@ def test_upgrade_of_a_db_with_labels_loses_nothing(db_url):
                    "img_music_path": f"f{i}.npy", "img_music_sha256": "ab" * 32, "verification": v, "scene": sc,
                    "in_subset": sub, "subset_order": so, "split": "train", "version": ver, "created_at": t0,
                    "updated_at": t0, "verified_by_id": 1 if v == "verified" else None}
-                  for i, v, sc, sub, so, ver in [(1, "verified", "highway", True, 1, 3), (2, "in_progress", None, True, 2, 1),
+                  for i, v, sc, sub, so, ver in [(1, "verified", "highway", True, 1, 3),
+                                                 (2, "in_progress", None, True, 2, 1),
                                                  (3, "unverified", None, False, None, 1),
                                                  (4, "flagged", "local", True, 3, 2)]]
         conn.execute(T["frames"].insert(), frames)
         box = dict(cx=10.0, cy=1.0, length=4.5, width=1.8, yaw=0.1, created_at=t0, updated_at=t0, version=1)
         conn.execute(T["boxes"].insert(), _uniform([
-            dict(box, id=1, frame_id=1, source="auto", review="accepted", score=0.9, auc=0.8, updated_by_id=1, version=2,
+            dict(box, id=1, frame_id=1, source="auto", review="accepted", score=0.9, auc=0.8, updated_by_id=1,
+                 version=2,
                  provenance={"detectors": ["a", "b"], "fused": 0.9}),
             dict(box, id=2, frame_id=1, source="auto", review="edited", deleted_at=t0, deleted_reason="superseded",
                  updated_by_id=1, version=2),
@@ -153,7 +161,7 @@ def test_counters_agree_with_a_recount_after_every_write(engine):
         return fast
 
     ids = add_drive(engine, "a", 6, 3)
-    ids_b = add_drive(engine, "b", 3, 2, split="val")
+    add_drive(engine, "b", 3, 2, split="val")   # a second drive, other split: counted too
     assert check()["boxes"]["auto"] == 24
     run_write(engine, q.add_to_subset, ids[:4])
     with session_scope(engine) as s:

@@ -133,7 +133,7 @@ def test_lidar_points_land_in_truth_boxes_at_their_own_time(drives):
     s = d.lidar_sweeps()[j]
     p = apply(tr.T_radar_lidar, s.points[:, :3].astype(np.float64))
     rows = tr.lidar_sweep(j)
-    want = dict(zip(rows["id"].tolist(), rows["lidar_points"].tolist()))
+    want = dict(zip(rows["id"].tolist(), rows["lidar_points"].tolist(), strict=True))
     got = dict.fromkeys(want, 0)
     for c0 in range(0, int(s.column.max()) + 1, 10):
         m = (s.column >= c0) & (s.column < c0 + 10)
@@ -162,7 +162,7 @@ def test_calibration_reflectors_are_where_the_radar_sees_peaks(drives):
     frame = np.mean([cal.read_radar(i) for i in range(3)], axis=0)
     beams = np.abs(np.fft.fft(np.fft.fft(frame, axis=0), 256, axis=1)) ** 2   # 256 bins in u
     floor = np.median(beams[100:300])
-    for r, a in zip(np.linalg.norm(refl, axis=1), np.radians(az)):
+    for r, a in zip(np.linalg.norm(refl, axis=1), np.radians(az), strict=True):
         b = int(round(r / 0.15))
         cols = (int(round(math.sin(a) * 128)) + np.arange(-2, 3)) % 256
         assert 10 * math.log10(beams[b - 1:b + 2][:, cols].max() / floor) > 20.0

@@ -152,7 +152,7 @@ def test_sim_world_static_world_with_segmented_barrier():
     c, s = math.cos(0.1), math.sin(0.1)
     p_world = np.stack([5.0 + c * p_ego[:, 0] - s * p_ego[:, 1], 1.0 + s * p_ego[:, 0] + c * p_ego[:, 1],
                         p_ego[:, 2]], axis=1)
-    for oid, box in zip(snap.ids, snap.cuboids):
+    for oid, box in zip(snap.ids, snap.cuboids, strict=True):
         m = sw.hit_id == oid
         d = signed_box_distance(world_to_box(p_world[m], box), box)
         assert np.abs(d).max() < 5 * CFG.range_noise_m
