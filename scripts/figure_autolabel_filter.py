@@ -1,6 +1,7 @@
 """docs/img/autolabel-filter.png: auto boxes before and after the false-positive filter, over
-both BEV radar images (the filter's pipeline.radar_format first, and img-music) and the LiDAR sweep, for one auto-labelled frame of a DB (evaluation figure: the truth
-outlines come from db.eval_truth).
+both BEV radar images (the filter's pipeline.radar_format first, and img-music) and the LiDAR
+sweep, for one auto-labelled frame of a DB (evaluation figure: the truth outlines come from
+db.eval_truth).
 
     .venv/bin/python scripts/figure_autolabel_filter.py --db DB [--frame-id N] [--out docs/img/autolabel-filter.png]
 
@@ -10,21 +11,18 @@ is drawn.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from autolabel.config import load_autolabel_config
+from autolabel.quality import load_eval_frames
+from radar.grid import BEVGrid
+from radarlabel.figures import autolabel_filter_png
+from store.data_folder import load_array, load_sweep_arrays
 
 
 def main() -> int:
-    from autolabel.config import load_autolabel_config
-    from autolabel.quality import load_eval_frames
-    from radar.grid import BEVGrid
-    from radarlabel.figures import autolabel_filter_png
-    from store.data_folder import load_array, load_sweep_arrays
-
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--db", required=True)
     ap.add_argument("--frame-id", type=int, default=None)
