@@ -62,7 +62,8 @@ def _per_frame(db: Path, cfg, frames, repeats: int) -> tuple[float, dict]:
     engine = open_db(str(db))
     try:
         label_frame(frames[0], det, cfg)                 # warm-up: first torch pass, open3d
-        times, parts = [], {}
+        times: list[float] = []
+        parts: dict[str, list[float]] = {}
         for _ in range(repeats):
             for fr in frames:
                 t0 = time.perf_counter()

@@ -158,8 +158,8 @@ def _subset_free_copy(backend: str, url: str, tmp: Path) -> str:
         con.commit()
         con.close()
         return str(dst)
-    dst = pg_create_database("rl_bench_sample", template=make_url(url).database)
-    engine = open_db(dst)
+    pg_url = pg_create_database("rl_bench_sample", template=make_url(url).database)
+    engine = open_db(pg_url)
     try:
         with session_scope(engine, write=True) as s:
             s.connection().exec_driver_sql("SET LOCAL session_replication_role = replica")
@@ -167,8 +167,8 @@ def _subset_free_copy(backend: str, url: str, tmp: Path) -> str:
             q.rebuild_counters(s)
     finally:
         engine.dispose()
-    _pg_raw_exec(dst, "VACUUM ANALYZE frames")
-    return dst
+    _pg_raw_exec(pg_url, "VACUUM ANALYZE frames")
+    return pg_url
 
 
 def _drop_copy(backend: str, url: str) -> None:

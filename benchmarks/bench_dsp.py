@@ -34,7 +34,7 @@ TARGET_RATIO = 10.0
 def _alternating(fns: dict, rounds: int, repeats: int) -> dict:
     """Per fn: the median over rounds of median_time(fn, repeats), and (key + "_best") the
     quickest round's median, the fns taking turns so that machine load hits all alike."""
-    out = {k: [] for k in fns}
+    out: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(rounds):
         for k, fn in fns.items():
             out[k].append(median_time(fn, repeats=repeats, warmup=1))

@@ -211,8 +211,12 @@ def _summarise(res: dict) -> dict:
     """Medians over rounds of throughput; pooled latency percentiles per phase."""
     out = {}
     for phase, runs in res["phases"].items():
-        per_client, total = [], []
-        lat, lat_switch, lat_edit, lat_write = [], [], [], []
+        per_client: list[float] = []
+        total: list[float] = []
+        lat: list[float] = []
+        lat_switch: list[float] = []
+        lat_edit: list[float] = []
+        lat_write: list[float] = []
         races = refused = 0
         for clients in runs:
             wall = max(c["seconds"] for c in clients)

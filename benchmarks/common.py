@@ -8,7 +8,9 @@ import sys
 import time
 from pathlib import Path
 from types import ModuleType
-from typing import Callable
+from typing import Callable, Hashable, TypeVar
+
+K = TypeVar("K", bound=Hashable)
 
 
 def median_time(fn: Callable[[], object], repeats: int = 7, warmup: int = 1) -> float:
@@ -33,8 +35,8 @@ def row(what: str, value: float, unit: str, baseline: float | None = None,
             "baseline_what": baseline_what, "ratio": ratio}
 
 
-def interleaved_medians(fns: dict[str, Callable[[], object]], repeats: dict[str, int] | int,
-                        warmup: int = 1) -> dict[str, float]:
+def interleaved_medians(fns: dict[K, Callable[[], object]], repeats: dict[K, int] | int,
+                        warmup: int = 1) -> dict[K, float]:
     """Median wall time (s) of each fn, with the calls of all fns interleaved over the run.
 
     Each fn's calls are spread evenly over one shared timeline (a fn with 3 repeats runs at the
@@ -46,7 +48,7 @@ def interleaved_medians(fns: dict[str, Callable[[], object]], repeats: dict[str,
         for _ in range(warmup):
             fn()
     slots = sorted(((i + 0.5) / reps[k], j, k) for j, k in enumerate(fns) for i in range(reps[k]))
-    times: dict[str, list[float]] = {k: [] for k in fns}
+    times: dict[K, list[float]] = {k: [] for k in fns}
     for _pos, _j, k in slots:
         t0 = time.perf_counter()
         fns[k]()
