@@ -30,9 +30,10 @@ from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import set_committed_value
 from sqlalchemy.orm.exc import StaleDataError
 
+from db.engine import rowcount
 from db.errors import InvalidEditError, LeaseHeldError, RecordNotFoundError, StaleEditError
 from db.ingest import get_or_create_annotator
-from db.models import SCENES, Annotator, AuditLog, Box, Frame, GoldReview, utcnow
+from db.models import SCENES, Annotator, AuditLog, Box, Frame, GoldReview, table, utcnow
 from db.validation import note_text, validate_human_box
 
 DEFAULT_LEASE_S = 600.0
@@ -123,7 +124,7 @@ def _mark_in_progress(session: Session, frame: Frame) -> None:
     """unverified -> in_progress on the first human action; bookkeeping, so no version bump."""
     if frame.verification != "unverified":
         return
-    t = Frame.__table__
+    t = table(Frame)
     session.execute(update(t).where(t.c.id == frame.id, t.c.verification == "unverified")
                     .values(verification="in_progress"))
     set_committed_value(frame, "verification", "in_progress")
@@ -512,12 +513,12 @@ def acquire_lease(session: Session, frame_id: int, *, annotator: str, ttl_s: flo
     ann = get_or_create_annotator(session, annotator)
     now = _now(now)
     expires = now + timedelta(seconds=float(ttl_s))
-    t = Frame.__table__
+    t = table(Frame)
     stmt = (update(t).where(t.c.id == frame_id)
             .where(t.c.lease_annotator_id.is_(None) | (t.c.lease_annotator_id == ann.id)
                    | (t.c.lease_expires_at <= now))
             .values(lease_annotator_id=ann.id, lease_expires_at=expires))
-    if session.execute(stmt).rowcount != 1:
+    if rowcount(session.execute(stmt)) != 1:
         frame = session.get(Frame, frame_id, populate_existing=True)
         if frame is None:
             raise RecordNotFoundError(f"no frame with id {frame_id}")
@@ -533,10 +534,10 @@ def acquire_lease(session: Session, frame_id: int, *, annotator: str, ttl_s: flo
 def release_lease(session: Session, frame_id: int, *, annotator: str) -> bool:
     """Give up the caller's lease on a frame; False if the caller held none."""
     ann = get_or_create_annotator(session, annotator)
-    t = Frame.__table__
+    t = table(Frame)
     stmt = (update(t).where(t.c.id == frame_id, t.c.lease_annotator_id == ann.id)
             .values(lease_annotator_id=None, lease_expires_at=None))
-    released = session.execute(stmt).rowcount == 1
+    released = rowcount(session.execute(stmt)) == 1
     frame = session.get(Frame, frame_id)
     if released and frame is not None:
         set_committed_value(frame, "lease_annotator_id", None)

@@ -16,10 +16,10 @@ import time
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator, TypeVar
+from typing import Any, Callable, Iterator, TypeVar, cast
 
 from sqlalchemy import create_engine, event, inspect
-from sqlalchemy.engine import Engine, make_url
+from sqlalchemy.engine import Connection, CursorResult, Engine, Result, make_url
 from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -55,6 +55,21 @@ def describe(engine_or_url: Engine | str) -> str:
 
 def is_sqlite(engine: Engine) -> bool:
     return engine.dialect.name == "sqlite"
+
+
+def driver_connection(conn: Connection) -> Any:
+    """The DB-API connection under a SQLAlchemy one, for the PRAGMAs that must run outside a
+    transaction."""
+    dbapi = conn.connection.driver_connection
+    if dbapi is None:
+        raise DBError("the database connection is closed")
+    return dbapi
+
+
+def rowcount(result: Result[Any]) -> int:
+    """The rows an UPDATE or DELETE matched (Session.execute is typed as returning a Result; for
+    DML it is a CursorResult, which counts them)."""
+    return cast(CursorResult[Any], result).rowcount
 
 
 def sqlite_path(url: str) -> Path | None:
@@ -263,7 +278,7 @@ def upgrade(engine: Engine, revision: str = "head") -> tuple[str | None, str | N
     with engine.connect() as conn:
         sqlite = is_sqlite(engine)
         if sqlite:  # must happen outside a transaction to take effect
-            conn.connection.driver_connection.execute("PRAGMA foreign_keys=OFF")
+            driver_connection(conn).execute("PRAGMA foreign_keys=OFF")
         try:
             with conn.begin():
                 cfg.attributes["connection"] = conn
@@ -275,7 +290,7 @@ def upgrade(engine: Engine, revision: str = "head") -> tuple[str | None, str | N
                                       f"(first: {tuple(bad[0])}); nothing was changed")
         finally:
             if sqlite:
-                conn.connection.driver_connection.execute("PRAGMA foreign_keys=ON")
+                driver_connection(conn).execute("PRAGMA foreign_keys=ON")
     return before, current_revision(engine)
 
 

@@ -13,10 +13,25 @@ from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from sqlalchemy import and_, bindparam, delete, exists, func, or_, select, update
+from sqlalchemy.dialects.postgresql import insert as pg_insert
+from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session, aliased
 
+from db.engine import rowcount
 from db.errors import HumanLabelsExistError, RecordNotFoundError
-from db.models import ARRAY_KINDS, BUILD_STATES, MODEL_KINDS, SPLITS, Annotator, Box, Drive, Frame, ModelRun, utcnow
+from db.models import (
+    ARRAY_KINDS,
+    BUILD_STATES,
+    MODEL_KINDS,
+    SPLITS,
+    Annotator,
+    Box,
+    Drive,
+    Frame,
+    ModelRun,
+    table,
+    utcnow,
+)
 from db.validation import annotator_name, finite, validate_machine_box
 
 FRAME_BUILD_FIELDS = ("radar_t", "lidar_t", "sweep_n_points",
@@ -32,19 +47,18 @@ def dialect_insert(session: Session) -> Callable[..., Any]:
     """The dialect's INSERT construct with ON CONFLICT support (SQLite or PostgreSQL)."""
     name = session.get_bind().dialect.name
     if name == "sqlite":
-        from sqlalchemy.dialects.sqlite import insert
-    elif name == "postgresql":
-        from sqlalchemy.dialects.postgresql import insert
-    else:  # pragma: no cover - the migrations refuse other backends
-        raise NotImplementedError(f"upserts need SQLite or PostgreSQL, not {name}")
-    return insert
+        return sqlite_insert
+    if name == "postgresql":
+        return pg_insert
+    raise NotImplementedError(f"upserts need SQLite or PostgreSQL, not {name}")  # the migrations refuse others
 
 
 def plain(value: Any) -> Any:
     """numpy scalars -> Python scalars (sqlite3 cannot bind numpy.int64)."""
     item = getattr(value, "item", None)
-    scalar = callable(item) and not isinstance(value, (str, bytes)) and getattr(value, "ndim", 1) == 0
-    return item() if scalar else value
+    if callable(item) and not isinstance(value, (str, bytes)) and getattr(value, "ndim", 1) == 0:
+        return item()
+    return value
 
 
 def _chunks(seq: Sequence[Any], n: int = _CHUNK) -> Iterable[Sequence[Any]]:
@@ -197,7 +211,7 @@ def upsert_frames(session: Session, drive_id: int, rows: Iterable[Mapping[str, A
     for keys, group in groups.items():
         for chunk in _chunks(group):
             values = [dict(r, created_at=now) for r in chunk]
-            stmt = insert(Frame.__table__).values(values)
+            stmt = insert(table(Frame)).values(values)
             stmt = stmt.on_conflict_do_update(
                 index_elements=["drive_id", "frame_index"],
                 set_={k: stmt.excluded[k] for k in keys if k not in ("drive_id", "frame_index")})
@@ -226,7 +240,7 @@ def add_to_subset(session: Session, frame_ids: Sequence[int], priorities: Sequen
         already.update(session.scalars(select(Frame.id).where(Frame.id.in_(chunk), Frame.in_subset.is_(True))))
     start = (session.scalar(select(func.max(Frame.subset_order))) or 0) + 1
     seen: set[int] = set()
-    rows = []
+    rows: list[dict[str, Any]] = []
     for fid in frame_ids:
         if fid in already or fid in seen:
             continue
@@ -234,7 +248,7 @@ def add_to_subset(session: Session, frame_ids: Sequence[int], priorities: Sequen
         p = prio.get(fid)
         rows.append({"b_id": int(fid), "b_order": start + len(rows), "b_prio": None if p is None else float(p)})
     if rows:
-        t = Frame.__table__
+        t = table(Frame)
         session.execute(t.update().where(t.c.id == bindparam("b_id"))
                         .values(in_subset=True, subset_order=bindparam("b_order"),
                                 subset_priority=bindparam("b_prio")), rows)
@@ -245,10 +259,10 @@ def set_split(session: Session, frame_ids: Sequence[int], split: str | None) -> 
     """Assign frames to train / val / test (or None). Returns the number of rows updated."""
     if split is not None and split not in SPLITS:
         raise ValueError(f"split {split!r} is not one of {', '.join(SPLITS)}")
-    t = Frame.__table__
+    t = table(Frame)
     n = 0
     for chunk in _chunks([int(i) for i in frame_ids], 1000):
-        n += session.execute(t.update().where(t.c.id.in_(chunk)).values(split=split)).rowcount
+        n += rowcount(session.execute(t.update().where(t.c.id.in_(chunk)).values(split=split)))
     return n
 
 
@@ -261,15 +275,15 @@ def flag_geometry_changed(session: Session, drive_id: int, frame_ids: Sequence[i
     """
     human_touched = exists().where(Box.frame_id == Frame.id, Box.deleted_at.is_(None),
                                    Box.review.in_(("accepted", "rejected", "edited", "added")))
-    t = Frame.__table__
+    t = table(Frame)
     base = (update(t).where(t.c.drive_id == drive_id)
             .where(or_(t.c.verification.in_(("verified", "skipped", "flagged")), human_touched))
             .values(geometry_changed=True))
     if frame_ids is None:
-        return session.execute(base).rowcount
+        return rowcount(session.execute(base))
     n = 0
     for chunk in _chunks([int(i) for i in frame_ids], 1000):
-        n += session.execute(base.where(t.c.id.in_(chunk))).rowcount
+        n += rowcount(session.execute(base.where(t.c.id.in_(chunk))))
     return n
 
 
@@ -305,16 +319,16 @@ def replace_pending_auto_boxes(session: Session, frame_id: int, new_boxes: Itera
     pending = and_(Box.frame_id == frame_id, Box.source == "auto", Box.review == "pending",
                    Box.deleted_at.is_(None))
     corrector = aliased(Box)
-    removed = session.execute(
+    removed = rowcount(session.execute(
         delete(Box).where(pending, Box.updated_by_id.is_(None),
                           ~exists().where(corrector.corrects_box_id == Box.id))
-        .execution_options(synchronize_session="fetch")).rowcount
+        .execution_options(synchronize_session="fetch")))
     now = utcnow()
-    retired = session.execute(
-        update(Box.__table__).where(Box.__table__.c.frame_id == frame_id, Box.__table__.c.source == "auto",
-                                    Box.__table__.c.review == "pending", Box.__table__.c.deleted_at.is_(None))
+    retired = rowcount(session.execute(
+        update(table(Box)).where(table(Box).c.frame_id == frame_id, table(Box).c.source == "auto",
+                                    table(Box).c.review == "pending", table(Box).c.deleted_at.is_(None))
         .values(deleted_at=now, deleted_reason="replaced", updated_at=now,
-                version=Box.__table__.c.version + 1)).rowcount
+                version=table(Box).c.version + 1)))
     for b in boxes:
         session.add(Box(frame_id=frame_id, source="auto", review="pending",
                         model_run_id=b.pop("model_run_id", model_run_id), created_at=now, updated_at=now, **b))

@@ -57,7 +57,20 @@ from db.ingest import (  # noqa: F401
     upsert_frames,
     upsert_model_run,
 )
-from db.models import REVIEW_STATES, SCENES, SOURCES, SPLITS, AuditLog, Box, BoxCount, Drive, Frame, FrameCount, utcnow
+from db.models import (
+    REVIEW_STATES,
+    SCENES,
+    SOURCES,
+    SPLITS,
+    AuditLog,
+    Box,
+    BoxCount,
+    Drive,
+    Frame,
+    FrameCount,
+    table,
+    utcnow,
+)
 
 LABEL_SOURCES = ("auto", "human")
 FINAL_REVIEW = ("accepted", "edited", "added")
@@ -173,8 +186,8 @@ def _neighbour(session: Session, frame_id: int, step: int, subset_only: bool, dr
     if f is not None or drive_id is not None:
         return f
     other = select(Frame).where(Frame.drive_id > cur.drive_id if step > 0 else Frame.drive_id < cur.drive_id)
-    order = (Frame.drive_id.asc(), Frame.index.asc()) if step > 0 else (Frame.drive_id.desc(), Frame.index.desc())
-    return session.scalars(other.order_by(*order).limit(1)).first()
+    by = (Frame.drive_id.asc(), Frame.index.asc()) if step > 0 else (Frame.drive_id.desc(), Frame.index.desc())
+    return session.scalars(other.order_by(*by).limit(1)).first()
 
 
 def next_frame(session: Session, frame_id: int, *, subset_only: bool = False,
@@ -336,13 +349,13 @@ def frame_state_counts(session: Session) -> list[dict[str, Any]]:
 
 def rebuild_counters(session: Session) -> None:
     """Recompute the counter tables from the data (after a bulk load that bypassed triggers)."""
-    session.execute(BoxCount.__table__.update().values(n=0))
-    session.execute(FrameCount.__table__.update().values(n=0))
-    t = BoxCount.__table__
+    session.execute(table(BoxCount).update().values(n=0))
+    session.execute(table(FrameCount).update().values(n=0))
+    t = table(BoxCount)
     for source, review, n in session.execute(select(Box.source, Box.review, func.count())
                                              .where(Box.deleted_at.is_(None)).group_by(Box.source, Box.review)):
         session.execute(t.update().where(t.c.source == source, t.c.review == (review or "")).values(n=n))
-    t = FrameCount.__table__
+    t = table(FrameCount)
     for in_subset, verification, scene, n in session.execute(
             select(Frame.in_subset, Frame.verification, Frame.scene, func.count())
             .group_by(Frame.in_subset, Frame.verification, Frame.scene)):

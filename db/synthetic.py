@@ -17,7 +17,7 @@ import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.engine import Connection, Engine
 
-from db.engine import is_sqlite
+from db.engine import driver_connection, is_sqlite
 from db.models import SCENES, Annotator, Box, Drive, Frame, ModelRun, table, utcnow
 
 PAPER_FRAMES = 102_544
@@ -47,12 +47,6 @@ class _Plan:
     scene: np.ndarray
     split: np.ndarray
     n_boxes: np.ndarray
-
-
-def _raw(conn: Connection) -> Any:
-    dbapi = conn.connection.driver_connection
-    assert dbapi is not None
-    return dbapi
 
 
 def _fixed_rows(conn: Connection, now: datetime, n_drives: int) -> None:
@@ -152,7 +146,7 @@ def _label_rows(rng: np.random.Generator, i: int, m: int, verified: bool, box_id
                              deleted_at=later, deleted_reason="superseded"))
             box_id += 1
             rows.append(dict(base, id=box_id, source="human", review="edited", corrects_box_id=auto_id,
-                             cx=float(base["cx"]) + 0.3, created_by_id=1, updated_by_id=1, score=None, auc=None))
+                             cx=float(cx[j]) + 0.3, created_by_id=1, updated_by_id=1, score=None, auc=None))
     if verified and rng.random() < 0.3:
         box_id += 1
         rows.append({"id": box_id, "frame_id": i + 1, "source": "human", "review": "added",
@@ -219,7 +213,7 @@ def fill_synthetic(engine: Engine, n_frames: int = PAPER_FRAMES, boxes_per_frame
     say = progress or (lambda _msg: None)
     with engine.connect() as conn:
         if is_sqlite(engine):  # a throw-away fill: no fsync per commit (set outside a transaction)
-            _raw(conn).execute("PRAGMA synchronous=OFF")
+            driver_connection(conn).execute("PRAGMA synchronous=OFF")
         if conn.execute(select(func.count()).select_from(Frame)).scalar():
             raise ValueError("fill_synthetic needs a DB without frames")
         conn.commit()
@@ -233,7 +227,7 @@ def fill_synthetic(engine: Engine, n_frames: int = PAPER_FRAMES, boxes_per_frame
         if is_sqlite(engine):
             conn.exec_driver_sql("ANALYZE")
             conn.commit()
-            _raw(conn).execute("PRAGMA synchronous=FULL")
+            driver_connection(conn).execute("PRAGMA synchronous=FULL")
     return FillStats(frames=n_frames, drives=n_drives, boxes=total, subset=plan.n_subset,
                      verified=int(plan.verified.sum()), seconds=time.perf_counter() - t0)
 

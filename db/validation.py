@@ -54,7 +54,7 @@ def canonical_box(cx: float, cy: float, length: float, width: float,
     """The same rectangle with length >= width and yaw in [-pi/2, pi/2)."""
     if width > length:
         length, width, yaw = width, length, yaw + math.pi / 2
-    return cx, cy, length, width, wrap_half_pi(yaw)
+    return cx, cy, length, width, float(wrap_half_pi(yaw))
 
 
 def validate_human_box(cx: Any, cy: Any, length: Any, width: Any, yaw: Any,

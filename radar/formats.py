@@ -59,12 +59,13 @@ class RadarImage:
         """The brightest pixel: indices, value and position (degrees only in this summary)."""
         r, c = np.unravel_index(int(np.argmax(self.image)), self.image.shape)
         out = {"row": int(r), "col": int(c), "value_db": float(self.image[r, c])}
+        axes = self.axes()   # range_m, azimuth_rad or x_m, y_m: whichever the image has
         if self.polar:
-            out["range_m"] = float(self.range_m[r])
-            out["azimuth_deg"] = math.degrees(float(self.azimuth_rad[c]))
+            out["range_m"] = float(axes["range_m"][r])
+            out["azimuth_deg"] = math.degrees(float(axes["azimuth_rad"][c]))
         else:
-            out["x_m"] = float(self.x_m[r])
-            out["y_m"] = float(self.y_m[c])
+            out["x_m"] = float(axes["x_m"][r])
+            out["y_m"] = float(axes["y_m"][c])
         return out
 
 
@@ -127,7 +128,7 @@ class _Frame:
 
     def image(self, fmt: str) -> RadarImage:
         kind = "fft" if fmt.endswith("fft") else "music"
-        meta = {"resolution_m": self.bev.resolution} if fmt in CARTESIAN_FORMATS else {}
+        meta: dict[str, Any] = {"resolution_m": self.bev.resolution} if fmt in CARTESIAN_FORMATS else {}
         if kind == "music":
             self.music_power()
             meta["music_order"] = self._cache["music_order"]

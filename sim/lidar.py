@@ -186,7 +186,7 @@ class _Motion:
         self.cub, self.vel = cub, vel
         self.origin_xy = origin_xy
 
-    def relative(self, tau: np.ndarray, obj: np.ndarray | slice = slice(None)):
+    def relative(self, tau: np.ndarray, obj: np.ndarray | slice | int = slice(None)):
         """Cuboid centres relative to the LiDAR origin, in the ego frame, and their yaw.
 
         tau broadcasts against the selected objects: (k,) with a scalar obj index gives one

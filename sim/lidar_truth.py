@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Iterable
 
 import numpy as np
-from numpy.typing import ArrayLike
 
 from geometry.boxes import enlarge_boxes, normalize_boxes, points_in_boxes, transform_boxes
 from geometry.frames import apply, invert
@@ -72,7 +72,7 @@ class LidarTimeTruth:
             bb[:, 4] = yaw
             self.tracks[int(ids[a])] = (t[a:b], bb, int(cls[a]))
 
-    def boxes_at(self, t_lidar: float, ids: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def boxes_at(self, t_lidar: float, ids: Iterable[int] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(ids, boxes (M, 5) LiDAR frame, cls) of the vehicles tracked at that LiDAR-clock time."""
         t = float(t_lidar) - self.offset
         out_id, out_box, out_cls = [], [], []

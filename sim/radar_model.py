@@ -505,10 +505,10 @@ class RadarModel:
         # Single bounce: out direct, back via the face (arrives from the mirror direction,
         # at half the path length: between the vehicle's range and its mirror's).
         p_sgl = unocc_p * ratio * (r_d / r_m) ** 2 * g2 * tr
-        obj = s.obj[ki]
-        zk = s.z[ki]
+        obj, zk = s.obj[ki], s.z[ki]
         u_m = my / np.maximum(r_m, 1e-9)
         f_s = 0.5 * (r_d + r_m) / np.maximum(r_m, 1e-9)
+        assert s.rdot is not None   # set in Scatterers.__post_init__
         rd = s.rdot[ki]
         dbl = Scatterers(mx, my, zk, p_dbl, obj, np.full(ki.size, GHOST_DOUBLE, np.int8), r_m, u_m,
                          obj * 4 + GHOST_DOUBLE, tr, rd)
@@ -544,6 +544,7 @@ class RadarModel:
         cfg = self.config
         sc, vis = self.scatterers(snap)
         a = self.amplitudes(sc, rng)
+        assert sc.rdot is not None   # set in Scatterers.__post_init__
         r_app = sc.rng_m + sc.rdot * cfg.range_doppler_s if cfg.range_doppler else sc.rng_m
         adc = self.synthesize(r_app, sc.u, a, dtype=np.complex128)
         if self.artefacts is not None and cfg.artefacts:

@@ -80,7 +80,7 @@ def _block(rng: np.random.Generator) -> list[tuple[str, float]]:
         n = min(n, max(1, int(quota // lo)))
         extra = rng.dirichlet(np.ones(n)) * (quota - n * lo) if quota > n * lo else np.zeros(n)
         pieces += [(name, float(lo + e)) if quota >= n * lo else (name, quota / n) for e in extra]
-    best = None
+    best: tuple[int, list[tuple[str, float]]] | None = None
     for _ in range(50):
         order = [pieces[i] for i in rng.permutation(len(pieces))]
         same = sum(order[i][0] == order[i + 1][0] for i in range(len(order) - 1))
@@ -88,6 +88,7 @@ def _block(rng: np.random.Generator) -> list[tuple[str, float]]:
             best = (same, order)
         if same == 0:
             break
+    assert best is not None   # 50 draws ran
     return best[1]
 
 
@@ -178,7 +179,7 @@ def plan_ego(segments: list[Segment], t_begin: float, t_end: float, rng: np.rand
 def _add_along(tab: ObjectTable, road: Path, s_a: float, s_b: float, d: float, width: float,
                z0: float, z1: float, kind: int, refl: float, mat: int, piece: float = 20.0) -> None:
     """A long object along the road at offset d, as straight chords of <= `piece` metres."""
-    for ka, kb in sorted(getattr(tab, "keep_out", [])):
+    for ka, kb in sorted(tab.keep_out):
         if ka < s_b and kb > s_a:      # cut around an intersection
             _add_along(tab, road, s_a, ka, d, width, z0, z1, kind, refl, mat, piece)
             _add_along(tab, road, kb, s_b, d, width, z0, z1, kind, refl, mat, piece)
@@ -195,7 +196,7 @@ def _add_along(tab: ObjectTable, road: Path, s_a: float, s_b: float, d: float, w
 
 def _add_at(tab: ObjectTable, road: Path, s: float, d: float, length: float, width: float,
             yaw_rel: float, z0: float, z1: float, kind: int, refl: float, mat: int) -> None:
-    if not _clear(s, getattr(tab, "keep_out", [])):
+    if not _clear(s, tab.keep_out):
         return
     x, y, h = road.point(s, d)
     tab.add(float(x), float(y), length, width, float(h) + yaw_rel, z0, z1, kind, refl, mat)
@@ -208,7 +209,7 @@ def _parked_car(tab: ObjectTable, road: Path, rng: np.random.Generator, s: float
 
     cls = draw_class(rng, mix)
     L, W, H = draw_vehicle_size(rng, cls)
-    if not _clear(s, getattr(tab, "keep_out", [])):
+    if not _clear(s, tab.keep_out):
         return False
     x, y, h = (float(q) for q in road.point(s, d))
     box = np.array([[x, y, L + 0.3, W + 0.3, h + yaw_rel]])
@@ -228,7 +229,7 @@ def _clear(s: float, keep_out: list[tuple[float, float]]) -> bool:
 
 
 def _roadside_parking(tab: ObjectTable, road: Path, rng: np.random.Generator, s_a: float, s_b: float, d: float,
-                      occupancy: float, keep_out: list[tuple[float, float]], facing: int) -> None:
+                      occupancy: float, keep_out: list[tuple[float, float]], facing: float) -> None:
     s = s_a + rng.uniform(0.0, 6.0)
     while s < s_b - 3.0:
         if _clear(s, keep_out) and rng.random() < occupancy:

@@ -62,7 +62,7 @@ class Lane:
     stops: list[StopLine] = field(default_factory=list)
     spawn: bool = True
 
-    def s_of(self, u: np.ndarray) -> np.ndarray:
+    def s_of(self, u: np.ndarray | float) -> np.ndarray:
         """Road arc length of lane positions u (a lane runs along or against the road)."""
         return self.direction * np.asarray(u, dtype=np.float64)
 
@@ -190,7 +190,7 @@ class TrafficWorld(World):
         x, y, _ = self.road.point(self.ego.s_at(t), self.ego_d)
         return float(x), float(y)
 
-    def _lane_xy(self, lane: Lane, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _lane_xy(self, lane: Lane, u: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         x, y, _ = lane.path.point(lane.s_of(u), lane.d)
         return x, y
 
@@ -220,7 +220,9 @@ class TrafficWorld(World):
             s_e = float(self.ego.s_at(t))
             v_e = float(self.ego.v_at(t))
             lanes_of = np.asarray(lane_arr, dtype=np.int64)[vid] if vid.size else np.zeros(0, np.int64)
-            new_ids, new_u, new_v = [], [], []
+            new_ids: list[int] = []
+            new_u: list[float] = []
+            new_v: list[float] = []
             for li, lane in enumerate(self.lanes):
                 if not lane.spawn or lane.density <= 0:
                     continue

@@ -88,6 +88,7 @@ class ObjectTable:
     kinds: list = field(default_factory=list)
     reflectivity: list = field(default_factory=list)
     material: list = field(default_factory=list)
+    keep_out: list[tuple[float, float]] = field(default_factory=list)   # road stretches kept free
 
     def add(self, cx: float, cy: float, length: float, width: float, yaw: float,
             z_min: float, z_max: float, kind: int, reflectivity: float, material: int) -> None:
