@@ -33,7 +33,7 @@ from sqlalchemy.orm.exc import StaleDataError
 from db.engine import rowcount
 from db.errors import InvalidEditError, LeaseHeldError, RecordNotFoundError, StaleEditError
 from db.ingest import get_or_create_annotator
-from db.models import SCENES, Annotator, AuditLog, Box, Frame, GoldReview, table, utcnow
+from db.models import SCENES, Annotator, AuditLog, Box, Frame, GoldReview, ModelRun, table, utcnow
 from db.validation import note_text, validate_human_box
 
 DEFAULT_LEASE_S = 600.0
@@ -285,8 +285,6 @@ def adopt_prediction(session: Session, prediction_id: int, *, annotator: str, fr
     provenance keeps a copy of the prediction (score, run, uncertainty) in case a later predict
     replaces the prediction row. The prediction is not changed. Refused when the box is not a
     prediction, is not on `frame_id` (when given), or is adopted already by a live box."""
-    from db.models import ModelRun
-
     ann, now, aid = _begin(session, annotator, now)
     pred = session.get(Box, prediction_id, populate_existing=True)
     if pred is None:

@@ -229,6 +229,8 @@ def run_write(engine: Engine, fn: Callable[..., T], *args: Any, policy: RetryPol
 
 
 # --------------------------------------------------------------------------- migrations
+# alembic is imported inside these functions: only opening, checking and upgrading a schema need it,
+# and every other use of db (the label tool's queries, the workers) starts faster without it.
 def alembic_config() -> Any:  # an alembic.config.Config (imported lazily: alembic is only for migrations)
     """An Alembic Config pointing at db/migrations inside the installed package (no alembic.ini)."""
     from alembic.config import Config

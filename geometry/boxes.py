@@ -95,7 +95,7 @@ def box_corners(boxes: ArrayLike) -> np.ndarray:
 
 def box_polygons(boxes: ArrayLike) -> list:
     """shapely Polygons of the boxes (for display and tests; the IoU here does not use shapely)."""
-    import shapely
+    import shapely  # deferred: only displays and tests draw polygons, and shapely costs ~100 ms to load
 
     return list(shapely.polygons(box_corners(boxes)))
 

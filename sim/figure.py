@@ -8,23 +8,23 @@ from pathlib import Path
 
 import numpy as np
 
+from geometry.boxes import box_corners
+from geometry.frames import apply
+from radar.formats import compute_format
+from sim.scenes import SCENES
+from sim.simulate import SimOptions, simulate_drive
+from sim.truth import open_truth
+from store.drive import open_drive
+
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", default="docs/sim-scenes.png")
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args(argv)
-    import matplotlib
+    import matplotlib  # deferred: a figure script's optional plotting library, with its backend set first
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from geometry.boxes import box_corners
-    from geometry.frames import apply
-    from radar.formats import compute_format
-    from sim.scenes import SCENES
-    from sim.simulate import SimOptions, simulate_drive
-    from sim.truth import open_truth
-    from store.drive import open_drive
 
     fig, axes = plt.subplots(2, 3, figsize=(18, 7.2))
     with tempfile.TemporaryDirectory() as tmp:

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from geometry.boxes import rotated_iou
 from sim.road import Path
 from sim.traffic import EgoPlan, Lane, StopLine, TrafficWorld, draw_class, draw_vehicle_size
 from sim.world import (
@@ -205,8 +206,6 @@ def _add_at(tab: ObjectTable, road: Path, s: float, d: float, length: float, wid
 def _parked_car(tab: ObjectTable, road: Path, rng: np.random.Generator, s: float, d: float,
                 yaw_rel: float, mix: tuple[float, float, float] = (0.8, 0.2, 0.0)) -> bool:
     """Add a parked vehicle unless it would touch one already parked nearby (0.3 m margin)."""
-    from geometry.boxes import rotated_iou
-
     cls = draw_class(rng, mix)
     L, W, H = draw_vehicle_size(rng, cls)
     if not _clear(s, tab.keep_out):

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from geometry.boxes import transform_boxes
+from geometry.frames import invert
 from store.drive import CHUNK_RE, TRUTH_DIR, numbered_files
 
 
@@ -104,9 +106,6 @@ class Truth:
         """Vehicle boxes at any time, linearly interpolated between the two radar frames that
         bracket it (20 ms apart). `clock`: 'radar' (= true time) or 'lidar'. Returns ids, ego
         boxes (cx, cy, l, w, heading), radar boxes (normalised, DESIGN.md), cls, parked."""
-        from geometry.boxes import transform_boxes
-        from geometry.frames import invert
-
         if clock == "lidar":
             t = t - self.clock_offset
         elif clock != "radar":
