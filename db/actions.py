@@ -169,6 +169,21 @@ def accept_box(session: Session, box_id: int, *, annotator: str, expected_versio
     return box
 
 
+def _revive_superseded(session: Session, box: Box, review: str, ann: Annotator, now: datetime,
+                       before: list[dict]) -> Box | None:
+    """The auto box that the human correction `box` superseded, live again as `review` (its
+    snapshot goes to `before`); None when `box` corrects nothing or that box is not superseded."""
+    if box.corrects_box_id is None:
+        return None
+    original = session.get(Box, box.corrects_box_id, populate_existing=True, with_for_update=True)
+    if original is None or original.deleted_reason != "superseded":
+        return None
+    before.append(_snap_box(original))
+    original.review, original.deleted_at, original.deleted_reason = review, None, None
+    original.updated_by_id, original.updated_at = ann.id, now
+    return original
+
+
 def _remove(session: Session, box_id: int, annotator: str, expected_version: int, now: datetime | None,
             action: str) -> Box:
     ann, now, aid, box, frame = _begin_on_box(session, box_id, annotator, expected_version, now)
@@ -180,15 +195,7 @@ def _remove(session: Session, box_id: int, annotator: str, expected_version: int
         _flush(session, f"box {box_id}")
         after.append(_snap_box(box))
     else:  # a human box: soft delete; a deleted correction means the auto box it replaced was wrong
-        original = None
-        if box.corrects_box_id is not None:
-            original = session.get(Box, box.corrects_box_id, populate_existing=True, with_for_update=True)
-            if original is not None and original.deleted_reason == "superseded":
-                before.append(_snap_box(original))
-                original.review, original.deleted_at, original.deleted_reason = "rejected", None, None
-                original.updated_by_id, original.updated_at = ann.id, now
-            else:
-                original = None
+        original = _revive_superseded(session, box, "rejected", ann, now, before)
         box.deleted_at, box.deleted_reason, box.updated_by_id, box.updated_at = now, "deleted", ann.id, now
         _flush(session, f"box {box_id}")
         after.append(_snap_box(box))
@@ -374,13 +381,9 @@ def revert_box(session: Session, box_id: int, *, annotator: str, expected_versio
         box.review, box.updated_by_id, box.updated_at = "pending", ann.id, now
     else:
         box.deleted_at, box.deleted_reason, box.updated_by_id, box.updated_at = now, "deleted", ann.id, now
-        if box.corrects_box_id is not None:
-            original = session.get(Box, box.corrects_box_id, populate_existing=True, with_for_update=True)
-            if original is not None and original.deleted_reason == "superseded":
-                before.append(_snap_box(original))
-                original.review, original.deleted_at, original.deleted_reason = "pending", None, None
-                original.updated_by_id, original.updated_at = ann.id, now
-                result = original
+        original = _revive_superseded(session, box, "pending", ann, now, before)
+        if original is not None:
+            result = original
     _flush(session, f"box {box_id}")
     after = [_snap_box(box)] + ([_snap_box(result)] if result is not box else [])
     _audit(session, aid, ann, "revert_box", frame.id, box.id, {"boxes": before}, {"boxes": after}, now)
