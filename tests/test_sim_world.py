@@ -120,12 +120,17 @@ def test_world_is_deterministic_per_seed():
     assert not (a.cuboids.shape == c.cuboids.shape and np.allclose(a.cuboids, c.cuboids))
 
 
-def test_mixed_drive_follows_the_paper_shares():
+def _mixed_shares(n_seeds: int, seconds: float) -> dict[str, float]:
+    """Share of the time each scene type gets over `n_seeds` mixed drives of `seconds`."""
     total = {s: 0.0 for s in SCENES}
-    for seed in range(4):
-        for name, dur in plan_segments("mixed", 3600.0, seed):
+    for seed in range(n_seeds):
+        for name, dur in plan_segments("mixed", seconds, seed):
             total[name] += dur
-    share = {k: v / (4 * 3600.0) for k, v in total.items()}
+    return {k: v / (n_seeds * seconds) for k, v in total.items()}
+
+
+def test_mixed_drive_follows_the_paper_shares():
+    share = _mixed_shares(4, 3600.0)
     for k, want in SCENE_SHARES.items():
         assert share[k] == pytest.approx(want, abs=0.015), (k, share)
     # Short drives: one draw from the seed, different orders for different seeds.
@@ -134,11 +139,7 @@ def test_mixed_drive_follows_the_paper_shares():
     assert len(orders) > 2
     assert plan_segments("mixed", 120.0, 3) == plan_segments("mixed", 120.0, 3)
     # Over many short drives each type turns up in roughly its share of the time.
-    counts = {s: 0.0 for s in SCENES}
-    for seed in range(400):
-        for name, dur in plan_segments("mixed", 30.0, seed):
-            counts[name] += dur
-    frac = {k: v / (400 * 30.0) for k, v in counts.items()}
+    frac = _mixed_shares(400, 30.0)
     for k, want in SCENE_SHARES.items():
         assert frac[k] == pytest.approx(want, abs=0.04), (k, frac)
     with pytest.raises(ValueError, match="unknown scene"):
