@@ -35,7 +35,6 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from autolabel.inputs import SequenceInputs
 from geometry.frames import Pose2D, invert, pose_matrix
 from radar.fft import azimuth_power, range_fft
 from radar.grid import PolarGrid
@@ -317,7 +316,7 @@ def _spread(indices: list[int], n: int) -> list[int]:
     return [indices[i] for i in pick]
 
 
-def calibrate(sequence: SequenceInputs, meta: dict,
+def calibrate(sequence: Any, meta: dict,
               config: CalibrationConfig = CalibrationConfig()) -> CalibrationResult:
     """Fit T_radar_lidar from a calibration sequence.
 

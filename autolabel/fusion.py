@@ -90,6 +90,11 @@ class FusedDetections:
         if self.detector_score is None:
             self.detector_score = np.zeros((len(self.boxes), len(self.detectors)))
 
+    @property
+    def _detector_score(self) -> np.ndarray:
+        assert self.detector_score is not None   # filled by __post_init__
+        return self.detector_score
+
     def __len__(self) -> int:
         return int(self.boxes.shape[0])
 
@@ -108,14 +113,14 @@ class FusedDetections:
                 "n_sets": int(self.n_sets[i]), "n_total_sets": self.n_total_sets,
                 "n_members": int(self.n_members[i]), "fused_score": float(self.score[i]),
                 "soft_nms_score": float(self.soft_nms_score[i]),
-                "detector_scores": {d: float(v) for d, v in zip(self.detectors, self.detector_score[i], strict=True)}}
+                "detector_scores": {d: float(v) for d, v in zip(self.detectors, self._detector_score[i], strict=True)}}
 
     def select(self, mask: np.ndarray) -> FusedDetections:
         m = np.asarray(mask, dtype=bool)
         return FusedDetections(self.boxes[m], self.score[m], self.soft_nms_score[m], self.n_sets[m],
                                self.n_members[m], self.support[m], self.detectors,
                                self.sets_per_detector, [x for x, k in zip(self.members, m, strict=True) if k],
-                               self.detector_score[m])
+                               self._detector_score[m])
 
 
 def _empty(detectors: tuple[str, ...], per: tuple[int, ...]) -> FusedDetections:
@@ -174,7 +179,7 @@ def fuse_detections(sets: Mapping[str, Sequence[np.ndarray]], config: FusionConf
     pool = np.concatenate(rows)
     if len(pool) == 0:
         return _empty(detectors, per)
-    set_of = np.concatenate(set_of)
+    set_idx = np.concatenate(set_of)
     boxes, scores = pool[:, :5], pool[:, 5]
     # Identical rows are one box for soft-NMS and the seeds (module docstring, step 1).
     _, first, inv = np.unique(pool, axis=0, return_index=True, return_inverse=True)
@@ -187,7 +192,8 @@ def fuse_detections(sets: Mapping[str, Sequence[np.ndarray]], config: FusionConf
                                      sigma=cfg.soft_nms_sigma, method=cfg.soft_nms_method,
                                      score_threshold=cfg.soft_nms_score_threshold)
     iou = rotated_iou(ub, ub)
-    seeds, seed_scores = [], []
+    seeds: list[int] = []
+    seed_scores: list[float] = []
     for i, sc in zip(kept, decayed, strict=True):
         if seeds and (iou[i, seeds] > cfg.merge_iou).any():
             continue
@@ -211,19 +217,19 @@ def fuse_detections(sets: Mapping[str, Sequence[np.ndarray]], config: FusionConf
         idx = np.flatnonzero(owner == k)
         members.append(idx)
         fused[k] = _weighted_mean_box(boxes[idx], scores[idx], ub[seeds[k]])
-        best = {}
+        best: dict[int, float] = {}
         for j in idx:
-            best[set_of[j]] = max(best.get(set_of[j], 0.0), scores[j])
+            best[int(set_idx[j])] = max(best.get(int(set_idx[j]), 0.0), scores[j])
         n_sets[k] = len(best)
         n_mem[k] = len(idx)
         fscore[k] = float(np.mean(list(best.values()))) * len(best) / n_sets_total
         np.add.at(support[k], set_detector[list(best)], 1)
         for s_idx, v in best.items():
             det_score[k, set_detector[s_idx]] += v / per[set_detector[s_idx]]
-    order = np.argsort(-fscore, kind="stable")               # highest fused score first
-    out = FusedDetections(normalize_boxes(fused)[order], fscore[order], np.array(seed_scores)[order],
-                          n_sets[order], n_mem[order], support[order], detectors, per,
-                          [members[i] for i in order], det_score[order])
+    by_score = np.argsort(-fscore, kind="stable")            # highest fused score first
+    out = FusedDetections(normalize_boxes(fused)[by_score], fscore[by_score], np.array(seed_scores)[by_score],
+                          n_sets[by_score], n_mem[by_score], support[by_score], detectors, per,
+                          [members[i] for i in by_score], det_score[by_score])
     if cfg.min_fused_score > 0:
         out = out.select(out.score >= cfg.min_fused_score)
     return out

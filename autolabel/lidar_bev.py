@@ -184,7 +184,7 @@ class LidarBEVConfig:
 def lidar_bev_detector_config(raster: BEVRaster | None = None, **overrides: Any) -> DetectorConfig:
     """The detector.config.DetectorConfig of the LiDAR BEV network (narrow, 2 anchors)."""
     r = raster or BEVRaster()
-    fields = dict(name="lidar-bev", data_format="lidar-bev", in_channels=3, bev_resolution=r.resolution,
+    fields: dict[str, Any] = dict(name="lidar-bev", data_format="lidar-bev", in_channels=3, bev_resolution=r.resolution,
                   x_max=2 * r.half_extent, y_half=r.half_extent, base_channels=12, bottleneck_expansion=2,
                   output_stride=4, anchor_length=4.6, anchor_width=1.9, anchor_yaws=(-0.5 * math.pi, 0.0),
                   use_variance=False, w0=1.0, score_threshold=0.3, nms_iou=0.1, pre_nms_top_k=200, lr=1e-3,

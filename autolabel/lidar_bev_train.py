@@ -134,4 +134,4 @@ def train_lidar_bev(samples: Sequence[Sample], out: str | Path, iterations: int 
             net.eval()
             save_checkpoint(out, net, cfg, raster, anchors, meta)
             net.train()
-    return TrainResult(Path(out), iterations, time.perf_counter() - t0, float(running), history)
+    return TrainResult(Path(out), iterations, time.perf_counter() - t0, float(running or 0.0), history)

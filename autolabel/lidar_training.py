@@ -14,7 +14,7 @@ import os
 import sys
 import tempfile
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from tqdm import tqdm
@@ -35,11 +35,11 @@ def build_samples(drives: Sequence[str | os.PathLike], every: int = 2, min_point
         raise ValueError(f"--every must be a positive integer, got {every}")
     raster = raster or BEVRaster()
     samples: list[Sample] = []
-    info = {"drives": [], "every": every, "min_points": min_points}
+    info: dict[str, Any] = {"drives": [], "every": every, "min_points": min_points}
     jobs = []
     for d in drives:
-        drv = open_drive(d)
-        truth = open_truth(d)
+        drv = open_drive(Path(d))
+        truth = open_truth(Path(d))
         sweeps = drv.lidar_sweeps()
         jobs.append((d, drv, truth, sweeps, range(0, len(sweeps), every)))
         gen = truth.meta.get("generator", {})
@@ -84,7 +84,7 @@ def save_samples(path: str | os.PathLike, samples: Sequence[Sample], info: dict)
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
+            np.savez(f, **arrays)  # type: ignore[arg-type]
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -67,7 +67,8 @@ def pair_frames(ref_times: dict[int, float], radar_t: np.ndarray, radar_usable: 
     radar_t = np.asarray(radar_t, dtype=np.float64)
     idx = np.flatnonzero(np.asarray(radar_usable, dtype=bool))
     t_ok = radar_t[idx]
-    pairs, notes = [], []
+    pairs: list[Pair] = []
+    notes: list[str] = []
     if not ref_times:
         return pairs, ["no usable pair of consecutive LiDAR sweeps"]
     last = max(ref_times)

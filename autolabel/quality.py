@@ -48,7 +48,7 @@ import os
 import re
 from dataclasses import replace
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from sqlalchemy import or_, select
@@ -123,7 +123,8 @@ def load_eval_frames(db_url: str, drives: Sequence[str] | None = None, need_stag
                     auto[b.frame_id].append([b.cx, b.cy, b.length, b.width, b.yaw,
                                              b.score if b.score is not None else 1.0])
             for f in frames:
-                sp = stage_path(f.data_dir, f.index) if f.data_dir else None
+                index = int(f._mapping["index"])   # to a type checker, f.index is the tuple method
+                sp = stage_path(f.data_dir, index) if f.data_dir else None
                 if need_stages and (sp is None or not sp.is_file()):
                     continue
                 if f.name not in scenes:
@@ -139,7 +140,7 @@ def load_eval_frames(db_url: str, drives: Sequence[str] | None = None, need_stag
                 if sp is not None and sp.is_file():
                     with np.load(sp, allow_pickle=False) as z:
                         st = {k: z[k] for k in z.files}
-                out.append({"frame_id": int(f.id), "index": int(f.index), "drive": f.name, "scene": scene,
+                out.append({"frame_id": int(f.id), "index": index, "drive": f.name, "scene": scene,
                             "seed": _seed_of(f.source_path),
                             "data_dir": f.data_dir, "img_music_path": f.img_music_path,
                             "img_fft_path": f.img_fft_path, "sweep_path": f.sweep_path, "gt": arr[vis],
@@ -352,7 +353,7 @@ def choose_thresholds(db_url: str, config_path: str | os.PathLike | None = None,
         by_frame.setdefault(c[0], []).append(ci)
     ds = np.array([[c[2], c[3]] for c in cands]).reshape(-1, 2)
     true = np.array([c[4] for c in cands], dtype=bool)
-    results = {}
+    results: dict[str, dict[str, Any]] = {}
     for fmt in formats:
         key = "img_music_path" if fmt == "img-music" else "img_fft_path"
         auc = np.zeros(len(cands))

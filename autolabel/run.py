@@ -189,7 +189,9 @@ def label_sweep(points_lidar: ArrayLike, T_radar_lidar: ArrayLike, radar_image_d
     rf = cfg.radar_filter
     floor = rf.frame_floor_db(radar_image_db)
     auc = radar_response_auc(radar_image_db, grid, boxes_r, rf.enlarge, floor) if len(fused) else np.zeros(0)
-    label = cfg.pipeline.label_score(fused.detector_score, fused.detectors)
+    det_score = fused.detector_score
+    assert det_score is not None   # FusedDetections fills it on construction
+    label = cfg.pipeline.label_score(det_score, fused.detectors)
     keep = (auc >= rf.auc_threshold) & (label >= cfg.pipeline.min_score)
     t5 = time.perf_counter()
     # LiDAR returns in each kept box (non-ground, LiDAR frame) and its vertical extent (radar frame).
@@ -222,7 +224,7 @@ def label_sweep(points_lidar: ArrayLike, T_radar_lidar: ArrayLike, radar_image_d
         stages = {"geometric": geo_r, "bev": np.concatenate(bev_r + [np.zeros((0, 6))]),
                   "bev_set": np.concatenate([np.full(len(s), k) for k, s in enumerate(bev_r)] + [np.zeros(0)]),
                   "fused": np.c_[boxes_r, fused.score].reshape(-1, 6), "support": fused.support.reshape(-1, 2),
-                  "detector_score": fused.detector_score.reshape(-1, 2), "label_score": label,
+                  "detector_score": det_score.reshape(-1, 2), "label_score": label,
                   "auc": auc, "kept": keep, "lidar_points": n_pts, "floor_db": np.float64(floor)}
     t6 = time.perf_counter()
     return FrameLabels(boxes_r[keep], rows, stages, None, len(fused),

@@ -16,7 +16,7 @@ import radarlabel.commands as pkg
 try:  # typer >= 0.29 vendors its own copy of click
     from typer._click.exceptions import ClickException
 except ImportError:  # pragma: no cover - older typer uses click itself
-    from click import ClickException
+    from click import ClickException  # type: ignore[assignment]
 
 from radarlabel.app import app
 

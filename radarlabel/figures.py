@@ -11,7 +11,6 @@ from typing import Any
 import numpy as np
 
 from geometry.boxes import box_corners
-from radar.formats import RadarImage
 from radar.grid import BEVGrid
 from store.atomic import atomic_replace
 
@@ -38,7 +37,7 @@ def display_window(image_db: np.ndarray, span_db: float = 45.0) -> tuple[float, 
     return lo, min(0.0, lo + span_db)
 
 
-def draw_format(ax: Any, img: RadarImage, fmt: str, boxes: np.ndarray | None = None,
+def draw_format(ax: Any, img: Any, fmt: str, boxes: np.ndarray | None = None,
                 box_color: str = "lime") -> None:
     """Draw one radar image with metric axes; polar formats show azimuth (deg) x range (m)."""
     vmin, vmax = display_window(img.image)

@@ -1,5 +1,6 @@
 """The options and choices the commands share, in one place: `--db`, `--json`, and the enums of the
-values a command offers (splits, scenes, radar formats, label sources, export formats).
+values a command offers (splits, scenes, radar formats, label sources, detector presets, view
+references, export formats).
 
 The enums' values are the tuples of db.models, radar.formats and review.export. They are written
 here rather than imported, because importing those modules pulls in SQLAlchemy and SciPy and would
@@ -50,6 +51,19 @@ class Labels(str, Enum):
     verified = "verified"
     auto = "auto"
     both = "both"
+
+
+class ConfigName(str, Enum):
+    """The detector presets of detector.config."""
+    cpu_small = "cpu-small"
+    paper = "paper"
+
+
+class Truth(str, Enum):
+    """What `view` scores against: auto, the final labels of verified frames, or simulator truth."""
+    auto = "auto"
+    labels = "labels"
+    sim = "sim"
 
 
 class ExportFormat(str, Enum):

@@ -134,6 +134,7 @@ def buildup_overlay(engine: Engine, drive_name: str, out: str | Path, frame: int
             if idx is None:
                 raise ValueError(f"drive {drive_name!r} has no frames")
             sweep = int(idx) * int(meta.get("step", 5))
+    assert source is not None, f"drive {drive_name!r} has no recorded source folder"
     views = overlay_views(source, meta, int(sweep), offset)
     tb = ta = None
     if truth and (Path(source) / "truth" / "meta.json").is_file():
@@ -143,7 +144,8 @@ def buildup_overlay(engine: Engine, drive_name: str, out: str | Path, frame: int
 
     t_er, _ = nominal_mounts(open_inputs(source).meta)
     path = overlay_png(views, out, tb, ta, ground_z=-float(t_er[2, 3]),
-                       title=f"{drive_name}, re-packed sweep {sweep}: LiDAR over img-music", zoom=zoom)
+                       title=f"{drive_name}, re-packed sweep {sweep}: LiDAR over img-music",
+                       zoom=zoom if zoom is None else (zoom[0], zoom[1], zoom[2], zoom[3]))
     return {"drive": drive_name, "sweep": int(sweep), "out": str(path),
             "before_radar_t": views["before"]["radar_t"], "after_radar_t": views["after"]["radar_t"]}
 

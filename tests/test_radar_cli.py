@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 
 from db.models import SCENES, SPLITS
+from detector.config import PRESETS
 from radar.formats import FORMATS, grids
 from radar.synthetic import point_targets_adc
 from radarlabel.cli import main
-from radarlabel.options import ExportFormat, Format, Scene, Split
+from radarlabel.options import ConfigName, ExportFormat, Format, Scene, Split
 from review.export import FORMATS as EXPORT_FORMATS
 from store.radar_images import load_radar_image
 
@@ -126,11 +127,12 @@ def test_console_script(adc_file, tmp_path):
 
 def test_cli_choices_are_the_models_lists():
     """radarlabel.options writes the choices out (importing db.models would slow --help down); they
-    must stay the lists of db.models, radar.formats and review.export."""
+    must stay the lists of db.models, radar.formats, review.export and detector.config."""
     assert [s.value for s in Split] == list(SPLITS)
     assert [s.value for s in Scene] == [*SCENES, "mixed"]
     assert [f.value for f in Format] == list(FORMATS)
     assert [f.value for f in ExportFormat] == list(EXPORT_FORMATS)
+    assert {c.value for c in ConfigName} == set(PRESETS)
 
 
 def test_help_does_not_import_the_heavy_modules():

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import os
-from enum import Enum
 from typing import List, Optional
 
 import typer
@@ -12,7 +11,7 @@ import typer
 from radarlabel.app import app
 from radarlabel.database import with_engine
 from radarlabel.lazy import lazy_import
-from radarlabel.options import DB_OPTION, JSON_OPTION, Format, Labels, Split
+from radarlabel.options import DB_OPTION, JSON_OPTION, ConfigName, Format, Labels, Split
 
 dataset = lazy_import("detector.dataset")
 evaluate = lazy_import("detector.evaluate")
@@ -22,11 +21,6 @@ splits = lazy_import("detector.splits")
 training = lazy_import("detector.train")
 oracle = lazy_import("review.oracle")
 output = lazy_import("radarlabel.output")
-
-
-class ConfigName(str, Enum):
-    cpu_small = "cpu-small"
-    paper = "paper"
 
 
 def _pct(v: float | None) -> str:

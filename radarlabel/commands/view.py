@@ -6,7 +6,6 @@ import shlex
 import sys
 import time
 from dataclasses import dataclass, field
-from enum import Enum
 from pathlib import Path
 from typing import Any, Optional
 
@@ -15,7 +14,7 @@ import typer
 from radarlabel.app import app
 from radarlabel.database import opened_db
 from radarlabel.lazy import lazy_import
-from radarlabel.options import DB_OPTION
+from radarlabel.options import DB_OPTION, Truth
 from radarlabel.stopping import stop_on_signals
 
 tqdm = lazy_import("tqdm")
@@ -24,12 +23,6 @@ rerun_serve = lazy_import("detector.rerun_serve")
 rerun_view = lazy_import("detector.rerun_view")
 view_data = lazy_import("detector.view_data")
 output = lazy_import("radarlabel.output")
-
-
-class Truth(str, Enum):
-    auto = "auto"
-    labels = "labels"
-    sim = "sim"
 
 
 def _rerun_command() -> str:
