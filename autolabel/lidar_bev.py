@@ -257,18 +257,14 @@ class LidarBEVDetector:
         # torch loads here, not at the top: autolabel.config imports this module and the review layer
         # reads that config without ever running a network
         from detector.anchors import AnchorSet
-        from detector.net import build_network
+        from detector.checkpoint import network_with_weights
 
         c = config or LidarBEVConfig()
         p = Path(path) if path is not None else c.checkpoint_path()
         blob = load_checkpoint(p)
-        cfg = DetectorConfig.from_dict(blob["config"])
-        net = build_network(cfg)
-        try:
-            net.load_state_dict(blob["state_dict"])
-        except RuntimeError as exc:
-            raise ValueError(f"{p}: weights do not fit the network its config describes: "
-                             f"{str(exc).splitlines()[0]}") from None
+        net, cfg = network_with_weights(
+            blob["config"], blob["state_dict"],
+            lambda reason: f"{p}: weights do not fit the network its config describes: {reason}")
         return cls(net, cfg, BEVRaster(**blob["raster"]), AnchorSet.from_dict(blob["anchors"]),
                    c.score_threshold, c.nms_iou, blob.get("meta"), str(p))
 

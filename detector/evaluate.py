@@ -178,7 +178,7 @@ def evaluate(db: str, run: str | int | None = None, split: str | None = None, tr
             if not frames:
                 raise ValueError(f"model run {mrun.name} covers no frame" + (f" of the {split} split" if split else ""))
             try:
-                beta = DetectorConfig.from_dict(mrun.config).sl1_beta
+                beta = DetectorConfig.from_dict(mrun.config or {}).sl1_beta
             except (TypeError, ValueError):  # a run without a detector config (e.g. written by a script)
                 beta = DetectorConfig().sl1_beta
             used, gts, ign = reference_boxes(s, frames, truth, what=f"model run {mrun.name} covers")

@@ -27,7 +27,7 @@ from db.eval_truth import replace_truth_boxes
 from db.models import Drive, Frame
 from radar.formats import compute_all, compute_format
 from sim.truth import open_truth
-from store.data_folder import frame_relpath, npy_bytes, radar_array, write_atomic
+from store.data_folder import array_kind, frame_relpath, npy_bytes, radar_array, write_atomic
 from store.drive import open_drive
 
 FORMATS = ("data-fft", "data-music", "img-fft", "img-music")
@@ -56,7 +56,7 @@ def build(db: str, data: Path, drives: list[Path], rate_hz: float, formats: tupl
                 imgs = compute_all(adc) if len(formats) == 4 else {f: compute_format(adc, f) for f in formats}
                 row = {"index": index, "radar_t": float(t[i])}
                 for fmt in formats:
-                    kind = fmt.replace("-", "_")
+                    kind = array_kind(fmt)
                     rel = frame_relpath(index, kind)
                     row[f"{kind}_path"] = rel
                     row[f"{kind}_sha256"] = write_atomic(ddir / rel, npy_bytes(radar_array(kind, imgs[fmt].image)))

@@ -25,6 +25,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from store.data_folder import array_kind
+
 __all__ = ["SimDB", "sim_db_template", "sim_db", "build_sim_db", "FRAME_STEP"]
 
 FRAME_STEP = 5
@@ -73,7 +75,7 @@ def build_sim_db(root: Path, seconds: float = 3.0, seed: int = 5) -> SimDB:
                 imgs = compute_all(drive.read_radar(i))
                 row = {"index": index, "radar_t": float(t[i]), "lidar_t": float(t[i]) + 0.004}
                 for fmt, img in imgs.items():
-                    kind = fmt.replace("-", "_")
+                    kind = array_kind(fmt)
                     rel = f"frames/{index:06d}/{kind}.npy"
                     dtype = np.float16 if fmt.startswith("data") else np.float32
                     row[f"{kind}_path"] = rel

@@ -34,6 +34,7 @@ from detector.dataset import (
     shift_boxes_polar,
 )
 from detector.decode import UNCERTAINTY_COLUMNS
+from detector.rerun_serve import free_port
 from detector.train import TrainOptions, make_config, mean_loss, soften_negatives, train
 from geometry.boxes import mirror_boxes_y, rotated_iou
 from radar.fft import range_fft
@@ -341,8 +342,8 @@ def test_distributed_data_parallel_on_two_cpu_processes(reviewed, tmp_path):
     """The torchrun path (WORLD_SIZE > 1: process group, DistributedSampler, DDP) with Gloo on CPU."""
     out = tmp_path / "ddp"
     torchrun = str(Path(sys.executable).with_name("torchrun"))
-    cmd = [torchrun, "--nproc_per_node=2", "--master_port=29531", "-m", "radarlabel", "train", "--db", reviewed.db,
-           "--out", str(out), "--iterations", "3", "--json", *TINY_ARGS]
+    cmd = [torchrun, "--nproc_per_node=2", f"--master_port={free_port()}", "-m", "radarlabel", "train",
+           "--db", reviewed.db, "--out", str(out), "--iterations", "3", "--json", *TINY_ARGS]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=240,
                          env={**os.environ, "OMP_NUM_THREADS": "1"}, cwd=str(Path(__file__).resolve().parents[1]))
     assert res.returncode == 0, res.stderr[-2000:]

@@ -473,7 +473,9 @@ def test_view_corrupt_array_names_the_file(labelled, capsys, tmp_path):
 # ----------------------------------------------------------------------------- web viewer
 
 
-def _read_line(proc: subprocess.Popen, timeout_s: float) -> str:
+def _read_line(proc: subprocess.Popen, timeout_s: float, err: Path) -> str:
+    """The first stdout line of `proc` within timeout_s; on failure the process is stopped first,
+    so reading what it wrote to `err` cannot block."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         ready, _, _ = select.select([proc.stdout], [], [], 0.5)
@@ -481,7 +483,11 @@ def _read_line(proc: subprocess.Popen, timeout_s: float) -> str:
             return proc.stdout.readline()
         if proc.poll() is not None:
             break
-    raise AssertionError(f"no line from `radarlabel view --serve` (rc {proc.poll()}): {proc.stderr.read()[-2000:]}")
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait(timeout=20)
+    raise AssertionError(f"no line from `radarlabel view --serve` in {timeout_s:.0f} s (rc {proc.returncode}): "
+                         f"{err.read_text()[-2000:]}")
 
 
 def test_view_serve_shows_the_recording_in_the_browser(labelled, tmp_path):
@@ -491,11 +497,13 @@ def test_view_serve_shows_the_recording_in_the_browser(labelled, tmp_path):
 
     assert Path(CHROMIUM).exists()
     web, grpc = free_port(), free_port()
-    proc = subprocess.Popen([RL, "view", "--db", labelled["db"], "--frames", "0:2", "--out", str(tmp_path / "s.rrd"),
-                             "--serve", "--web-port", str(web), "--grpc-port", str(grpc)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err = tmp_path / "view-stderr.txt"
+    with open(err, "w") as err_fh:   # a file, not a pipe: a full pipe would stall the server
+        proc = subprocess.Popen([RL, "view", "--db", labelled["db"], "--frames", "0:2", "--out",
+                                 str(tmp_path / "s.rrd"), "--serve", "--web-port", str(web), "--grpc-port", str(grpc)],
+                                stdout=subprocess.PIPE, stderr=err_fh, text=True)
     try:
-        line = _read_line(proc, 60)
+        line = _read_line(proc, 120, err)
         assert line.startswith("web viewer: http://127.0.0.1:"), line
         url = line.split()[2]
         colours = [CLASSES[CLASS_TP][1][:3], CLASSES[CLASS_FN][1][:3]]
@@ -506,7 +514,7 @@ def test_view_serve_shows_the_recording_in_the_browser(labelled, tmp_path):
     finally:
         proc.send_signal(signal.SIGINT)
         rc = proc.wait(timeout=20)
-    assert rc == 0, proc.stderr.read()[-2000:]
+    assert rc == 0, err.read_text()[-2000:]
     check_port(web, "web port")                                           # both ports released
     check_port(grpc, "gRPC port")
     assert info["drawn"], f"the recording's boxes never appeared ({info['seconds']:.0f} s)"
