@@ -23,7 +23,7 @@ import scipy.fft
 import scipy.signal
 
 from radar.grid import PolarGrid
-from radar.params import N_CHANNELS, N_SAMPLES
+from radar.params import N_CHANNELS
 
 RANGE_WINDOW = "hann"
 
@@ -37,9 +37,10 @@ def _window(name: str, n: int) -> np.ndarray:
 
 
 def range_fft(adc: np.ndarray, n_range: int, window: str = RANGE_WINDOW) -> np.ndarray:
-    """complex64 (n_range, 32) range spectrum of a checked (1024, 32) complex64 frame."""
-    if not 0 < n_range <= N_SAMPLES:
-        raise ValueError(f"n_range must be in 1..{N_SAMPLES}, got {n_range}")
+    """complex64 (n_range, channels) range spectrum of a checked (samples, channels) complex64
+    frame (the paper radar's (1024, 32); any radar profile's virtual array)."""
+    if not 0 < n_range <= adc.shape[0]:
+        raise ValueError(f"n_range must be in 1..{adc.shape[0]} (the samples per chirp), got {n_range}")
     # The mean in float64 is exact for a constant channel, so a pure-DC frame becomes exactly 0.
     mean = adc.mean(axis=0, dtype=np.complex128, keepdims=True)
     x = (adc - mean).astype(np.complex64)
@@ -50,13 +51,18 @@ def range_fft(adc: np.ndarray, n_range: int, window: str = RANGE_WINDOW) -> np.n
 
 @lru_cache(maxsize=16)
 def azimuth_dft_matrix(polar: PolarGrid, window: str | None = None,
-                       n_channels: int = N_CHANNELS) -> np.ndarray:
-    """complex64 (n_channels, n_az) matrix D with (Y @ D)[b, j] = sum_k w_k Y[b, k] e^{-j pi k u_j}.
+                       n_channels: int = N_CHANNELS, positions: tuple[float, ...] | None = None) -> np.ndarray:
+    """complex64 (n_channels, n_az) matrix D with (Y @ D)[b, j] = sum_k w_k Y[b, k] e^{-j pi p_k u_j}.
 
+    p_k are the elements' positions in half-wavelengths (a radar profile's azimuth row);
+    without them, 0..n_channels-1 (a filled half-wavelength array such as the paper's).
     Normalised by the window sum (1/32 without a window). Cached per grid; read-only.
     """
     u = np.sin(polar.azimuth_rad)
-    k = np.arange(n_channels, dtype=np.float64)[:, None]
+    if positions is not None and len(positions) != n_channels:
+        raise ValueError(f"{len(positions)} element positions for {n_channels} channels")
+    k = (np.arange(n_channels, dtype=np.float64) if positions is None
+         else np.asarray(positions, dtype=np.float64))[:, None]
     w = np.ones(n_channels) if window is None else scipy.signal.get_window(window, n_channels, fftbins=False)
     d = (w / w.sum())[:, None] * np.exp(-1j * np.pi * k * u[None, :])
     d = d.astype(np.complex64)
@@ -65,8 +71,9 @@ def azimuth_dft_matrix(polar: PolarGrid, window: str | None = None,
 
 
 def azimuth_power(range_spec: np.ndarray, polar: PolarGrid,
-                  window: str | None = None) -> np.ndarray:
-    """float32 (n_range, n_az) power |DFT|^2 at the polar grid's azimuth columns."""
-    d = azimuth_dft_matrix(polar, window, range_spec.shape[1])
+                  window: str | None = None, positions: tuple[float, ...] | None = None) -> np.ndarray:
+    """float32 (n_range, n_az) power |DFT|^2 at the polar grid's azimuth columns; `positions`
+    as in azimuth_dft_matrix."""
+    d = azimuth_dft_matrix(polar, window, range_spec.shape[1], positions)
     f = range_spec @ d
     return (f.real * f.real + f.imag * f.imag).astype(np.float32, copy=False)

@@ -25,8 +25,10 @@ from radar.fft import azimuth_power, range_fft
 from radar.grid import DEFAULT_RESOLUTION, BEVGrid, PolarGrid
 from radar.music import MusicConfig, MusicResult, music
 from radar.polar import to_cartesian
+from radar.profile import RadarProfile
 from radar.scale import FLOOR_DB, power_to_db
 from radar.validate import check_adc
+from radar.virtual_array import check_cube, loop_snapshots, virtual_range_spectrum
 
 FORMATS = ("data-fft", "data-music", "img-fft", "img-music")
 POLAR_FORMATS = ("data-fft", "data-music")
@@ -69,46 +71,81 @@ class RadarImage:
         return out
 
 
-def grids(resolution: float = DEFAULT_RESOLUTION) -> tuple[BEVGrid, PolarGrid]:
-    """The BEV grid at `resolution` and the polar grid that covers it."""
+def grids(resolution: float = DEFAULT_RESOLUTION, profile: RadarProfile | None = None) -> tuple[BEVGrid, PolarGrid]:
+    """The BEV grid at `resolution` and the polar grid that covers it with `profile`'s range bins
+    (the paper radar's without a profile)."""
     bev = BEVGrid(float(resolution))
-    return bev, PolarGrid.covering(bev)
+    if profile is None:
+        return bev, PolarGrid.covering(bev)
+    return bev, PolarGrid.covering(bev, range_resolution=profile.range_resolution_m,
+                                   max_bins=profile.samples_per_chirp)
 
 
 def _normalised(adc: np.ndarray) -> np.ndarray:
-    """Checked frame divided by its largest magnitude: every output is scale-invariant, and
-    this keeps float32 power far from overflow and underflow whatever the rig's ADC units."""
-    adc = check_adc(adc)
+    """Frame divided by its largest magnitude: every output is scale-invariant, and this keeps
+    float32 power far from overflow and underflow whatever the rig's ADC units."""
     peak = float(np.abs(adc).max())
     return adc if peak == 0.0 else adc * np.float32(1.0 / peak)
 
 
-class _Frame:
-    """Lazily computed, shared intermediate results of one frame."""
+MUSIC_SNAPSHOTS = ("integrated", "loops")
 
-    def __init__(self, adc: np.ndarray, resolution: float, music_config: MusicConfig,
-                 azimuth_window: str | None, music_impl: Callable[..., MusicResult]) -> None:
-        self.bev, self.polar = grids(resolution)
-        self.adc = _normalised(adc)
-        self.cfg = music_config
+
+class _Frame:
+    """Lazily computed, shared intermediate results of one frame.
+
+    Without a profile the frame is the paper radar's (1024, 32) snapshot (radar/params.py);
+    with one it is the cube (loops, slots, rx, samples) of every chirp (radar/virtual_array.py)."""
+
+    def __init__(self, adc: np.ndarray, resolution: float, music_config: MusicConfig | None,
+                 azimuth_window: str | None, music_impl: Callable[..., MusicResult],
+                 profile: RadarProfile | None = None, music_snapshots: str = "integrated") -> None:
+        if music_snapshots not in MUSIC_SNAPSHOTS:
+            raise ValueError(f"music_snapshots must be one of {', '.join(MUSIC_SNAPSHOTS)}, got {music_snapshots!r}")
+        self.bev, self.polar = grids(resolution, profile)
+        self.profile = profile
+        if profile is None:
+            self.adc = _normalised(check_adc(adc))
+            self.positions: tuple[float, ...] | None = None
+            n_elements = self.adc.shape[1]
+        else:
+            self.adc = _normalised(check_cube(adc, profile))
+            self.positions = tuple(float(v) for v in profile.azimuth_positions)
+            n_elements = profile.n_azimuth
+        self.cfg = music_config if music_config is not None else MusicConfig.for_elements(n_elements)
         self.window = azimuth_window
         self.music_impl = music_impl
+        self.music_snapshots = music_snapshots
         self._cache: dict[str, object] = {}
 
-    def _get(self, key: str, fn: Callable[[], Any]):
+    def _get(self, key: str, fn: Callable[[], Any]) -> Any:
         if key not in self._cache:
             self._cache[key] = fn()
         return self._cache[key]
 
     def range_spec(self) -> np.ndarray:
-        return self._get("range", lambda: range_fft(self.adc, self.polar.n_range))
+        prof = self.profile
+        if prof is None:
+            return self._get("range", lambda: range_fft(self.adc, self.polar.n_range))
+        return self._get("range", lambda: virtual_range_spectrum(self.adc, prof, self.polar.n_range))
+
+    def _music_input(self) -> np.ndarray:
+        if self.profile is not None and not self.profile.is_uniform_linear:
+            raise ValueError(f"radar profile {self.profile.name!r}: MUSIC needs a filled half-wavelength "
+                             f"azimuth array, this one has elements at p_y = {list(self.positions or ())}; "
+                             "the FFT formats (data-fft, img-fft) work on any array")
+        prof = self.profile
+        if prof is not None and self.music_snapshots == "loops" and prof.n_loops > 1:
+            return self._get("loops", lambda: loop_snapshots(self.adc, prof, self.polar.n_range))
+        return self.range_spec()
 
     def fft_power(self) -> np.ndarray:
-        return self._get("fft_power", lambda: azimuth_power(self.range_spec(), self.polar, self.window))
+        return self._get("fft_power", lambda: azimuth_power(self.range_spec(), self.polar, self.window,
+                                                            self.positions))
 
     def music_power(self) -> np.ndarray:
-        def run():
-            res = self.music_impl(self.range_spec(), self.polar, self.cfg)
+        def run() -> np.ndarray:
+            res = self.music_impl(self._music_input(), self.polar, self.cfg)
             self._cache["music_order"] = res.order
             fft = self.fft_power()
             power = res.pseudo * fft.max(axis=1, keepdims=True)
@@ -146,22 +183,28 @@ def _check_format(fmt: str) -> str:
 
 
 def compute_format(adc: np.ndarray, fmt: str, resolution: float = DEFAULT_RESOLUTION, *,
-                   music_config: MusicConfig = MusicConfig(),
+                   music_config: MusicConfig | None = None,
                    azimuth_window: str | None = None,
-                   music_impl: Callable[..., MusicResult] = music) -> RadarImage:
-    """One format of one (1024, 32) complex ADC frame; computes only what that format needs.
+                   music_impl: Callable[..., MusicResult] = music,
+                   profile: RadarProfile | None = None, music_snapshots: str = "integrated") -> RadarImage:
+    """One format of one frame; computes only what that format needs.
 
-    `azimuth_window`: optional taper of the azimuth DFT (a scipy.signal.get_window name).
-    `music_impl`: radar.music.music, or music_loop for the benchmark baseline.
+    The frame is the paper radar's (1024, 32) complex snapshot, or with `profile` the complex
+    cube (loops, slots, rx, samples) of that radar. `music_config` defaults to
+    MusicConfig.for_elements of the azimuth row. `music_snapshots="loops"` gives MUSIC one
+    snapshot per loop instead of the loops' coherent sum. `azimuth_window`: optional taper of the
+    azimuth DFT (a scipy.signal.get_window name). `music_impl`: radar.music.music, or
+    music_loop for the benchmark baseline.
     """
     _check_format(fmt)
-    return _Frame(adc, resolution, music_config, azimuth_window, music_impl).image(fmt)
+    return _Frame(adc, resolution, music_config, azimuth_window, music_impl, profile, music_snapshots).image(fmt)
 
 
 def compute_all(adc: np.ndarray, resolution: float = DEFAULT_RESOLUTION, *,
-                music_config: MusicConfig = MusicConfig(),
+                music_config: MusicConfig | None = None,
                 azimuth_window: str | None = None,
-                music_impl: Callable[..., MusicResult] = music) -> dict[str, RadarImage]:
+                music_impl: Callable[..., MusicResult] = music,
+                profile: RadarProfile | None = None, music_snapshots: str = "integrated") -> dict[str, RadarImage]:
     """All four formats of one frame, sharing the range FFT, the azimuth DFT and MUSIC."""
-    frame = _Frame(adc, resolution, music_config, azimuth_window, music_impl)
+    frame = _Frame(adc, resolution, music_config, azimuth_window, music_impl, profile, music_snapshots)
     return {fmt: frame.image(fmt) for fmt in FORMATS}

@@ -5,7 +5,8 @@ Row 0 is the far edge (x = X_MAX), column 0 the left edge (y = +Y_HALF), so the 
 like a map with forward up. Pixel centre (r, c): x = X_MAX - (r + 0.5) * res,
 y = Y_HALF - (c + 0.5) * res.
 
-Polar: rows are range bins from 0 m (r = RANGE_RESOLUTION * row), columns are azimuth
+Polar: rows are range bins from 0 m (r = range_resolution * row; the radar profile's bin, the
+paper radar's 0.15 m by default), columns are azimuth
 centres from -pi/2 to +pi/2: phi_j = -pi/2 + (j + 0.5) * pi / n_azimuth.
 """
 from __future__ import annotations
@@ -100,10 +101,19 @@ class PolarGrid:
     range_resolution: float = RANGE_RESOLUTION
 
     @classmethod
-    def covering(cls, bev: BEVGrid, n_azimuth: int = DEFAULT_N_AZIMUTH) -> "PolarGrid":
-        """The smallest polar grid whose range reaches every pixel of `bev`, plus one bin of margin."""
-        n_range = int(math.ceil(bev.max_range / RANGE_RESOLUTION)) + 2
-        return cls(n_range=n_range, n_azimuth=n_azimuth)
+    def covering(cls, bev: BEVGrid, n_azimuth: int = DEFAULT_N_AZIMUTH,
+                 range_resolution: float = RANGE_RESOLUTION, max_bins: int | None = None) -> "PolarGrid":
+        """The smallest polar grid whose range reaches every pixel of `bev`, plus one bin of margin.
+
+        `range_resolution` is the radar profile's bin size; `max_bins` its samples per chirp: a
+        radar whose maximum range falls short of the grid's corners fills what it reaches, and
+        the BEV pixels beyond get the floor."""
+        if not (math.isfinite(range_resolution) and range_resolution > 0):
+            raise ValueError(f"range resolution must be a positive number of metres, got {range_resolution}")
+        n_range = int(math.ceil(bev.max_range / range_resolution)) + 2
+        if max_bins is not None:
+            n_range = min(n_range, int(max_bins))
+        return cls(n_range=n_range, n_azimuth=n_azimuth, range_resolution=float(range_resolution))
 
     @property
     def shape(self) -> tuple[int, int]:

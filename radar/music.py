@@ -62,6 +62,18 @@ class MusicConfig:
     loading: float = 1e-3     # diagonal loading relative to trace / L
     max_order: int = 6        # cap on the MDL model order
 
+    @classmethod
+    def for_elements(cls, n: int, loading: float = 1e-3) -> "MusicConfig":
+        """The documented choice for an n-element uniform linear array: subarrays of
+        L = ceil(n / 2) elements (M = n - L + 1 of them, as many as L, which balances the
+        aperture against the averaging of smoothing), and the MDL cap min(6, L // 2), since
+        more sources than half the subarray cannot be told apart from noise with M subarrays.
+        n = 32 gives the paper radar's L = 16, cap 6; n = 8 (AWR1843BOOST) gives L = 4, cap 2."""
+        if n < 3:
+            raise ValueError(f"MUSIC needs at least 3 array elements, got {n}")
+        L = (n + 1) // 2
+        return cls(subarray=L, loading=loading, max_order=min(6, L // 2))
+
     def check(self, n_channels: int) -> None:
         if not 2 <= self.subarray <= n_channels:
             raise ValueError(f"MUSIC subarray length must be in 2..{n_channels}, got {self.subarray}")
@@ -162,18 +174,21 @@ def _mdl(lam_asc: np.ndarray, M: int, max_order: int) -> np.ndarray:
 
 def _check(range_spec: np.ndarray, cfg: MusicConfig) -> np.ndarray:
     y = np.asarray(range_spec)
-    if y.ndim != 2 or y.dtype.kind != "c":
-        raise ValueError(f"range spectrum must be complex (n_range, n_channels), got {y.dtype} {y.shape}")
-    cfg.check(y.shape[1])
+    if y.ndim not in (2, 3) or y.dtype.kind != "c":
+        raise ValueError("range spectrum must be complex (n_range, n_channels) or (snapshots, n_range, "
+                         f"n_channels), got {y.dtype} {y.shape}")
+    cfg.check(y.shape[-1])
     return y.astype(np.complex128, copy=False)
 
 
 def _snapshots(range_spec: np.ndarray, cfg: MusicConfig) -> tuple[np.ndarray, int, int, int, int]:
-    """The checked snapshots y (n range bins x channels) and the sizes both MUSIC versions use:
-    n, the sub-array length L, the largest model order kmax, and the number of sub-arrays M."""
+    """The checked snapshots y ((S,) n range bins x channels) and the sizes both MUSIC versions
+    use: n, the sub-array length L, the largest model order kmax, and the number of sub-arrays
+    M (times the S snapshots of a multi-chirp frame: MDL counts every averaged outer product)."""
     y = _check(range_spec, cfg)
-    n, n_ch = y.shape
-    return y, n, cfg.subarray, cfg.max_order, n_ch - cfg.subarray + 1
+    n, n_ch = y.shape[-2:]
+    s = y.shape[0] if y.ndim == 3 else 1
+    return y, n, cfg.subarray, cfg.max_order, (n_ch - cfg.subarray + 1) * s
 
 
 # ---------------------------------------------------------------------------------------------
@@ -228,7 +243,10 @@ def music(range_spec: np.ndarray, polar: PolarGrid, config: MusicConfig = MusicC
     y, n, L, kmax, M = _snapshots(range_spec, cfg)
     n_az = polar.n_azimuth
 
-    c = smoothed_covariance_real(y, L)
+    if y.ndim == 3:   # several snapshots per range bin (the loops of a multi-chirp frame)
+        c = np.mean([smoothed_covariance_real(ys, L) for ys in y], axis=0)
+    else:
+        c = smoothed_covariance_real(y, L)
     diag = np.arange(L)
     tr = np.einsum("bii->b", c)
     live = tr > 0.0                                    # an all-zero bin has order 0, flat row
@@ -316,6 +334,8 @@ def music_loop(range_spec: np.ndarray, polar: PolarGrid, config: MusicConfig = M
     """The same MUSIC, one range bin at a time, in complex arithmetic with a full eigh per bin."""
     cfg = config
     y, n, L, kmax, M = _snapshots(range_spec, cfg)
+    if y.ndim != 2:
+        raise ValueError("music_loop, the reference, takes one snapshot per range bin (n_range, n_channels)")
     a = steering(L, np.sin(polar.azimuth_rad))                     # (L, n_az)
     ex = np.eye(L)[::-1]
     pseudo = np.ones((n, polar.n_azimuth), dtype=np.float32)
