@@ -16,6 +16,7 @@ import struct
 from pathlib import Path
 
 import numpy as np
+import open3d as o3d
 import pytest
 from rosbags.rosbag1 import Writer as Ros1Writer
 from rosbags.rosbag2 import StoragePlugin
@@ -24,6 +25,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from radar.formats import compute_format
 from store.dca1000 import CaptureError, read_capture
+from store.lidar_files import FileError, cloud_files, read_cloud, read_timestamps
 from store.lidar_import import CloudError, normalise_sweep
 from store.rosbag_lidar import BagError, bag_clouds, bag_topics
 from store.ti_config import ConfigError, parse_mmwave_json, read_config
@@ -294,3 +296,56 @@ def test_a_cloud_without_time_gets_it_from_the_azimuth_and_says_so() -> None:
 def test_a_cloud_without_xyz_is_refused() -> None:
     with pytest.raises(CloudError, match="no x/y/z field"):
         normalise_sweep(np.zeros(3, dtype=[("a", "<f4")]), 0.0, 0.1, "bag.db3 /points")
+
+
+# ------------------------------------------------------------------------------ PCD and KITTI
+
+def write_pcd(path: Path, pts: np.ndarray, binary: bool) -> None:
+    """A PCD v0.7 file as PCL documents it: the header lines, then ASCII rows or packed binary."""
+    names = pts.dtype.names
+    types = {"<f4": ("F", 4), "<u2": ("U", 2), "<f8": ("F", 8)}
+    head = ["# .PCD v0.7 - Point Cloud Data file format", "VERSION 0.7", "FIELDS " + " ".join(names),
+            "SIZE " + " ".join(str(types[pts.dtype.fields[n][0].str][1]) for n in names),
+            "TYPE " + " ".join(types[pts.dtype.fields[n][0].str][0] for n in names),
+            "COUNT " + " ".join("1" for _ in names), f"WIDTH {len(pts)}", "HEIGHT 1",
+            "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {len(pts)}", "DATA " + ("binary" if binary else "ascii")]
+    body = pts.tobytes() if binary else "".join(" ".join(repr(float(v)) for v in row) + "\n"
+                                                 for row in pts.tolist()).encode()
+    path.write_bytes(("\n".join(head) + "\n").encode() + body)
+
+
+@pytest.mark.parametrize("binary", [False, True])
+def test_pcd_files_read_as_open3d_reads_them(tmp_path: Path, binary: bool) -> None:
+    pts = velodyne_points(50)[["x", "y", "z", "intensity"]].copy()
+    pts = np.array(pts.tolist(), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4")])
+    pts = pts[np.isfinite(pts["x"])]
+    write_pcd(tmp_path / "000000.pcd", pts, binary)
+    (cloud_file,) = cloud_files(tmp_path, "pcd")
+    got = read_cloud(cloud_file, "pcd")
+    ref = np.asarray(o3d.io.read_point_cloud(str(cloud_file)).points)
+    np.testing.assert_allclose(np.stack([got[c] for c in "xyz"], axis=1), ref, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(got["intensity"], pts["intensity"])
+
+
+def test_kitti_bins_and_their_timestamps(tmp_path: Path) -> None:
+    pts = np.array([(1.0, 2.0, 0.5, 0.3), (3.0, -1.0, 0.2, 0.9)], dtype=np.float32)
+    for i in range(3):
+        (tmp_path / f"{i:010d}.bin").write_bytes(pts.tobytes())
+    files = cloud_files(tmp_path, "kitti")
+    assert [f.name for f in files] == [f"{i:010d}.bin" for i in range(3)]
+    got = read_cloud(files[0], "kitti")
+    np.testing.assert_array_equal(got["y"], pts[:, 1])
+    ts = tmp_path / "timestamps.txt"
+    ts.write_text("2011-09-26 13:02:25.964389445\n2011-09-26 13:02:26.067700000\n2011-09-26 13:02:26.170000000\n")
+    t = read_timestamps(ts, 3)
+    assert t[0] == pytest.approx(1317042145.964389445) and np.all(np.diff(t) > 0.1)
+    with pytest.raises(FileError, match="3 timestamps for 4 cloud files"):
+        read_timestamps(ts, 4)
+    ts.write_text("1.0\n1.1\n1.05\n")
+    with pytest.raises(FileError, match="not strictly increasing at line 3"):
+        read_timestamps(ts, 3)
+    (tmp_path / "0000000003.bin").write_bytes(pts.tobytes()[:-4])
+    with pytest.raises(FileError, match="not a whole number of KITTI points"):
+        read_cloud(tmp_path / "0000000003.bin", "kitti")
+    with pytest.raises(FileError, match="no .pcd files"):
+        cloud_files(tmp_path, "pcd")
