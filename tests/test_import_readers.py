@@ -23,10 +23,12 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.typesys import Stores, get_typestore
 
+from autolabel.calibration import nominal_mounts
 from radar.formats import compute_format
 from store.dca1000 import CaptureError, read_capture
 from store.lidar_files import FileError, cloud_files, read_cloud, read_timestamps
 from store.lidar_import import CloudError, normalise_sweep
+from store.rig_file import RigError, read_rig, rig_mounts
 from store.rosbag_lidar import BagError, bag_clouds, bag_topics
 from store.ti_config import ConfigError, parse_mmwave_json, read_config
 
@@ -349,3 +351,34 @@ def test_kitti_bins_and_their_timestamps(tmp_path: Path) -> None:
         read_cloud(tmp_path / "0000000003.bin", "kitti")
     with pytest.raises(FileError, match="no .pcd files"):
         cloud_files(tmp_path, "pcd")
+
+
+# ------------------------------------------------------------------------------------- rig
+
+RIG = """rig_id: van-1
+radar: {board: awr1843boost, mount: {x: 3.6, y: 0.8, z: 0.5, roll_deg: 0, pitch_deg: 0, yaw_deg: 45}}
+lidar: {model: velodyne-hdl64e, mount: {x: 1.2, y: 0.0, z: 1.9, roll_deg: 0, pitch_deg: 0, yaw_deg: 0}}
+"""
+
+
+def test_a_rig_file_gives_the_mounts_calibration_reads(tmp_path: Path) -> None:
+    (tmp_path / "rig.yaml").write_text(RIG)
+    rig = read_rig(tmp_path / "rig.yaml")
+    t_er, t_el = nominal_mounts({"mounts": rig_mounts(rig)})
+    # radar boresight 45 deg to the left of forward, at the front-left corner
+    np.testing.assert_allclose(t_er[:3, 0], [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0], atol=1e-12)
+    np.testing.assert_allclose(t_er[:3, 3], [3.6, 0.8, 0.5])
+    np.testing.assert_allclose(t_el[:3, 3], [1.2, 0.0, 1.9])
+    assert rig["radar"]["board"] == "awr1843boost" and rig["rig_id"] == "van-1"
+
+
+@pytest.mark.parametrize("text, message", [
+    ("radar: {board: a}\nlidar: {model: b}\n", "no `rig_id`"),
+    (RIG.replace("yaw_deg: 45", "yaw_deg: left"), r"radar.mount.yaw_deg: 'left' is not a number"),
+    (RIG.replace(", pitch_deg: 0, yaw_deg: 0}", "}"), "lidar.mount: the mount lacks pitch_deg, yaw_deg"),
+    ("rig_id: [unclosed\n", "cannot read the rig file"),
+])
+def test_bad_rig_files_name_the_field(tmp_path: Path, text: str, message: str) -> None:
+    (tmp_path / "rig.yaml").write_text(text)
+    with pytest.raises(RigError, match=message):
+        read_rig(tmp_path / "rig.yaml")
