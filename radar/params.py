@@ -1,7 +1,8 @@
-"""The radar's fixed parameters (paper Table 1) and the ADC signal contract.
+"""The paper radar's parameters (Table 1) and its ADC signal contract.
 
-Every module that needs a carrier, a bin size or a channel count imports it from here,
-so a different sensor is one edit in one place.
+These are the numbers of one radar, the simulator's default; radar.profile.paper_profile() is
+built from them. A drive's own radar is its radar profile (radar/profile.py,
+docs/radar-profile.md), which the DSP takes wherever a frame is not the paper radar's.
 """
 from __future__ import annotations
 
