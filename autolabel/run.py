@@ -361,7 +361,7 @@ def _off_reviewed_labels(session: Session, frame_id: int, rows: list[dict]) -> l
     return [r for r, m in zip(rows, iou.max(axis=1), strict=True) if m < REVIEWED_IOU]
 
 
-def _select_frames(engine: Engine, drives: Sequence[str] | None, run_name: str) -> list[dict]:
+def select_frames(engine: Engine, drives: Sequence[str] | None, run_name: str) -> list[dict]:
     with session_scope(engine) as s:
         q = (select(Frame.id, Frame.index, Frame.sweep_path, Frame.img_music_path, Frame.img_fft_path,
                     Frame.sweep_sha256, Frame.img_music_sha256, Frame.img_fft_sha256,
@@ -435,7 +435,7 @@ def _open_run(url: str, cfg: AutolabelConfig, run_name: str, ckpt: Path, sha: st
             s, run_name, kind="autolabel", config=cfg.to_dict(), checkpoint_path=str(ckpt),
             checkpoint_sha256=sha, data_format="lidar-bev",
             notes="LiDAR auto-labelling: geometric + BEV detectors, 8-way TTA, soft-NMS 0.9, radar AUC filter").id)
-        frames = _select_frames(engine, drives, run_name)
+        frames = select_frames(engine, drives, run_name)
     finally:
         engine.dispose()
     return run, frames

@@ -26,7 +26,7 @@ from pathlib import Path
 import torch
 
 from autolabel.config import load_autolabel_config
-from autolabel.run import _select_frames, label_frame, load_detectors, run_autolabel
+from autolabel.run import select_frames, label_frame, load_detectors, run_autolabel
 from benchmarks.common import row
 from db.engine import head_revision, open_db, run_write
 from db.ingest import replace_pending_auto_boxes
@@ -84,7 +84,7 @@ def run(quick: bool = False) -> dict:
     cfg = load_autolabel_config()
     engine = open_db(str(db))
     try:
-        frames = _select_frames(engine, None, "bench")
+        frames = select_frames(engine, None, "bench")
     finally:
         engine.dispose()
     sample = frames[: (4 if quick else 10)]
