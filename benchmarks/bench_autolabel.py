@@ -26,7 +26,7 @@ from pathlib import Path
 import torch
 
 from autolabel.config import load_autolabel_config
-from autolabel.run import select_frames, label_frame, load_detectors, run_autolabel
+from autolabel.run import label_frame, load_detectors, run_autolabel, select_frames
 from benchmarks.common import row
 from db.engine import head_revision, open_db, run_write
 from db.ingest import replace_pending_auto_boxes
