@@ -34,7 +34,7 @@ from sqlalchemy import select
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
-from autolabel.calibration import CalibrationConfig, calibrate, manual_transform, nominal_mounts
+from autolabel.calibration import CalibrationConfig, calibrate, manual_transform, nominal_mounts, nominal_radar_lidar
 from autolabel.inputs import DriveInputs, open_inputs
 from autolabel.pairing import Pair, downsample_step, pair_frames, repacked_times
 from autolabel.repack import RawSweep, ScanGeometry, cut_and_reference, repack_pair, scan_geometry
@@ -45,6 +45,7 @@ from db.models import Drive, Frame
 from geometry.frames import apply, invert
 from radar.formats import compute_all
 from radar.grid import BEVGrid
+from radar.profile import RadarProfile
 from store.checksum import sha256_file, sha256_file_or_none
 from store.data_folder import (
     FORMAT_OF_KIND,
@@ -125,12 +126,9 @@ def _T_key(T: np.ndarray) -> str:
     return hashlib.sha256(json.dumps(np.round(np.asarray(T, dtype=np.float64), 9).tolist()).encode()).hexdigest()[:16]
 
 
-def _range_doppler_s(meta: dict) -> float:
-    r = meta.get("radar", {})
-    try:
-        return float(r["carrier_hz"]) / float(r["chirp_slope_hz_per_s"])
-    except (KeyError, TypeError, ValueError, ZeroDivisionError):
-        return 0.0
+def _range_doppler_s(profile: RadarProfile) -> float:
+    """f_c / S: FMCW range-Doppler coupling, r_apparent = r + rdot * this."""
+    return profile.carrier_hz / profile.slope_hz_per_s
 
 
 class _SweepCache:
@@ -276,11 +274,21 @@ def _calibration(pl: _Planning) -> tuple[np.ndarray, dict, dict[str, Any]]:
             and old.get("calibration", {}).get("source") == "estimate" and old.get("T_radar_lidar_estimate"):
         pl.say(f"{pl.name}: calibration reused from the last build")
         return np.asarray(old["T_radar_lidar_estimate"], dtype=np.float64), dict(old["calibration"]), {}
-    if pl.inputs.calibration.fatal:
-        pl.fail(f"calibration sequence unusable ({pl.inputs.calibration.fatal[0]}); "
+    calib = pl.inputs.calibration
+    if calib is None:   # drive.json "calibration": "none" (a real drive recorded without one)
+        try:
+            T = nominal_radar_lidar(pl.meta)
+        except ValueError as exc:
+            pl.fail(str(exc), True)
+        pl.say(f"{pl.name}: no calibration sequence: using the rig's nominal mounts "
+               "(store a measured one with `radarlabel drive set-calibration`)")
+        pl.notes.append("calibration: the rig's nominal mounts (the drive has no calibration sequence)")
+        return T, {"source": "nominal"}, {}
+    if calib.fatal:
+        pl.fail(f"calibration sequence unusable ({calib.fatal[0]}); "
                 "store a calibration with `radarlabel drive set-calibration`", True)
     try:
-        res = calibrate(pl.inputs.calibration, pl.meta, pl.options.calibration)
+        res = calibrate(calib, pl.meta, pl.options.calibration)
     except ValueError as exc:
         pl.fail(str(exc), True)
     pl.say(f"{pl.name}: calibration from {res.n_inliers} reflectors, rms {res.rms_m * 100:.1f} cm")
@@ -331,8 +339,8 @@ def _clock_offset(pl: _Planning, T: np.ndarray, geometry: ScanGeometry, cut: flo
     t_er, _ = nominal_mounts(pl.meta)
     drive = pl.inputs.drive
     res = sync_drive(sorted(ref_times), sweep_points, drive.radar_t, drive.read_radar, -float(t_er[2, 3]),
-                     pl.options.sync, _range_doppler_s(pl.meta), drive.radar_usable,
-                     BEVGrid(pl.options.resolution_m))
+                     pl.options.sync, _range_doppler_s(drive.radar_profile), drive.radar_usable,
+                     BEVGrid(pl.options.resolution_m), drive.radar_profile)
     pl.say(f"{pl.name}: clock offset {res.offset_s * 1e3:+.2f} ms, confidence {res.confidence:.2f}"
            f"{'' if res.confident else ' (NOT confident)'}")
     if not res.confident:
@@ -400,7 +408,8 @@ def frame_arrays(plan: DrivePlan, pair: Pair, inputs: DriveInputs | None = None,
     """The five arrays of one kept pair (not written): four radar formats, the sweep."""
     inputs = inputs or _inputs_for(plan)
     raw = raw or (lambda j: RawSweep.from_recorded(inputs.drive.read_sweep(j)))
-    images = compute_all(inputs.drive.read_radar(pair.radar_index), plan.options.resolution_m)
+    images = compute_all(inputs.drive.read_radar(pair.radar_index), plan.options.resolution_m,
+                         profile=inputs.drive.radar_profile)
     out: dict[str, Any] = {k: radar_array(k, images[FORMAT_OF_KIND[k]].image) for k in RADAR_KINDS}
     rp = repack_pair(raw(pair.sweep), raw(pair.sweep + 1), plan.geometry, plan.cut_azimuth, plan.ref_azimuth,
                      (pair.sweep, pair.sweep + 1))

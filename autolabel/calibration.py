@@ -36,9 +36,9 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from geometry.frames import Pose2D, invert, pose_matrix
-from radar.fft import azimuth_power, range_fft
 from radar.grid import PolarGrid
-from radar.params import RANGE_RESOLUTION
+from radar.profile import RadarProfile
+from radar.virtual_array import polar_fft_power
 
 
 @dataclass(frozen=True)
@@ -262,12 +262,11 @@ def radar_peaks_polar(power_db: np.ndarray, polar: PolarGrid, config: Calibratio
     return RadarPeaks(a[:, :2], a[:, 2], a[:, 3], a[:, 4])
 
 
-def average_radar_power(recording: Any, frames: list[int], polar: PolarGrid) -> np.ndarray:
+def average_radar_power(recording: Any, frames: list[int], polar: PolarGrid, profile: RadarProfile) -> np.ndarray:
     """Mean polar FFT power (Hann in azimuth) of the given radar frames of a static sequence."""
     acc = np.zeros(polar.shape, dtype=np.float64)
     for i in frames:
-        spec = range_fft(recording.read_radar(int(i)), polar.n_range)
-        acc += azimuth_power(spec, polar, "hann")
+        acc += polar_fft_power(recording.read_radar(int(i)), profile, polar, "hann")
     return acc / max(len(frames), 1)
 
 
@@ -340,9 +339,10 @@ def calibrate(sequence: Any, meta: dict,
         raise ValueError("calibration sequence has no readable radar frame")
     if not good_sweeps:
         raise ValueError("calibration sequence has no readable LiDAR sweep")
-    n_range = int(math.ceil(config.max_range_m / RANGE_RESOLUTION)) + 2
-    polar = PolarGrid(n_range=n_range, n_azimuth=config.n_azimuth)
-    power = average_radar_power(sequence, _spread(good_frames, config.max_radar_frames), polar)
+    profile = sequence.radar_profile
+    n_range = min(int(math.ceil(config.max_range_m / profile.range_resolution_m)) + 2, profile.samples_per_chirp)
+    polar = PolarGrid(n_range=n_range, n_azimuth=config.n_azimuth, range_resolution=profile.range_resolution_m)
+    power = average_radar_power(sequence, _spread(good_frames, config.max_radar_frames), polar, profile)
     top = float(power.max())
     if not top > 0:
         raise ValueError("calibration sequence: the radar frames hold no signal")

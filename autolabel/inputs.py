@@ -15,17 +15,21 @@ from pathlib import Path
 
 import numpy as np
 
+from radar.profile import RadarProfile
 from store.drive import (
     CHUNK_RE,
     LIDAR_DIR,
+    NO_CALIBRATION,
     RADAR_DIR,
     SEQUENCES,
     SWEEP_RE,
     LidarSweep,
     Problem,
     open_drive,
+    radar_profile_of,
     validate_drive,
 )
+from store.radar_chunks import counts_to_volts, drive_version, load_radar_chunk
 
 UNREADABLE = {"missing_file", "corrupt_file", "truncated_file", "bad_shape", "bad_dtype"}
 
@@ -44,6 +48,8 @@ class SequenceInputs:
         self.name = name
         self.base = root / SEQUENCES[name] if SEQUENCES[name] else root
         self.volts_per_lsb = float(meta.get("radar", {}).get("adc", {}).get("volts_per_lsb", 1.0))
+        self.radar_profile: RadarProfile = radar_profile_of(meta)
+        self._version = drive_version(meta)
         mine = [p for p in problems if (p.sequence or "drive") == name]
         self.fatal = [p for p in mine if p.fatal]
         bad_files = {(self.root / p.path).resolve() for p in mine if p.code in UNREADABLE}
@@ -100,14 +106,11 @@ class SequenceInputs:
         return [int(i) for i in np.flatnonzero(self.radar_usable)]
 
     def read_radar(self, i: int) -> np.ndarray:
-        """Frame i (of this index) as complex64 (1024, 32) volts, radar/params.py convention."""
+        """Frame i (of this index) as the complex64 cube (loops, slots, rx, samples) in volts."""
         c, j = (int(v) for v in self._loc[int(i)])
         if self._cache is None or self._cache[0] != c:
-            with np.load(self._chunks[c], allow_pickle=False) as z:
-                self._cache = (c, z["adc"])
-        x = self._cache[1][j]
-        out = x[..., 0].astype(np.float32) + np.complex64(1j) * x[..., 1].astype(np.float32)
-        return (out * np.float32(self.volts_per_lsb)).astype(np.complex64)
+            self._cache = (c, load_radar_chunk(self._chunks[c], self._version)[0])
+        return counts_to_volts(self._cache[1][j], self.volts_per_lsb)
 
     # ------------------------------------------------------------------ LiDAR
     def usable_sweeps(self) -> list[int]:
@@ -140,7 +143,7 @@ class DriveInputs:
     meta: dict
     problems: list[Problem]
     drive: SequenceInputs
-    calibration: SequenceInputs
+    calibration: SequenceInputs | None   # None: a real drive without a calibration sequence
 
     @property
     def rig_id(self) -> str:
@@ -158,7 +161,8 @@ def open_inputs(path: str | Path, problems: list[Problem] | None = None) -> Driv
         raise ValueError(f"{p}: {meta_fatal[0]}")
     d = open_drive(p)
     drive = SequenceInputs(p, d.meta, "drive", problems)
-    calib = SequenceInputs(p, d.meta, "calibration", problems)
+    calib = (SequenceInputs(p, d.meta, "calibration", problems)
+             if d.meta.get("calibration") != NO_CALIBRATION else None)
     if drive.fatal:
         raise ValueError(f"{p}: drive sequence unusable: {drive.fatal[0]}")
     return DriveInputs(p, d.meta, problems, drive, calib)

@@ -56,8 +56,9 @@ from scipy import ndimage
 from scipy.ndimage import map_coordinates
 from scipy.spatial import cKDTree
 
-from radar.fft import azimuth_power, range_fft
 from radar.grid import BEVGrid, PolarGrid
+from radar.profile import RadarProfile, paper_profile
+from radar.virtual_array import polar_fft_power
 
 CONFIDENT = 0.5
 
@@ -276,14 +277,20 @@ def moving_objects(prev: list[Cluster] | None, cur: list[Cluster], nxt: list[Clu
 
 
 # ----------------------------------------------------------------------------- radar response
-def response_grid(config: SyncConfig = SyncConfig(), grid: BEVGrid = BEVGrid()) -> PolarGrid:
-    """The polar grid of the response images: the BEV area's ranges, `n_azimuth` columns."""
-    return PolarGrid.covering(grid, n_azimuth=config.n_azimuth)
+def response_grid(config: SyncConfig = SyncConfig(), grid: BEVGrid = BEVGrid(),
+                  profile: RadarProfile | None = None) -> PolarGrid:
+    """The polar grid of the response images: the BEV area's ranges in the profile's range bins
+    (the paper radar's by default), `n_azimuth` columns."""
+    prof = profile or paper_profile()
+    return PolarGrid.covering(grid, n_azimuth=config.n_azimuth, range_resolution=prof.range_resolution_m,
+                              max_bins=prof.samples_per_chirp)
 
 
-def polar_response(adc: np.ndarray, polar: PolarGrid, config: SyncConfig = SyncConfig()) -> np.ndarray:
-    """(n_range, n_az) float32 in [0, 1]: FFT power over each range bin's median, 0..span dB."""
-    p = azimuth_power(range_fft(adc, polar.n_range), polar)
+def polar_response(adc: np.ndarray, polar: PolarGrid, config: SyncConfig = SyncConfig(),
+                   profile: RadarProfile | None = None) -> np.ndarray:
+    """(n_range, n_az) float32 in [0, 1]: FFT power over each range bin's median, 0..span dB.
+    `adc` is a frame cube (loops, slots, rx, samples) of `profile` (the paper radar's by default)."""
+    p = polar_fft_power(adc, profile or paper_profile(), polar)
     bg = np.maximum(np.median(p[:, ::4], axis=1, keepdims=True), 1e-30)   # every 4th column: enough
     db = 10.0 * np.log10(np.maximum(p, 1e-30) / bg)
     return np.clip(db * (1.0 / config.response_span_db), 0.0, 1.0).astype(np.float32)
@@ -498,15 +505,17 @@ def run_starts(valid: Sequence[int], run_length: int, max_runs: int) -> list[int
 def sync_drive(valid_sweeps: Sequence[int], sweep_points: Callable[[int], tuple[np.ndarray, np.ndarray]],
                radar_t: np.ndarray, radar_adc: Callable[[int], np.ndarray], ground_z: float,
                config: SyncConfig = SyncConfig(), range_doppler_s: float = 0.0,
-               usable_frames: np.ndarray | None = None, grid: BEVGrid = BEVGrid()) -> SyncResult:
+               usable_frames: np.ndarray | None = None, grid: BEVGrid = BEVGrid(),
+               profile: RadarProfile | None = None) -> SyncResult:
     """Estimate the clock offset of a drive.
 
     valid_sweeps: indices of re-packed sweeps that exist; sweep_points(j): re-packed sweep j's
-    points in the radar frame (P, >=3) and their LiDAR-clock times; radar_adc(i): radar frame i.
+    points in the radar frame (P, >=3) and their LiDAR-clock times; radar_adc(i): radar frame i
+    (the cube of every chirp of `profile`, the paper radar's by default).
     Runs of consecutive sweeps are added, spread over the drive, until the moving objects seen
     weigh `target_weight` (each min(speed / speed_ref, 1); at least `min_runs`, at most `max_runs`).
     """
-    polar = response_grid(config, grid)
+    polar = response_grid(config, grid, profile)
     clusters: dict[int, list[Cluster]] = {}
 
     def cl(j: int) -> list[Cluster]:
@@ -534,7 +543,7 @@ def sync_drive(valid_sweeps: Sequence[int], sweep_points: Callable[[int], tuple[
 
     def response(i: int) -> np.ndarray:
         if i not in cache:
-            cache[i] = polar_response(radar_adc(i), polar, config)
+            cache[i] = polar_response(radar_adc(i), polar, config, profile)
         return cache[i]
 
     return estimate_offset(objects, radar_t, response, polar, config, range_doppler_s, usable_frames)

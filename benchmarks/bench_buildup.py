@@ -86,9 +86,10 @@ def run(quick: bool = False) -> dict:
     # Per-frame radar stage: shared intermediate results against four separate formats.
     inp = open_inputs(src)
     adc = inp.drive.read_radar(10)
+    prof = inp.drive.radar_profile
     rep = 3 if quick else 7
-    shared = median_time(lambda: compute_all(adc), repeats=rep)
-    separate = median_time(lambda: [compute_format(adc, f) for f in FORMATS], repeats=rep)
+    shared = median_time(lambda: compute_all(adc, profile=prof), repeats=rep)
+    separate = median_time(lambda: [compute_format(adc, f, profile=prof) for f in FORMATS], repeats=rep)
     rows.append(row("four radar formats of one frame (compute_all, shared FFT/MUSIC)", shared * 1e3, "ms",
                     separate * 1e3, "four separate compute_format calls"))
     notes = (f"Drive: simulated local scene, {seconds:g} s + 1 s calibration, seed 21, built at 2 Hz "

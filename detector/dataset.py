@@ -54,8 +54,9 @@ from detector.config import DetectorConfig
 from detector.splits import test_drive_ids
 from geometry.boxes import mirror_boxes_y
 from radar.formats import compute_format
-from radar.params import RANGE_RESOLUTION
+from radar.profile import RadarProfile
 from store.data_folder import KIND_OF_FORMAT
+from store.drive import open_drive
 from store.frame_files import frame_array_path, read_radar_array
 from store.frame_files import resolve_data_dir as store_resolve_data_dir
 
@@ -247,18 +248,30 @@ def check_input(arr: np.ndarray, cfg: DetectorConfig, what: str) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- DSP augmentation
 
-def phase_offset_adc(adc: np.ndarray, range_bins: float, du: float) -> np.ndarray:
-    """Multiply by exp(j 2 pi range_bins n / N) exp(j pi k du): after the range FFT every return
-    moves by range_bins bins, and its sin(azimuth) by du (radar/params.py's ADC convention).
+def phase_offset_adc(adc: np.ndarray, range_bins: float, du: float,
+                     profile: RadarProfile | None = None) -> np.ndarray:
+    """Multiply by exp(j 2 pi range_bins n / N) exp(j pi p du): after the range FFT every return
+    moves by range_bins bins, and its sin(azimuth) by du (p the element's position in
+    half-wavelengths). `adc` is the paper radar's (samples, channels) snapshot, or with `profile`
+    the cube (loops, slots, rx, samples) of that radar.
 
     Each channel's mean over fast time (the DC offset the range FFT removes) is taken off first,
     so the ramp does not turn it into a tone at range_bins."""
     adc = np.asarray(adc)
-    adc = adc - adc.mean(axis=0, dtype=np.complex128, keepdims=True)
-    n = np.arange(adc.shape[0])[:, None]
-    k = np.arange(adc.shape[1])[None, :]
-    ramp = np.exp(1j * (2 * math.pi * range_bins * n / adc.shape[0] + math.pi * du * k))
-    return (adc * ramp).astype(np.complex64)
+    if profile is None:
+        adc = adc - adc.mean(axis=0, dtype=np.complex128, keepdims=True)
+        n = np.arange(adc.shape[0])[:, None]
+        k = np.arange(adc.shape[1])[None, :]
+        ramp = np.exp(1j * (2 * math.pi * range_bins * n / adc.shape[0] + math.pi * du * k))
+        return (adc * ramp).astype(np.complex64)
+    adc = adc - adc.mean(axis=-1, dtype=np.complex128, keepdims=True)
+    n_samples = adc.shape[-1]
+    slot_of = {tx: s for s, tx in enumerate(profile.tx_order)}
+    p = np.zeros((len(profile.tx_order), profile.n_rx))
+    for e in profile.elements:
+        p[slot_of[e.tx], e.rx] = e.p_y
+    fast = np.exp(2j * math.pi * range_bins * np.arange(n_samples) / n_samples)
+    return (adc * fast * np.exp(1j * math.pi * du * p)[None, :, :, None]).astype(np.complex64)
 
 
 def shift_boxes_polar(boxes: np.ndarray, dr: float, du: float) -> np.ndarray:
@@ -284,8 +297,8 @@ class _RecordingCache:
     def __init__(self) -> None:
         self.drives: dict[str, Any] = {}
 
-    def adc(self, rec: FrameRecord) -> np.ndarray:
-        from store.drive import open_drive
+    def adc(self, rec: FrameRecord) -> tuple[np.ndarray, RadarProfile]:
+        """The raw frame cube of a record and its drive's radar profile."""
 
         if not rec.recording:
             raise ValueError(f"frame {rec.frame_id}: drive {rec.drive} has no recording path (source_path); "
@@ -299,7 +312,7 @@ class _RecordingCache:
             i -= 1
         if abs(t[i] - rec.radar_t) > 1e-3:
             raise ValueError(f"frame {rec.frame_id}: no raw radar frame at t = {rec.radar_t:.3f} s in {rec.recording}")
-        return d.read_radar(i)
+        return d.read_radar(i), d.radar_profile
 
 
 # ----------------------------------------------------------------------------- dataset
@@ -355,10 +368,11 @@ class RadarFrameDataset(Dataset[tuple[torch.Tensor, np.ndarray, int]]):
                       rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         db = rng.uniform(-self.augment.range_shift_bins, self.augment.range_shift_bins)
         du = rng.uniform(-self.augment.max_du, self.augment.max_du)
-        adc = phase_offset_adc(self._raw.adc(rec), db, du)
-        img = compute_format(adc, self.cfg.data_format, self.cfg.bev_resolution)
+        cube, profile = self._raw.adc(rec)
+        adc = phase_offset_adc(cube, db, du, profile)
+        img = compute_format(adc, self.cfg.data_format, self.cfg.bev_resolution, profile=profile)
         x = check_input(np.asarray(img.image, dtype=np.float32), self.cfg, f"frame {rec.frame_id} (phase offset)")
-        return x, shift_boxes_polar(boxes, db * RANGE_RESOLUTION, du)
+        return x, shift_boxes_polar(boxes, db * profile.range_resolution_m, du)
 
     def __getitem__(self, i: int) -> tuple[torch.Tensor, np.ndarray, int]:
         x, boxes = self.sample(i)

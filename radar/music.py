@@ -50,6 +50,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from radar.grid import PolarGrid
+from radar.smalleig import eigvalsh_tridiag, top_eigenvectors
 
 DEN_FLOOR = 1e-10   # denominators are clamped at L * DEN_FLOOR: 100 dB of pseudo-spectrum range
 
@@ -257,13 +258,16 @@ def music(range_spec: np.ndarray, polar: PolarGrid, config: MusicConfig = MusicC
 
     g = None
     if cand.size:
-        lam = np.linalg.eigvalsh(c if cand.size == n else c[cand])   # ascending (nc, L)
+        cs = c if cand.size == n else c[cand]
+        lam, tri, conv = eigvalsh_tridiag(cs)                         # ascending (nc, L)
+        if not conv.all():
+            lam[~conv] = np.linalg.eigvalsh(cs[~conv])
         k = _mdl(lam, M, kmax)
         order[cand] = k
-        sig = k > 0
-        cand, lam, k = cand[sig], lam[sig], k[sig]
+        rows = np.flatnonzero(k > 0)
+        cand = cand[rows]
     if cand.size:
-        g = _signal_projectors(c, cand, lam, k, kmax)                # (ns, L, L)
+        g = _signal_projectors(cs, tri, lam, rows, k[rows], kmax)   # (ns, L, L)
 
     pseudo = np.ones((n, n_az), dtype=np.float32)
     if g is not None:
@@ -278,49 +282,22 @@ def music(range_spec: np.ndarray, polar: PolarGrid, config: MusicConfig = MusicC
     return MusicResult(pseudo=pseudo, order=order)
 
 
-def _signal_projectors(c: np.ndarray, bins: np.ndarray, lam: np.ndarray, k: np.ndarray,
-                       kmax: int) -> np.ndarray:
-    """G = Es Es^T for the bins `bins` of c, from their k signal eigenvalues, by inverse iteration.
+def _signal_projectors(c: np.ndarray, tri: tuple[np.ndarray, np.ndarray, np.ndarray], lam: np.ndarray,
+                       rows: np.ndarray, k: np.ndarray, kmax: int) -> np.ndarray:
+    """G = Es Es^T of the k signal eigenvectors of c[rows], given all of c's ascending eigenvalues
+    lam and tridiagonal forms tri (radar.smalleig.eigvalsh_tridiag).
 
-    One batched solve (C - s I) x = C r per signal eigenvalue, s = lambda_i + 1e-14 lambda_1
-    (eigvalsh is accurate to a few 1e-16 lambda_1), r a fixed random vector per index i.
-    Starting from C r damps the noise eigenvectors, the ones that must not leak into Es.
-    Gram-Schmidt then orthonormalises the vectors of bins with k >= 2; for a cluster of close
-    signal eigenvalues the different start vectors span the cluster. Any bin with a vector
-    whose residual |(C - lambda_i) x| exceeds 1e-10 lambda_1 gets a full eigh instead.
+    Compiled inverse iteration on the tridiagonal form: shift lambda_i + 1e-14 lambda_1
+    (the eigenvalues are accurate to a few 1e-16 lambda_1), a fixed random start vector per
+    index i, Gram-Schmidt against the bin's earlier vectors (which spans a cluster of close
+    signal eigenvalues). Any bin with a vector whose residual |(T - lambda_i) x| exceeds
+    1e-10 lambda_1 gets a full LAPACK eigh instead.
     """
-    ns, L = lam.shape
-    kk = int(k.max())
-    desc = lam[:, ::-1]
-    top = desc[:, 0]
-    rows, idx = np.nonzero(np.arange(kk)[None, :] < k[:, None])      # lanes: (bin, i < k)
-    diag = np.arange(L)
-    a = c[bins[rows]]
-    x0 = np.matmul(a, _start_vectors(L, kmax)[idx][:, :, None])        # C r
-    eta = 1e-14 * top[rows]
-    a[:, diag, diag] -= (desc[rows, idx] + eta)[:, None]
-    with np.errstate(all="ignore"):
-        x = np.linalg.solve(a, x0)
-        x /= np.linalg.norm(x, axis=1, keepdims=True)
-        res = np.linalg.norm(np.matmul(a, x)[:, :, 0] + eta[:, None] * x[:, :, 0], axis=1)
-    lane_ok = np.isfinite(res) & (res <= 1e-10 * top[rows])
-    v = np.zeros((ns, kk, L))
-    v[rows, idx] = x[:, :, 0]
-    multi = np.flatnonzero(k >= 2)
-    if multi.size:                               # Gram-Schmidt, unused lanes stay zero
-        vm = v[multi]
-        with np.errstate(all="ignore"):
-            for i in range(1, kk):
-                proj = np.einsum("bjl,bl->bj", vm[:, :i], vm[:, i])
-                vm[:, i] -= np.einsum("bj,bjl->bl", proj, vm[:, :i])
-                nrm = np.linalg.norm(vm[:, i], axis=1)
-                vm[:, i] *= np.where(nrm > 0, 1.0 / np.where(nrm > 0, nrm, 1.0), 0.0)[:, None]
-        v[multi] = vm
-    bad = np.zeros(ns, dtype=bool)
-    bad[rows[~lane_ok]] = True
-    bad |= ~np.isfinite(v).all(axis=(1, 2))
+    v, ok = top_eigenvectors(tri, lam, rows, k, _start_vectors(c.shape[-1], kmax))
+    bad = ~ok | ~np.isfinite(v).all(axis=(1, 2))
     if bad.any():
-        _, vecs = np.linalg.eigh(c[bins[bad]])
+        kk = v.shape[1]
+        _, vecs = np.linalg.eigh(c[rows[bad]])
         full = vecs[:, :, ::-1][:, :, :kk].transpose(0, 2, 1)         # top kk as rows
         keep = np.arange(kk)[None, :, None] < k[bad][:, None, None]
         v[bad] = np.where(keep, full, 0.0)

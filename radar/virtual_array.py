@@ -24,10 +24,12 @@ from __future__ import annotations
 import numpy as np
 import scipy.fft
 
-from radar.fft import range_fft
+from radar.fft import azimuth_power, range_fft
+from radar.grid import PolarGrid
 from radar.profile import RadarProfile
 
-__all__ = ["check_cube", "cube_range_spectrum", "virtual_range_spectrum", "loop_snapshots", "doppler_bins"]
+__all__ = ["check_cube", "cube_range_spectrum", "virtual_range_spectrum", "loop_snapshots", "doppler_bins",
+           "polar_fft_power"]
 
 
 def check_cube(cube: np.ndarray, profile: RadarProfile) -> np.ndarray:
@@ -102,3 +104,12 @@ def loop_snapshots(cube: np.ndarray, profile: RadarProfile, n_range: int) -> np.
     spec, _ = _slot_corrected(spec, profile)
     slot, rx = _elements(profile)
     return np.ascontiguousarray(spec[:, slot, rx, :].transpose(0, 2, 1))
+
+
+def polar_fft_power(cube: np.ndarray, profile: RadarProfile, polar: PolarGrid,
+                    window: str | None = None) -> np.ndarray:
+    """float32 (n_range, n_azimuth) FFT power of one frame on `polar`: the azimuth row's range
+    spectrum and the azimuth DFT at its element positions (what data-fft shows, before dB). For
+    the calibration's peak finding and the clock sync's response images."""
+    spec = virtual_range_spectrum(check_cube(cube, profile), profile, polar.n_range)
+    return azimuth_power(spec, polar, window, tuple(float(v) for v in profile.azimuth_positions))

@@ -48,8 +48,8 @@ def overlay_views(drive_path: str | Path, meta: dict, sweep_j: int, offset_s: fl
     period = b.t_start - a.t_start
     t_raw = reference_time(a, geom, ref, period)
     i_before, i_after = nearest(t_raw), nearest(rp.t_ref + offset_s)
-    img_before = compute_format(inputs.drive.read_radar(i_before), "img-music")
-    img_after = compute_format(inputs.drive.read_radar(i_after), "img-music")
+    img_before = compute_format(inputs.drive.read_radar(i_before), "img-music", profile=inputs.drive.radar_profile)
+    img_after = compute_format(inputs.drive.read_radar(i_after), "img-music", profile=inputs.drive.radar_profile)
     return {"before": {"points": apply(T_nom, a.points[:, :3].astype(np.float64)), "image": img_before,
                        "radar_t": float(radar_t[i_before]), "lidar_t": t_raw,
                        "seam": geom.start_azimuth, "T": T_nom},

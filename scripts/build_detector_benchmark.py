@@ -41,7 +41,7 @@ def build(db: str, data: Path, drives: list[Path], rate_hz: float, formats: tupl
             drive = open_drive(path)
             truth = open_truth(path)
             t = drive.radar_timestamps()
-            step = max(1, int(round(float(drive.meta["radar"]["frame_rate_hz"]) / rate_hz)))
+            step = max(1, int(round(1.0 / (drive.radar_profile.frame_period_s * rate_hz))))
             picks = list(range(0, len(t), step))
             with session_scope(engine) as s:
                 have = s.scalar(select(func.count()).select_from(Frame).join(Drive).where(Drive.name == name)) or 0
@@ -53,7 +53,9 @@ def build(db: str, data: Path, drives: list[Path], rate_hz: float, formats: tupl
             rows, truths = [], []
             for index, i in enumerate(picks):
                 adc = drive.read_radar(i)
-                imgs = compute_all(adc) if len(formats) == 4 else {f: compute_format(adc, f) for f in formats}
+                prof = drive.radar_profile
+                imgs = (compute_all(adc, profile=prof) if len(formats) == 4
+                        else {f: compute_format(adc, f, profile=prof) for f in formats})
                 row = {"index": index, "radar_t": float(t[i])}
                 for fmt in formats:
                     kind = array_kind(fmt)

@@ -35,7 +35,7 @@ def main() -> int:
                             "--scene", scene, "--seed", str(args.seed)], check=True, stderr=subprocess.DEVNULL)
             drive = open_drive(d)
             i = drive.n_radar_frames // 2
-            imgs = compute_all(drive.read_radar(i))
+            imgs = compute_all(drive.read_radar(i), profile=drive.radar_profile)
             tr = open_truth(d).radar_frame(i)
             boxes = tr["radar_box"][tr["radar_visible"]] if tr else np.zeros((0, 5))
             rows.append((scene, imgs, boxes))

@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
             rec = d.calibration() if scene == "calibration" else d
             i = 5 if scene == "calibration" else 25
             t = rec.radar_timestamps()[i]
-            img = compute_format(rec.read_radar(i), "img-fft")
+            img = compute_format(rec.read_radar(i), "img-fft", profile=rec.radar_profile)
             ax.imshow(img.image, extent=[40, -40, 0, 40], vmin=-80, vmax=-10, cmap="gray")
             sw = rec.lidar_sweeps()
             j = int(np.argmin(np.abs(sw.t_start - tr.clock_offset + 0.05 - t)))

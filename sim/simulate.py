@@ -18,6 +18,7 @@ from geometry.boxes import normalize_boxes
 from geometry.frames import invert
 from radar.grid import BEVGrid
 from radar.params import BANDWIDTH_HZ, CARRIER_HZ, FRAME_RATE_HZ, N_CHANNELS, N_SAMPLES, RANGE_RESOLUTION
+from radar.profile import paper_profile
 from sim.calibration import Reflector, build_calibration
 from sim.lidar import LidarConfig, cast_sweep, count_points_per_object
 from sim.radar_model import RadarConfig, RadarModel, Visibility
@@ -25,7 +26,8 @@ from sim.rig import NOMINAL_LIDAR_MOUNT, NOMINAL_RADAR_MOUNT, Clocks, Rig
 from sim.scenes import SCENE_CODES, DriveLayout, build_drive
 from sim.traffic import DYNAMIC_ID0
 from sim.world import VEHICLE, World, WorldSnapshot, cuboids_to_frame, ego_matrix
-from store.drive import DriveWriter
+from store.drive import ADC_LAYOUT, DriveWriter
+from store.radar_chunks import v1_to_v2
 
 DRIVE_T0 = 100.0          # true time of the drive's first radar frame (s)
 CALIB_T0 = 10.0           # true time of the calibration sequence's first frame
@@ -156,7 +158,7 @@ def _sequence(writer: DriveWriter, seq: str, world: World, rig: Rig, model: Rada
                 bar.update(1)
         if chunk_sweeps:
             last_counts = chunk_sweeps[-1]
-        writer.write_radar_chunk(seq, c, frames, clocks.radar_clock(t_frames[a:b]))
+        writer.write_radar_chunk(seq, c, v1_to_v2(frames), clocks.radar_clock(t_frames[a:b]))
         if truth and seq == "drive":
             writer.write_truth(f"radar/chunk_{c:06d}.npz", arrays=_concat_rows(radar_rows))
     if truth and sweep_rows:
@@ -290,14 +292,14 @@ def drive_metadata(rig_id: str, cfg: RadarConfig, clipped: int, clipped_calib: i
     return {
         "rig_id": rig_id,
         "source": {"kind": "sim", "generator": "radarlabel sim"},
-        "radar": {"n_samples": N_SAMPLES, "n_channels": N_CHANNELS, "range_resolution_m": RANGE_RESOLUTION,
+        "radar": {"profile": paper_profile().as_dict(),
+                  "n_samples": N_SAMPLES, "n_channels": N_CHANNELS, "range_resolution_m": RANGE_RESOLUTION,
                   "carrier_hz": CARRIER_HZ, "bandwidth_hz": BANDWIDTH_HZ, "sample_rate_hz": cfg.sample_rate_hz,
                   "chirp_sampling_s": cfg.chirp_sampling_s, "chirp_slope_hz_per_s": cfg.slope_hz_per_s,
                   "frame_rate_hz": FRAME_RATE_HZ, "clock": "radar",
-                  "convention": "adc[n, k]: n fast-time sample, k receive channel at y = k lambda/2 (k to the "
-                                "left); a scatterer at range r, azimuth phi adds exp(j2pi (r/0.15) n/1024) "
-                                "exp(j pi k sin phi) (radar/params.py)",
-                  "adc": {"dtype": "int16", "layout": "adc[f, n, k, c]: c = 0 in-phase (I), c = 1 quadrature (Q)",
+                  "convention": "one chirp, RX k at y = k lambda/2 (k to the left); a scatterer at range r, "
+                                "azimuth phi adds exp(j2pi (r/0.15) n/1024) exp(j pi k sin phi) (radar/params.py)",
+                  "adc": {"dtype": "int16", "layout": ADC_LAYOUT,
                           "volts_per_lsb": cfg.volts_per_lsb, "full_scale_v": cfg.full_scale_v,
                           "noise_std_lsb": cfg.noise_std_lsb, "noise_power_v2": cfg.noise_power_v2,
                           "clipped_samples": {"drive": clipped, "calibration": clipped_calib}}},

@@ -12,12 +12,14 @@ converter can use it as well.
 from __future__ import annotations
 
 from store.drive_layout import (
-    ADC_SHAPE,
+    ADC_LAYOUT,
     CHUNK_RE,
     DRIVE_JSON,
     FORMAT_NAME,
     FORMAT_VERSION,
     LIDAR_DIR,
+    NO_CALIBRATION,
+    PARTS,
     RADAR_DIR,
     SEQUENCES,
     SWEEP_RE,
@@ -25,9 +27,12 @@ from store.drive_layout import (
     TRUTH_DIR,
 )
 from store.drive_reader import Drive, LidarSweep, LidarSweeps, Recording, numbered_files, open_drive
-from store.drive_validate import Problem, validate_drive
-from store.drive_writer import DriveWriter, write_json, write_npz
+from store.drive_validate import Problem, drive_parts, validate_drive
+from store.drive_writer import DriveWriter, check_radar_chunk, write_json, write_npz, write_radar_chunk_file
+from store.radar_chunks import frame_shape, radar_profile_of
 
 __all__ = ["open_drive", "validate_drive", "Drive", "Recording", "LidarSweep", "LidarSweeps", "numbered_files",
            "Problem", "DriveWriter", "write_npz", "write_json", "FORMAT_NAME", "FORMAT_VERSION", "DRIVE_JSON",
-           "SEQUENCES", "RADAR_DIR", "LIDAR_DIR", "TRUTH_DIR", "CHUNK_RE", "SWEEP_RE", "TMP_SUFFIX", "ADC_SHAPE"]
+           "SEQUENCES", "ADC_LAYOUT", "RADAR_DIR", "LIDAR_DIR", "TRUTH_DIR", "CHUNK_RE", "SWEEP_RE", "TMP_SUFFIX",
+           "PARTS", "NO_CALIBRATION", "drive_parts", "check_radar_chunk", "write_radar_chunk_file", "frame_shape",
+           "radar_profile_of"]

@@ -14,16 +14,19 @@ from typing import Iterator, Sequence, overload
 
 import numpy as np
 
+from radar.profile import RadarProfile
 from store.drive_layout import (
     CHUNK_RE,
     DRIVE_JSON,
     FORMAT_NAME,
     FORMAT_VERSION,
     LIDAR_DIR,
+    NO_CALIBRATION,
     RADAR_DIR,
     SEQUENCES,
     SWEEP_RE,
 )
+from store.radar_chunks import counts_to_volts, drive_version, load_radar_chunk, radar_profile_of
 
 __all__ = ["open_drive", "Drive", "Recording", "LidarSweep", "LidarSweeps", "numbered_files"]
 
@@ -111,6 +114,16 @@ class Recording:
         self._cache: tuple[int, np.ndarray] | None = None
         adc = meta.get("radar", {}).get("adc", {})
         self.volts_per_lsb = float(adc.get("volts_per_lsb", 1.0))
+        self.version = drive_version(meta)
+        self._profile: RadarProfile | None = None
+
+    @property
+    def radar_profile(self) -> RadarProfile:
+        """The radar that recorded this drive (drive.json radar.profile; the paper radar for a
+        version 1 drive). Every consumer of the frames takes its numbers from here."""
+        if self._profile is None:
+            self._profile = radar_profile_of(self.meta)
+        return self._profile
 
     def _build_index(self) -> tuple[list[tuple[int, int]], np.ndarray]:
         """Per chunk (first frame, count), and every frame's timestamp; read once."""
@@ -147,19 +160,19 @@ class Recording:
         return c, i - index[c][0]
 
     def read_radar_counts(self, i: int) -> np.ndarray:
-        """Raw ADC codes of frame i: (1024, 32, 2) int16, I then Q."""
+        """Raw ADC codes of frame i: (loops, slots, rx, samples, 2) int16, I then Q (a version 1
+        frame comes as the paper radar's (1, 1, 32, 1024, 2))."""
         c, j = self._locate(i)
         if self._cache is None or self._cache[0] != c:
-            with _reading(self._chunks[c]), np.load(self._chunks[c], allow_pickle=False) as z:
-                self._cache = (c, z["adc"])
+            with _reading(self._chunks[c]):
+                self._cache = (c, load_radar_chunk(self._chunks[c], self.version)[0])
         return self._cache[1][j]
 
     def read_radar(self, i: int) -> np.ndarray:
-        """Frame i as complex64 (1024, 32) in volts at the ADC input (codes x volts_per_lsb),
-        in the ADC convention of radar/params.py."""
-        x = self.read_radar_counts(i)
-        out = x[..., 0].astype(np.float32) + np.complex64(1j) * x[..., 1].astype(np.float32)
-        return (out * np.float32(self.volts_per_lsb)).astype(np.complex64)
+        """Frame i as the complex64 cube (loops, slots, rx, samples) of every chirp, in volts at
+        the ADC input (codes x volts_per_lsb); radar.formats.compute_all(x, profile=
+        self.radar_profile) turns it into images."""
+        return counts_to_volts(self.read_radar_counts(i), self.volts_per_lsb)
 
     def iter_radar(self) -> Iterator[tuple[float, np.ndarray]]:
         """(timestamp, complex64 frame) for every frame in order, one chunk in memory at a time."""
@@ -182,7 +195,16 @@ class Drive(Recording):
     def rig_id(self) -> str:
         return str(self.meta.get("rig_id", ""))
 
+    @property
+    def has_calibration(self) -> bool:
+        """False for a real drive recorded without a calibration sequence (drive.json
+        "calibration": "none"): the build then uses the nominal or a set calibration."""
+        return self.meta.get("calibration") != NO_CALIBRATION
+
     def calibration(self) -> Recording:
+        if not self.has_calibration:
+            raise ValueError(f"{self.path} has no calibration sequence (drive.json calibration: none); "
+                             "the build uses the rig's nominal mounts or `radarlabel drive set-calibration`")
         return Recording(self.path / SEQUENCES["calibration"], self.meta, "calibration")
 
 

@@ -12,19 +12,24 @@ from pathlib import Path
 
 import numpy as np
 
+from radar.profile import ProfileError, RadarProfile
 from store.drive_layout import (
-    ADC_SHAPE,
     CHUNK_RE,
     DRIVE_JSON,
     FORMAT_NAME,
+    FORMAT_VERSION,
     LIDAR_DIR,
+    NO_CALIBRATION,
+    PARTS,
     RADAR_DIR,
     SEQUENCES,
     SWEEP_RE,
     TMP_SUFFIX,
+    V1_ADC_SHAPE,
 )
+from store.radar_chunks import drive_version, frame_shape, radar_profile_of, v1_to_v2
 
-__all__ = ["Problem", "validate_drive"]
+__all__ = ["Problem", "validate_drive", "drive_parts"]
 
 
 
@@ -32,7 +37,7 @@ __all__ = ["Problem", "validate_drive"]
 class Problem:
     """One thing wrong with a drive folder.
 
-    code: missing_metadata, bad_metadata, missing_folder, missing_file, temp_file, corrupt_file,
+    code: missing_metadata, bad_metadata, missing_part, missing_folder, missing_file, temp_file, corrupt_file,
     truncated_file, bad_shape, bad_dtype, bad_values, non_monotonic, radar_gap, lidar_gap,
     count_mismatch. fatal: the whole sequence is unusable; otherwise only the listed radar frames
     / LiDAR sweeps are (None when no frame can be named).
@@ -95,15 +100,16 @@ def _numbered_items(root: Path, folder: Path, pattern: re.Pattern, seq: str, wha
     return items
 
 
-def _check_radar(root: Path, base: Path, seq: str, meta: dict, files: dict, problems: list) -> tuple[int, list]:
+def _check_radar(root: Path, base: Path, seq: str, meta: dict, files: dict, problems: list,
+                 profile: RadarProfile | None) -> tuple[int, list]:
     folder = base / RADAR_DIR
     rel_folder = str(folder.relative_to(root))
     items = _numbered_items(root, folder, CHUNK_RE, seq, "radar", problems)
     if not items:
         return 0, []
-    period = 1.0 / float(meta.get("radar", {}).get("frame_rate_hz", 50.0))
-    ns = meta.get("radar", {}).get("n_samples", ADC_SHAPE[0])
-    nk = meta.get("radar", {}).get("n_channels", ADC_SHAPE[1])
+    period = profile.frame_period_s if profile is not None else 0.02
+    version = drive_version(meta)
+    want_shape = frame_shape(profile) if profile is not None else None
     chunk_len = int(meta.get("sequences", {}).get(seq, {}).get("radar_chunk_frames", 0)) or None
     expected_numbers = set(range(items[-1][0] + 1))
     for missing in sorted(expected_numbers - {i for i, _ in items}):
@@ -120,6 +126,8 @@ def _check_radar(root: Path, base: Path, seq: str, meta: dict, files: dict, prob
             frame0 += chunk_len or 0
             continue
         adc, t = z.get("adc"), z.get("t")
+        if adc is not None and version < 2 and adc.ndim == 4 and adc.shape[1:] == V1_ADC_SHAPE:
+            adc = v1_to_v2(adc)
         if adc is None or t is None:
             problems.append(Problem("bad_shape", rel, "needs arrays 'adc' and 't'", seq))
             continue
@@ -128,8 +136,9 @@ def _check_radar(root: Path, base: Path, seq: str, meta: dict, files: dict, prob
         if adc.dtype != np.int16:
             problems.append(Problem("bad_dtype", rel, f"adc dtype {adc.dtype}, expected int16", seq,
                                     radar_frames=frames))
-        if adc.ndim != 4 or adc.shape[1:] != (ns, nk, 2):
-            problems.append(Problem("bad_shape", rel, f"adc shape {adc.shape}, expected (F, {ns}, {nk}, 2)", seq,
+        if want_shape is not None and (adc.ndim != 6 or adc.shape[1:] != want_shape):
+            problems.append(Problem("bad_shape", rel, f"adc shape {adc.shape}, the radar profile wants "
+                                    f"(F, {', '.join(map(str, want_shape))}) (loops, slots, rx, samples, I/Q)", seq,
                                     radar_frames=frames))
         if t.dtype != np.float64 or t.ndim != 1:
             problems.append(Problem("bad_dtype", rel, f"t must be float64 (F,), got {t.dtype} {t.shape}", seq,
@@ -232,6 +241,45 @@ def _check_lidar(root: Path, base: Path, seq: str, meta: dict, files: dict, prob
     return len(items)
 
 
+def drive_parts(meta: dict) -> set[str]:
+    """The parts drive.json lists (a version 1 drive had them all, as the simulator wrote it)."""
+    if drive_version(meta) < 2:
+        return {"radar", "lidar", "rig"} | ({"truth"} if meta.get("source", {}).get("kind") == "sim" else set())
+    parts = meta.get("parts", {})
+    return set(parts) if isinstance(parts, dict) else set()
+
+
+def _check_parts(meta: dict) -> list[Problem]:
+    """A drive builds only with radar, LiDAR and rig: name each one missing and its importer."""
+    out = []
+    how = {"radar": "radarlabel import radar-dca1000", "lidar": "radarlabel import lidar-bag or lidar-files",
+           "rig": "radarlabel import rig"}
+    present = drive_parts(meta)
+    for part in PARTS:
+        if part not in present:
+            out.append(Problem("missing_part", DRIVE_JSON, f"the drive has no {part} part yet (add it with "
+                               f"`{how[part]}`)", fatal=True))
+    if "radar" in present:
+        adc = meta.get("radar", {}).get("adc", {})
+        if "volts_per_lsb" not in adc:
+            out.append(Problem("bad_metadata", DRIVE_JSON, "radar.adc.volts_per_lsb missing"))
+    if "rig" in present and "mounts" not in meta:
+        out.append(Problem("bad_metadata", DRIVE_JSON, "key 'mounts' missing (the rig part's nominal mounts)"))
+    if "sequences" not in meta:
+        out.append(Problem("bad_metadata", DRIVE_JSON, "key 'sequences' missing"))
+    return out
+
+
+def _profile(meta: dict, problems: list[Problem]) -> RadarProfile | None:
+    if not meta or "radar" not in drive_parts(meta):
+        return None
+    try:
+        return radar_profile_of(meta)
+    except ProfileError as exc:
+        problems.append(Problem("bad_metadata", DRIVE_JSON, f"radar.profile: {exc}", fatal=True))
+        return None
+
+
 def validate_drive(path: str | Path) -> list[Problem]:
     """Every problem of a drive folder, checked against the documented format. Reads every
     file once (checking zip CRCs), builds nothing, never raises for bad data."""
@@ -258,12 +306,10 @@ def validate_drive(path: str | Path) -> list[Problem]:
             if meta.get("format") != FORMAT_NAME:
                 problems.append(Problem("bad_metadata", DRIVE_JSON, f"format is {meta.get('format')!r}, "
                                         f"expected {FORMAT_NAME!r}", fatal=True))
-            for key in ("radar", "lidar", "mounts", "sequences"):
-                if key not in meta:
-                    problems.append(Problem("bad_metadata", DRIVE_JSON, f"key '{key}' missing"))
-            adc = meta.get("radar", {}).get("adc", {})
-            if "volts_per_lsb" not in adc:
-                problems.append(Problem("bad_metadata", DRIVE_JSON, "radar.adc.volts_per_lsb missing"))
+            if drive_version(meta) > FORMAT_VERSION:
+                problems.append(Problem("bad_metadata", DRIVE_JSON, f"format version {meta.get('version')} is newer "
+                                        f"than this reader ({FORMAT_VERSION})", fatal=True))
+            problems.extend(_check_parts(meta))
     files = meta.get("files", {}) if isinstance(meta.get("files", {}), dict) else {}
     for rel in files:
         if not (root / rel).is_file():
@@ -271,13 +317,17 @@ def validate_drive(path: str | Path) -> list[Problem]:
             m = SWEEP_RE.match(Path(rel).name)
             problems.append(Problem("missing_file", rel, "listed in drive.json but missing", seq,
                                     lidar_sweeps=[int(m.group(1))] if m else None))
+    profile = _profile(meta, problems)
+    present = drive_parts(meta) if meta else set(PARTS)
     for seq, sub in SEQUENCES.items():
         base = root / sub if sub else root
+        if seq == "calibration" and meta.get("calibration") == NO_CALIBRATION:
+            continue   # a real drive without a calibration sequence: the build uses the nominal mounts
         if sub and not base.is_dir():
             problems.append(Problem("missing_folder", sub, "calibration sequence is missing", seq, fatal=True))
             continue
-        n_frames, _ = _check_radar(root, base, seq, meta, files, problems)
-        n_sweeps = _check_lidar(root, base, seq, meta, files, problems)
+        n_frames = _check_radar(root, base, seq, meta, files, problems, profile)[0] if "radar" in present else 0
+        n_sweeps = _check_lidar(root, base, seq, meta, files, problems) if "lidar" in present else 0
         want = meta.get("sequences", {}).get(seq, {})
         if want:
             if "radar_frames" in want and n_frames != int(want["radar_frames"]):

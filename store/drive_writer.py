@@ -16,20 +16,23 @@ from typing import Any, Mapping
 import numpy as np
 from numpy.typing import ArrayLike
 
+from radar.profile import RadarProfile
 from store.atomic import atomic_replace
 from store.drive_layout import (
-    ADC_SHAPE,
     DRIVE_JSON,
     FORMAT_NAME,
     FORMAT_VERSION,
     LIDAR_DIR,
+    NO_CALIBRATION,
+    PARTS,
     RADAR_DIR,
     SEQUENCES,
     TMP_SUFFIX,
     TRUTH_DIR,
 )
+from store.radar_chunks import frame_shape
 
-__all__ = ["DriveWriter", "write_npz", "write_json"]
+__all__ = ["DriveWriter", "write_npz", "write_json", "check_radar_chunk", "write_radar_chunk_file"]
 
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
@@ -66,6 +69,28 @@ def write_json(path: str | Path, obj: Any, fsync: bool = False) -> None:
                 os.fsync(fh.fileno())
 
 
+def check_radar_chunk(counts: np.ndarray, t: np.ndarray,
+                      profile: RadarProfile | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The arrays of one radar chunk, checked: counts (F, loops, slots, rx, samples, 2) int16
+    (the profile's frame shape when one is given), t (F,) float64 radar-clock timestamps."""
+    counts = np.ascontiguousarray(counts, dtype=np.int16)
+    t = np.ascontiguousarray(t, dtype=np.float64)
+    want = ("(F, loops, slots, rx, samples, 2)" if profile is None
+            else f"(F, {', '.join(map(str, frame_shape(profile)))})")
+    if counts.ndim != 6 or counts.shape[-1] != 2 or counts.shape[0] != t.shape[0] or t.ndim != 1 \
+            or (profile is not None and counts.shape[1:] != frame_shape(profile)):
+        raise ValueError(f"radar chunk must be {want} int16 with F timestamps, got {counts.shape} / {t.shape}")
+    return counts, t
+
+
+def write_radar_chunk_file(folder: Path, index: int, counts: np.ndarray, t: np.ndarray,
+                           profile: RadarProfile | None = None) -> tuple[Path, int]:
+    """Write radar/chunk_NNNNNN.npz atomically; returns (path, bytes)."""
+    counts, t = check_radar_chunk(counts, t, profile)
+    f = folder / f"chunk_{index:06d}.npz"
+    return f, write_npz(f, {"adc": counts, "t": t})
+
+
 class DriveWriter:
     """Streams a recording into a drive folder. Call `finish(meta)` last: it writes drive.json.
 
@@ -94,6 +119,7 @@ class DriveWriter:
                     p.unlink()
         self.path.mkdir(parents=True, exist_ok=True)
         self.files: dict[str, int] = {}
+        self.frame_shape: tuple[int, ...] | None = None
         self.counts: dict[str, dict[str, Any]] = {seq: {"radar_frames": 0, "radar_chunks": 0, "lidar_sweeps": 0,
                              "radar_t": [None, None], "lidar_t": [None, None]} for seq in SEQUENCES}
 
@@ -104,14 +130,15 @@ class DriveWriter:
         return d
 
     def write_radar_chunk(self, seq: str, index: int, counts: np.ndarray, t: np.ndarray) -> None:
-        """counts: (F, 1024, 32, 2) int16 I/Q; t: (F,) float64 radar-clock timestamps."""
-        counts = np.ascontiguousarray(counts, dtype=np.int16)
-        t = np.ascontiguousarray(t, dtype=np.float64)
-        if counts.ndim != 4 or counts.shape[1:] != ADC_SHAPE + (2,) or counts.shape[0] != t.shape[0]:
-            raise ValueError(f"radar chunk must be (F, 1024, 32, 2) int16 with F timestamps, "
-                             f"got {counts.shape} / {t.shape}")
-        f = self._dir(seq, RADAR_DIR) / f"chunk_{index:06d}.npz"
-        self.files[str(f.relative_to(self.path))] = write_npz(f, {"adc": counts, "t": t})
+        """counts: (F, loops, slots, rx, samples, 2) int16 I/Q in the frame shape of the profile
+        given to `finish`; t: (F,) float64 radar-clock timestamps."""
+        f, size = write_radar_chunk_file(self._dir(seq, RADAR_DIR), index, counts, t)
+        self.files[str(f.relative_to(self.path))] = size
+        shape = tuple(int(v) for v in np.shape(counts)[1:])
+        if self.frame_shape is not None and shape != self.frame_shape:
+            raise ValueError(f"radar chunk frames are {shape}, earlier chunks were {self.frame_shape}")
+        self.frame_shape = shape
+        t = np.asarray(t, dtype=np.float64)
         c = self.counts[seq]
         c["radar_frames"] += int(t.size)
         c["radar_chunks"] += 1
@@ -143,15 +170,28 @@ class DriveWriter:
             write_json(f, obj)
 
     def finish(self, meta: dict) -> dict:
-        """Write drive.json (metadata + counts + file manifest): the recording is complete."""
+        """Write drive.json (metadata + counts + file manifest): the recording is complete.
+
+        meta["radar"]["profile"] is the radar profile's as_dict(), and the chunks' frames must
+        have its shape; every part (radar, LiDAR, rig, truth when written) is listed."""
         out = dict(meta)
+        prof = RadarProfile.from_dict(out.get("radar", {}).get("profile", {}))
+        if self.frame_shape is not None and self.frame_shape != frame_shape(prof):
+            raise ValueError(f"radar frames are {self.frame_shape}, the profile {prof.name!r} wants "
+                             f"{frame_shape(prof)}")
         out["format"] = FORMAT_NAME
         out["version"] = FORMAT_VERSION
+        written = {"radar": self.frame_shape is not None, "lidar": any(c["lidar_sweeps"] for c in self.counts.values()),
+                   "rig": "mounts" in out}
+        out["parts"] = {p: {"source": out.get("source", {}).get("kind", "recorder")} for p in PARTS if written[p]}
+        if (self.path / TRUTH_DIR).is_dir():
+            out["parts"]["truth"] = {"source": "sim"}
         out["sequences"] = {seq: {"radar_frames": c["radar_frames"], "radar_chunks": c["radar_chunks"],
                                   "radar_chunk_frames": c.get("radar_chunk_frames", 0),
                                   "lidar_sweeps": c["lidar_sweeps"], "radar_time": c["radar_t"],
                                   "lidar_time": c["lidar_t"], "path": SEQUENCES[seq] or "."}
-                            for seq, c in self.counts.items()}
+                            for seq, c in self.counts.items()
+                            if seq == "drive" or out.get("calibration") != NO_CALIBRATION}
         out["files"] = {k: {"bytes": v} for k, v in sorted(self.files.items())}
         write_json(self.path / DRIVE_JSON, out, fsync=True)
         return out

@@ -72,7 +72,7 @@ def build_sim_db(root: Path, seconds: float = 3.0, seed: int = 5) -> SimDB:
             ddir = root / "data" / name
             rows, truths, autos = [], [], []
             for index, i in enumerate(radar_idx.tolist()):
-                imgs = compute_all(drive.read_radar(i))
+                imgs = compute_all(drive.read_radar(i), profile=drive.radar_profile)
                 row = {"index": index, "radar_t": float(t[i]), "lidar_t": float(t[i]) + 0.004}
                 for fmt, img in imgs.items():
                     kind = array_kind(fmt)

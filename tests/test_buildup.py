@@ -189,7 +189,7 @@ def test_arrays_on_disk_with_checksums_and_float16_precision(built_moving):
     r = rows[1]
     inputs = open_inputs(built_moving["drive"])
     k = int(np.flatnonzero(inputs.drive.radar_t == r["radar_t"])[0])
-    ref = compute_all(inputs.drive.read_radar(k))
+    ref = compute_all(inputs.drive.read_radar(k), profile=inputs.drive.radar_profile)
     polar = np.load(data_dir / r["data_music_path"])
     assert polar.dtype == np.float16 and polar.shape == ref["data-music"].image.shape
     assert np.max(np.abs(load_array(data_dir / r["data_music_path"]) - ref["data-music"].image)) <= 0.032

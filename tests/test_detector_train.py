@@ -464,7 +464,7 @@ def test_detect_runs_one_raw_frame_end_to_end(trained, sim_db, tmp_path, capsys)
     from store.drive import open_drive
 
     adc = tmp_path / "frame.npy"
-    np.save(adc, open_drive(sim_db.recording).read_radar(40))
+    np.save(adc, open_drive(sim_db.recording).read_radar(40)[0, 0].T)   # the paper radar's (1024, 32) snapshot
     hot = _hot(trained[0] / "model.pt", tmp_path / "hot.pt")
     res = _cli_json(capsys, "detect", adc, "--model", hot)
     assert res["data_format"] == "img-music" and len(res["boxes"]) > 0

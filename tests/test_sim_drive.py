@@ -12,6 +12,7 @@ import pytest
 from geometry.boxes import points_in_boxes
 from geometry.frames import apply, invert
 from radar.grid import BEVGrid
+from radar.profile import paper_profile
 from sim.rig import NOMINAL_LIDAR_MOUNT, NOMINAL_RADAR_MOUNT
 from sim.simulate import SimOptions, simulate_drive
 from sim.truth import open_truth
@@ -50,7 +51,8 @@ def test_drive_reads_back_through_the_reader_api(drives):
     assert t.dtype == np.float64 and t.size == 50
     assert np.allclose(np.diff(t), 0.02)
     x = d.read_radar(7)
-    assert x.dtype == np.complex64 and x.shape == (1024, 32)
+    assert x.dtype == np.complex64 and x.shape == (1, 1, 32, 1024)   # (loops, slots, rx, samples)
+    assert d.radar_profile.same_radar(paper_profile()) and d.meta["version"] == 2
     frames = list(d.iter_radar())
     assert len(frames) == 50 and np.array_equal(frames[7][1], x)
     sw = d.lidar_sweeps()
@@ -64,7 +66,7 @@ def test_drive_reads_back_through_the_reader_api(drives):
     # The noise is a few LSB and nothing clips in a realistic scene.
     meta = d.meta
     assert meta["radar"]["adc"]["clipped_samples"] == {"drive": 0, "calibration": 0}
-    c = d.read_radar_counts(0).astype(np.float64)
+    c = d.read_radar_counts(0)[0, 0].transpose(1, 0, 2).astype(np.float64)   # (samples, rx, I/Q)
     w = np.hanning(1024)[:, None]     # a window keeps the leakage's range side lobes out of far bins
     spec = np.fft.fft((c[..., 0] + 1j * c[..., 1]) * w, axis=0)
     sigma = math.sqrt(np.mean(np.abs(spec[700:1000]) ** 2) / np.sum(w ** 2) / 2)   # thermal noise only
@@ -159,7 +161,7 @@ def test_calibration_reflectors_are_where_the_radar_sees_peaks(drives):
     assert np.all((rng >= 3.0) & (rng <= 25.5)) and np.all(np.abs(az) <= 60.0)
     assert az.max() - az.min() > 60.0
     cal = d.calibration()
-    frame = np.mean([cal.read_radar(i) for i in range(3)], axis=0)
+    frame = np.mean([cal.read_radar(i)[0, 0].T for i in range(3)], axis=0)   # (samples, rx)
     beams = np.abs(np.fft.fft(np.fft.fft(frame, axis=0), 256, axis=1)) ** 2   # 256 bins in u
     floor = np.median(beams[100:300])
     for r, a in zip(np.linalg.norm(refl, axis=1), np.radians(az), strict=True):

@@ -58,7 +58,7 @@ def test_writer_killed_mid_drive_leaves_nothing_that_reads_as_valid(tmp_path):
         "import numpy as np, sys\n"
         "from store.drive import DriveWriter\n"
         f"w = DriveWriter({str(out)!r})\n"
-        "adc = np.zeros((50, 1024, 32, 2), np.int16)\n"
+        "adc = np.zeros((50, 1, 1, 32, 1024, 2), np.int16)\n"
         "for c in range(100000):\n"
         "    w.write_radar_chunk('drive', c, adc, 100.0 + c + np.arange(50) * 0.02)\n")
     proc = subprocess.Popen([sys.executable, "-c", script], cwd=Path(__file__).resolve().parents[1],
@@ -79,7 +79,7 @@ def test_writer_killed_mid_drive_leaves_nothing_that_reads_as_valid(tmp_path):
     assert not any(p.code in ("corrupt_file", "truncated_file", "bad_shape") for p in probs)
     for f in (out / "radar").glob("chunk_*.npz"):
         with np.load(f) as z:
-            assert z["adc"].shape == (50, 1024, 32, 2)
+            assert z["adc"].shape == (50, 1, 1, 32, 1024, 2)
 
 
 def test_validator_lists_every_problem_at_once(copy):
@@ -157,6 +157,35 @@ def test_writer_refuses_to_clobber_and_overwrites_on_request(copy):
         DriveWriter(copy)
     w = DriveWriter(copy, overwrite=True)
     assert not (copy / "drive.json").exists() and not any(copy.iterdir())
-    w.write_radar_chunk("drive", 0, np.zeros((2, 1024, 32, 2), np.int16), np.array([1.0, 1.02]))
+    w.write_radar_chunk("drive", 0, np.zeros((2, 1, 1, 32, 1024, 2), np.int16), np.array([1.0, 1.02]))
     with pytest.raises(ValueError, match="int16"):
         w.write_radar_chunk("drive", 1, np.zeros((2, 1024, 31, 2), np.int16), np.array([1.0, 1.02]))
+    with pytest.raises(ValueError, match="earlier chunks"):
+        w.write_radar_chunk("drive", 1, np.zeros((2, 1, 1, 31, 1024, 2), np.int16), np.array([1.0, 1.02]))
+
+
+def test_version_1_drives_read_as_the_paper_profile(copy):
+    """A drive written before every chirp was stored (format version 1: adc (F, 1024, 32, 2), no
+    radar profile) reads frame for frame as the version 2 drive it was converted from."""
+    v2 = open_drive(copy)
+    want = [v2.read_radar(i) for i in (0, 57)]
+    for f in sorted((copy / "radar").glob("chunk_*.npz")) + sorted((copy / "calib" / "radar").glob("chunk_*.npz")):
+        with np.load(f) as z:
+            adc, t = z["adc"], z["t"]
+        write_npz(f, {"adc": adc[:, 0, 0].transpose(0, 2, 1, 3), "t": t})   # (F, samples, rx, I/Q)
+    meta = json.loads((copy / "drive.json").read_text())
+    meta["version"] = 1
+    meta.pop("parts")
+    meta["radar"].pop("profile")
+    meta["files"] = {}
+    (copy / "drive.json").write_text(json.dumps(meta))
+    assert validate_drive(copy) == []
+    v1 = open_drive(copy)
+    assert v1.radar_profile.name == "paper" and v1.read_radar_counts(0).shape == (1, 1, 32, 1024, 2)
+    for i, x in zip((0, 57), want, strict=True):
+        np.testing.assert_array_equal(v1.read_radar(i), x)
+    # A version 1 chunk of the wrong shape is still named.
+    with np.load(copy / "radar" / "chunk_000000.npz") as z:
+        write_npz(copy / "radar" / "chunk_000000.npz", {"adc": z["adc"][:, :512], "t": z["t"]})
+    bad = [p for p in validate_drive(copy) if p.code == "bad_shape"]
+    assert bad and "radar profile wants" in bad[0].message

@@ -29,7 +29,7 @@ def render_frame(
     i = n // 2 if frame < 0 else frame
     if not 0 <= i < n:
         raise ValueError(f"--frame {frame} is out of range: the drive has {n} radar frames")
-    images = formats.compute_all(drive.read_radar(i), resolution)
+    images = formats.compute_all(drive.read_radar(i), resolution, profile=drive.radar_profile)
     t = float(drive.radar_timestamps()[i])
     path = figures.four_formats_png(images, out, title=f"{Path(drive_dir).name}: radar frame {i} (t = {t:.2f} s)")
     if json_out:

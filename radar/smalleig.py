@@ -1,0 +1,279 @@
+"""Compiled eigensolver for stacks of small real symmetric matrices (MUSIC's 4 x 4 to 16 x 16).
+
+numpy's batched LAPACK eigvalsh costs about 11-37 us per 16 x 16 matrix, nearly all of it call
+overhead, and it dominated the vectorised MUSIC. These numba kernels do the textbook dense path
+per matrix, with no Python or LAPACK call per matrix:
+
+1. Householder tridiagonalisation T = Q^T C Q (Q = H_0 ... H_{L-3}, the unit Householder
+   vectors kept), backward stable like LAPACK's dsytrd.
+2. Eigenvalues of T by the implicit QL method with Wilkinson shifts (EISPACK tql1 /
+   Numerical Recipes tqli), absolute accuracy a few eps * |C| like LAPACK's dsterf; a matrix
+   that has not converged after 60 sweeps per eigenvalue is flagged, and the caller falls back
+   to LAPACK for it.
+3. Only the eigenvectors asked for: inverse iteration on T (two tridiagonal solves with partial
+   pivoting, O(L) each, from a fixed start vector per index), modified Gram-Schmidt against the
+   bin's earlier vectors (which spans clusters of close eigenvalues), a residual check
+   |T x - lambda x| <= tol * lambda_max, and the back-transform x -> Q x. Vectors that fail
+   the residual check are flagged for the caller's full LAPACK eigh.
+
+The kernels are compiled on first use (about a second) and cached next to this file.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+EPS = float(np.finfo(np.float64).eps)
+FAST = {"reassoc", "contract", "arcp"}   # lets the dot products vectorise; no NaN/Inf assumptions
+
+
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=FAST)
+def _tridiagonalise(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Householder tridiagonalisation of all matrices at once, in place on a (L, L, n) (the
+    matrix index innermost, so every step is a vector operation over the n matrices).
+    Returns d, e (L, n) (e[i] couples i and i+1, e[L-1] = 0) and the unit Householder vectors
+    hv (L, L, n) (hv[j] acts on indices j+1..L-1; zero where no reflection was needed)."""
+    L, n = a.shape[0], a.shape[2]
+    d = np.empty((L, n))
+    e = np.zeros((L, n))
+    hv = np.zeros((L, L, n))
+    p = np.empty((L, n))
+    s2 = np.empty(n)
+    kk = np.empty(n)
+    for j in range(L - 2):
+        s2[:] = 0.0
+        for i in range(j + 1, L):
+            for b in range(n):
+                s2[b] += a[i, j, b] * a[i, j, b]
+        for b in range(n):
+            d[j, b] = a[j, j, b]
+            x0 = a[j + 1, j, b]
+            nrm = math.sqrt(s2[b])
+            alpha = -nrm if x0 >= 0.0 else nrm
+            vn2 = 2.0 * (s2[b] + abs(x0) * nrm)              # |x - alpha e_1|^2
+            inv = 1.0 / math.sqrt(vn2) if vn2 > 0.0 else 0.0
+            e[j, b] = alpha
+            hv[j, j + 1, b] = (x0 - alpha) * inv
+            kk[b] = inv
+        for i in range(j + 2, L):
+            for b in range(n):
+                hv[j, i, b] = a[i, j, b] * kk[b]
+        # trailing block: A <- A - 2 (v w^T + w v^T), p = A v, w = p - (v.p) v
+        kk[:] = 0.0
+        for r in range(j + 1, L):
+            p[r] = 0.0
+            for q in range(j + 1, L):
+                for b in range(n):
+                    p[r, b] += a[r, q, b] * hv[j, q, b]
+            for b in range(n):
+                kk[b] += hv[j, r, b] * p[r, b]
+        for r in range(j + 1, L):
+            for b in range(n):
+                p[r, b] -= kk[b] * hv[j, r, b]
+        for r in range(j + 1, L):
+            for q in range(j + 1, L):
+                for b in range(n):
+                    a[r, q, b] -= 2.0 * (hv[j, r, b] * p[q, b] + p[r, b] * hv[j, q, b])
+    if L >= 2:
+        d[L - 2] = a[L - 2, L - 2]
+        e[L - 2] = a[L - 1, L - 2]
+    d[L - 1] = a[L - 1, L - 1]
+    return d, e, hv
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _ql_eigenvalues(d: np.ndarray, e: np.ndarray) -> bool:
+    """Eigenvalues of the tridiagonal (d, e) into d, ascending, by implicit QL; False if a
+    value did not converge in 60 sweeps. e is destroyed."""
+    n = d.shape[0]
+    for l in range(n):  # noqa: E741 - the textbook's name
+        it = 0
+        while True:
+            m = l
+            while m < n - 1:
+                dd = abs(d[m]) + abs(d[m + 1])
+                if abs(e[m]) <= EPS * dd:
+                    break
+                m += 1
+            if m == l:
+                break
+            it += 1
+            if it > 60:
+                return False
+            g = (d[l + 1] - d[l]) / (2.0 * e[l])
+            r = math.sqrt(g * g + 1.0)
+            g = d[m] - d[l] + e[l] / (g + (r if g >= 0.0 else -r))
+            s, c, p = 1.0, 1.0, 0.0
+            i = m - 1
+            underflow = False
+            while i >= l:
+                f = s * e[i]
+                b = c * e[i]
+                r = math.sqrt(f * f + g * g)
+                e[i + 1] = r
+                if r == 0.0:
+                    d[i + 1] -= p
+                    e[m] = 0.0
+                    underflow = True
+                    break
+                s = f / r
+                c = g / r
+                g = d[i + 1] - p
+                r = (d[i] - g) * s + 2.0 * c * b
+                p = s * r
+                d[i + 1] = g + p
+                g = c * r - b
+                i -= 1
+            if underflow:
+                continue
+            d[l] -= p
+            e[l] = g
+            e[m] = 0.0
+    d.sort()
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _eigvalsh_tridiag(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    L, n = a.shape[0], a.shape[2]
+    d, e, hv = _tridiagonalise(a)
+    lam = np.empty((n, L))
+    ok = np.empty(n, dtype=np.bool_)
+    dw = np.empty(L)
+    ew = np.empty(L)
+    for b in range(n):
+        dw[:] = d[:, b]
+        ew[:] = e[:, b]
+        ok[b] = _ql_eigenvalues(dw, ew)
+        lam[b] = dw
+    return lam, np.ascontiguousarray(d.T), np.ascontiguousarray(e.T), hv, ok
+
+
+def eigvalsh_tridiag(c: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
+    """For c (n, L, L) real symmetric: ascending eigenvalues (n, L), the tridiagonal forms
+    (d, e (n, L), Householder vectors (L, L, n)) for `top_eigenvectors`, and a per-matrix
+    convergence flag (False: use LAPACK for that matrix)."""
+    a = np.ascontiguousarray(np.asarray(c, dtype=np.float64).transpose(1, 2, 0))
+    lam, d, e, hv, ok = _eigvalsh_tridiag(a)
+    return lam, (d, e, hv), ok
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _tri_solve(d: np.ndarray, e: np.ndarray, sigma: float, x: np.ndarray, tiny: float,
+               dg: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> None:
+    """x <- (T - sigma I)^-1 x for the tridiagonal T = (d, e), Gaussian elimination with partial
+    pivoting (zero pivots replaced by `tiny`), as in inverse iteration."""
+    L = d.shape[0]
+    for i in range(L):
+        dg[i] = d[i] - sigma
+        u1[i] = e[i]
+        u2[i] = 0.0
+    for i in range(L - 1):
+        s = e[i]                                  # row i+1, column i
+        if abs(dg[i]) >= abs(s):
+            if dg[i] == 0.0:
+                dg[i] = tiny
+            m = s / dg[i]
+            dg[i + 1] -= m * u1[i]
+            x[i + 1] -= m * x[i]
+        else:                                     # swap rows i and i+1
+            m = dg[i] / s
+            t_d, t_u = dg[i + 1], u1[i + 1]
+            dg[i + 1] = u1[i] - m * t_d
+            u1[i + 1] = -m * t_u
+            dg[i], u1[i], u2[i] = s, t_d, t_u
+            xi = x[i]
+            x[i] = x[i + 1]
+            x[i + 1] = xi - m * x[i + 1]
+    if dg[L - 1] == 0.0:
+        dg[L - 1] = tiny
+    for i in range(L - 1, -1, -1):
+        v = x[i]
+        if i + 1 < L:
+            v -= u1[i] * x[i + 1]
+        if i + 2 < L:
+            v -= u2[i] * x[i + 2]
+        x[i] = v / dg[i]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _dot(x: np.ndarray, y: np.ndarray) -> float:
+    s = 0.0
+    for i in range(x.shape[0]):
+        s += x[i] * y[i]
+    return s
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _normalise(x: np.ndarray) -> float:
+    nrm = math.sqrt(_dot(x, x))
+    if nrm > 0.0:
+        inv = 1.0 / nrm
+        for i in range(x.shape[0]):
+            x[i] *= inv
+    return nrm
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _top_eigenvectors(d: np.ndarray, e: np.ndarray, hv: np.ndarray, lam: np.ndarray, bins: np.ndarray,
+                      k: np.ndarray, start: np.ndarray, shift: float,
+                      tol: float) -> tuple[np.ndarray, np.ndarray]:
+    ns, L = bins.shape[0], d.shape[1]
+    kk = 0
+    for j in range(ns):
+        kk = max(kk, k[j])
+    v = np.zeros((ns, kk, L))
+    ok = np.ones(ns, dtype=np.bool_)
+    x = np.empty(L)
+    w = np.empty(L)
+    dg, u1, u2 = np.empty(L), np.empty(L), np.empty(L)
+    for j in range(ns):
+        b = bins[j]
+        db, eb, top = d[b], e[b], max(abs(lam[b, L - 1]), abs(lam[b, 0]))
+        for i in range(k[j]):
+            mu = lam[b, L - 1 - i]
+            x[:] = start[i]
+            for _ in range(2):
+                _tri_solve(db, eb, mu + shift * top, x, max(EPS * top, 1e-300), dg, u1, u2)
+                _normalise(x)
+            for _ in range(2):                    # modified Gram-Schmidt, twice
+                for q in range(i):
+                    s = _dot(v[j, q], x)
+                    for r in range(L):
+                        x[r] -= s * v[j, q, r]
+            if not _normalise(x) > 0.0:
+                ok[j] = False
+                continue
+            res = 0.0
+            for r in range(L):
+                t = (db[r] - mu) * x[r]
+                if r > 0:
+                    t += eb[r - 1] * x[r - 1]
+                if r + 1 < L:
+                    t += eb[r] * x[r + 1]
+                res += t * t
+            if not math.sqrt(res) <= tol * top:
+                ok[j] = False
+            v[j, i] = x
+        for i in range(k[j]):                     # x -> H_0 (H_1 (... H_{L-3} x))
+            for h in range(L - 3, -1, -1):
+                w[:] = hv[h, :, b]
+                s = 2.0 * _dot(w, v[j, i])
+                for r in range(L):
+                    v[j, i, r] -= s * w[r]
+    return v, ok
+
+
+def top_eigenvectors(tri: tuple[np.ndarray, np.ndarray, np.ndarray], lam: np.ndarray, bins: np.ndarray,
+                     k: np.ndarray, start: np.ndarray, shift: float = 1e-14,
+                     tol: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:
+    """The k[j] eigenvectors of the largest eigenvalues of matrix bins[j] (from eigvalsh_tridiag's
+    lam and tri), as rows of v (len(bins), max k, L), unused rows zero, and a flag per j: all its
+    vectors passed the residual check |T x - lambda x| <= tol * lambda_max (False: use LAPACK).
+    Inverse iteration shifts by lambda + shift * lambda_max and starts the i-th largest from
+    start[i]."""
+    d, e, hv = tri
+    return _top_eigenvectors(d, e, hv, lam, np.asarray(bins, dtype=np.int64), np.asarray(k, dtype=np.int64),
+                             np.ascontiguousarray(start, dtype=np.float64), float(shift), float(tol))
