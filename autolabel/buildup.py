@@ -155,6 +155,8 @@ def _problem_summary(problems: list) -> list[str]:
 _KINDS = ("data_fft", "data_music", "img_fft", "img_music", "sweep")
 _NOT_CONFIDENT = ("clock offset not confident (confidence {:.2f} < " + str(CONFIDENT) + "): "
                   "check it, or set one with `radarlabel drive set-offset`")
+_AT_EDGE = ("clock offset {:+.1f} ms is at the edge of the +-{:g} s search window: widen it with "
+            "--sync-window-s (or set one with `radarlabel drive set-offset`)")
 
 
 @dataclass
@@ -223,6 +225,7 @@ def plan_drive(path: str | Path, engine: Engine, data_root: str | Path, options:
                                   "sweep_margin_m": options.sweep_margin_m, "sync_window_s": options.sync.window_s},
                 "scan": geometry.as_dict(), "cut_azimuth": cut, "ref_azimuth": ref, "cut_clearance": clearance,
                 "T_radar_lidar": np.asarray(T).tolist(), "calibration": calib_info, "sync": sync_info,
+                "radar_profile": pl.inputs.drive.radar_profile.as_dict(),
                 "estimators": options.estimators(),
                 "T_radar_lidar_estimate": (np.asarray(T).tolist() if calib_info.get("source") == "estimate"
                                            else pl.old.get("T_radar_lidar_estimate")),
@@ -326,7 +329,9 @@ def _clock_offset(pl: _Planning, T: np.ndarray, geometry: ScanGeometry, cut: flo
     if pl.reuse and pl.stored and pl.stored["estimate_offset"] is not None \
             and old_sync.get("source") == "estimate" and old_sync.get("T_key") == _T_key(T):
         sync_info = dict(pl.old["sync"])
-        if not sync_info.get("confident", True):
+        if sync_info.get("at_edge"):
+            pl.notes.append(_AT_EDGE.format(float(pl.stored["estimate_offset"]) * 1e3, sync_info.get("window_s")))
+        elif not sync_info.get("confident", True):
             pl.notes.append(_NOT_CONFIDENT.format(sync_info.get("confidence", 0)))
         pl.say(f"{pl.name}: clock offset reused from the last build")
         return float(pl.stored["estimate_offset"]), sync_info, {}
@@ -341,9 +346,12 @@ def _clock_offset(pl: _Planning, T: np.ndarray, geometry: ScanGeometry, cut: flo
     res = sync_drive(sorted(ref_times), sweep_points, drive.radar_t, drive.read_radar, -float(t_er[2, 3]),
                      pl.options.sync, _range_doppler_s(drive.radar_profile), drive.radar_usable,
                      BEVGrid(pl.options.resolution_m), drive.radar_profile)
+    edge = _AT_EDGE.format(res.offset_s * 1e3, res.window_s) if res.at_edge else ""
     pl.say(f"{pl.name}: clock offset {res.offset_s * 1e3:+.2f} ms, confidence {res.confidence:.2f}"
-           f"{'' if res.confident else ' (NOT confident)'}")
-    if not res.confident:
+           f"{'' if res.confident else ' (NOT confident)'}{'; ' + edge if edge else ''}")
+    if edge:
+        pl.notes.append(edge)
+    elif not res.confident:
         pl.notes.append(_NOT_CONFIDENT.format(res.confidence))
     return (res.offset_s, {"source": "estimate", "T_key": _T_key(T), **res.to_dict()},
             {"clock_offset_s": res.offset_s, "clock_offset_confidence": res.confidence})

@@ -44,6 +44,13 @@ Confidence in [0, 1] (docs/buildup.md):
 
 With nothing moving there is no moving object: motion = 0, the confidence is 0 and the offset
 (then 0) is flagged as not confident (confidence < 0.5).
+
+The window: +-`window_s` (0.15 s by default; `radarlabel build --sync-window-s`). An offset found
+within one coarse step of its edge (`at_edge`) is flagged as not confident whatever its
+confidence: the best score lies at the border, so the true offset may lie outside. Clocks that
+are only roughly aligned (a start time typed in for a DCA1000 capture) need a wider window; the
+cost grows with it: 2 W / coarse_step offsets are scored and the radar frames within W of the
+runs' sweeps are read.
 """
 from __future__ import annotations
 
@@ -65,7 +72,7 @@ CONFIDENT = 0.5
 
 @dataclass(frozen=True)
 class SyncConfig:
-    window_s: float = 0.15            # search +-window around 0
+    window_s: float = 0.15            # search +-window around 0 (`radarlabel build --sync-window-s`)
     coarse_step_s: float = 0.003
     fine_step_s: float = 0.00025
     run_length: int = 4               # consecutive re-packed sweeps per run (they share repacks and frames)
@@ -133,9 +140,12 @@ class SyncResult:
     n_radar_frames: int
     offsets_s: np.ndarray = field(repr=False)
     scores: np.ndarray = field(repr=False)
+    window_s: float = 0.0           # the +- search window
+    at_edge: bool = False           # the best offset lies at the window's edge (the truth may lie beyond)
 
     def to_dict(self) -> dict:
         return {"offset_s": self.offset_s, "confidence": self.confidence, "confident": self.confident,
+                "window_s": self.window_s, "at_edge": self.at_edge,
                 "sigma_s": self.sigma_s if math.isfinite(self.sigma_s) else None, "n_moving": self.n_moving,
                 "n_points": self.n_points, "n_sweeps": self.n_sweeps, "median_speed_m_s": self.median_speed_m_s,
                 "n_radar_frames": self.n_radar_frames}
@@ -417,7 +427,7 @@ def estimate_offset(objects: Sequence[ObjectPoints], radar_t: np.ndarray,
     n_moving = int(sum(o.n_clusters for o in used))
     empty = np.zeros(0)
     if not used or len(radar_t) < 2:
-        return SyncResult(0.0, 0.0, False, float("inf"), 0, 0, len(objects), 0.0, 0, empty, empty)
+        return SyncResult(0.0, 0.0, False, float("inf"), 0, 0, len(objects), 0.0, 0, empty, empty, config.window_s)
     need: set[int] = set()
     reach = config.window_s + 0.03
     for o in used:
@@ -451,7 +461,7 @@ def estimate_offset(objects: Sequence[ObjectPoints], radar_t: np.ndarray,
     weight = np.where(valid, weight, 0.0)
     if weight.sum() <= 0:
         return SyncResult(0.0, 0.0, False, float("inf"), n_moving, int(len(pb.xy)), len(objects),
-                          float(np.median(speed)), len(frame_ids), coarse, np.zeros(len(coarse)))
+                          float(np.median(speed)), len(frame_ids), coarse, np.zeros(len(coarse)), config.window_s)
     votes = _votes(cc, lo, span, config.sharpen)
     s = votes @ weight / weight.sum()
     k = int(np.argmax(s))
@@ -473,8 +483,17 @@ def estimate_offset(objects: Sequence[ObjectPoints], radar_t: np.ndarray,
     offs = np.concatenate([coarse, fine])
     sc = np.concatenate([s, fs])
     by_offset = np.argsort(offs, kind="stable")
-    return SyncResult(float(off), conf, conf >= CONFIDENT, sigma, n_moving, int(len(pb.xy)), len(objects),
-                      float(np.median(speed)), len(frame_ids), offs[by_offset], sc[by_offset])
+    edge = at_window_edge(float(off), config)
+    return SyncResult(float(off), conf, conf >= CONFIDENT and not edge, sigma, n_moving, int(len(pb.xy)),
+                      len(objects), float(np.median(speed)), len(frame_ids), offs[by_offset], sc[by_offset],
+                      config.window_s, edge)
+
+
+def at_window_edge(offset_s: float, config: SyncConfig = SyncConfig()) -> bool:
+    """Whether an offset lies within one coarse step of the search window's edge: the score still
+    rose towards the edge, so the true offset may lie beyond it (a DCA1000 capture's
+    approximate --start-time, say) and the window should be widened."""
+    return abs(offset_s) >= config.window_s - config.coarse_step_s
 
 
 # ----------------------------------------------------------------------------- a whole drive
@@ -551,4 +570,4 @@ def sync_drive(valid_sweeps: Sequence[int], sweep_points: Callable[[int], tuple[
 
 __all__ = ["SyncConfig", "SyncResult", "ObjectPoints", "Cluster", "clusters_of", "moving_objects",
            "object_points_radar", "polar_response", "response_grid", "estimate_offset", "confidence_of",
-           "run_starts", "sync_drive", "CONFIDENT"]
+           "run_starts", "sync_drive", "at_window_edge", "CONFIDENT"]

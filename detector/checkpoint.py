@@ -3,7 +3,9 @@
 A checkpoint is a plain dict saved with torch.save (loadable with weights_only=True):
 
     format       "radarlabel-radar-detector", version 1
-    config       DetectorConfig.to_dict() (data format, grid, width, loss, schedule, anchors)
+    config       DetectorConfig.to_dict() (data format, grid, width, loss, schedule, anchors, and
+                 `radar_profile`: the training data's radar, RadarProfile.as_dict(); absent or
+                 None in older checkpoints, which are the paper radar's)
     anchors      AnchorSet.to_dict() (the same anchors, kept apart for readers)
     data_format  the input format, repeated so a mismatch is reported without parsing the config
     model        the network's state_dict
@@ -78,7 +80,10 @@ def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict[
     for key in ("config", "anchors", "data_format", "model"):
         if key not in ckpt:
             raise ValueError(f"{path} lacks '{key}': not a complete detector checkpoint")
-    cfg = DetectorConfig.from_dict(ckpt["config"])
+    try:
+        cfg = DetectorConfig.from_dict(ckpt["config"])
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: its detector config is not readable ({exc})") from None
     if cfg.data_format != ckpt["data_format"]:
         raise ValueError(f"{path} is inconsistent: config data format {cfg.data_format}, "
                          f"stored {ckpt['data_format']}")
@@ -105,7 +110,8 @@ def check_compatible(ckpt: dict[str, Any], *, data_format: str | None = None,
                      config: DetectorConfig | None = None, where: str = "") -> DetectorConfig:
     """Refuse a checkpoint trained on another data format or with another config; returns its config.
 
-    `config` is compared field by field except anchors (learned from data) and RESUMABLE_CHANGES.
+    `config` is compared field by field except anchors (learned from data), the radar profile
+    (compared with the data's by detector.radar_match) and RESUMABLE_CHANGES.
     """
     cfg = DetectorConfig.from_dict(ckpt["config"])
     name = ckpt.get("path", "the checkpoint")
@@ -113,7 +119,8 @@ def check_compatible(ckpt: dict[str, Any], *, data_format: str | None = None,
     if data_format is not None and cfg.data_format != data_format:
         raise ValueError(f"{name} was trained on {cfg.data_format} inputs, not {data_format}{ctx}")
     if config is not None:
-        diff = _differences(cfg, config, ("anchor_length", "anchor_width", "anchor_yaws", *RESUMABLE_CHANGES))
+        diff = _differences(cfg, config, ("anchor_length", "anchor_width", "anchor_yaws", "radar_profile",
+                                          *RESUMABLE_CHANGES))
         if diff:
             shown = ", ".join(f"{k}={getattr(cfg, k)!r} (asked {getattr(config, k)!r})" for k in diff[:4])
             raise ValueError(f"{name} has another detector config ({cfg.name}){ctx}: {shown}")

@@ -6,6 +6,11 @@
 inference settings of the paper (focal alpha 0.25 / gamma 2, w0 = 100, score 0.5, NMS 0.0001).
 The same config drives the LiDAR BEV detector (data_format "lidar-bev", in_channels 3).
 
+The radar profile of the training data (radar.profile.RadarProfile) is part of the config: the
+polar grid's range bins are that radar's, and a checkpoint is refused on drives of another radar
+(detector/radar_match.py). None, as in checkpoints written before profiles existed, means the
+paper radar (radar.profile.paper_profile()).
+
 No torch import here: the config travels through checkpoints, CLIs and the DB as a plain dict.
 """
 from __future__ import annotations
@@ -16,6 +21,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from radar.grid import DEFAULT_N_AZIMUTH, BEVGrid, PolarGrid
+from radar.profile import RadarProfile, paper_profile
 
 __all__ = ["DATA_FORMATS", "POLAR_FORMATS", "DetectorConfig", "PRESETS", "preset",
            "DEFAULT_ANCHOR_LENGTH", "DEFAULT_ANCHOR_WIDTH", "PAPER_ANCHOR_ANGLES_DEG",
@@ -60,6 +66,7 @@ class DetectorConfig:
     y_half: float = 40.0                # BEV half extent left/right, m
     n_azimuth: int = DEFAULT_N_AZIMUTH  # polar formats: azimuth columns
     n_range: int = 0                    # polar formats: range rows; 0 = PolarGrid.covering(bev)
+    radar_profile: RadarProfile | None = None  # the training data's radar; None = the paper radar
     # --- network (detector/net.py)
     base_channels: int = 24             # stage widths base * (1, 2, 4, 8); ResNet-18 has 64
     bottleneck_expansion: int = 2       # bottleneck inner width = stage width / expansion
@@ -137,11 +144,19 @@ class DetectorConfig:
         """The grid of the network's output cells: one anchor set per cell."""
         return BEVGrid(self.bev_resolution * self.output_stride, self.x_max, self.y_half)
 
+    def radar(self) -> RadarProfile:
+        """The radar of the training data (the paper radar when none is recorded)."""
+        return self.radar_profile if self.radar_profile is not None else paper_profile()
+
     def polar_grid(self) -> PolarGrid:
-        """The polar input grid of data-fft / data-music."""
+        """The polar input grid of data-fft / data-music, in the radar profile's range bins: the
+        grid the build's radar.formats.grids gives for this BEV grid and radar."""
+        prof = self.radar()
         if self.n_range:
-            return PolarGrid(n_range=self.n_range, n_azimuth=self.n_azimuth)
-        return PolarGrid.covering(self.bev_grid(), self.n_azimuth)
+            return PolarGrid(n_range=self.n_range, n_azimuth=self.n_azimuth,
+                             range_resolution=prof.range_resolution_m)
+        return PolarGrid.covering(self.bev_grid(), self.n_azimuth, range_resolution=prof.range_resolution_m,
+                                  max_bins=prof.samples_per_chirp)
 
     @property
     def input_shape(self) -> tuple[int, int, int]:
@@ -153,6 +168,7 @@ class DetectorConfig:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["anchor_yaws"] = list(self.anchor_yaws)
+        d["radar_profile"] = self.radar_profile.as_dict() if self.radar_profile is not None else None
         return d
 
     @classmethod
@@ -164,6 +180,8 @@ class DetectorConfig:
         d = dict(d)
         if "anchor_yaws" in d:
             d["anchor_yaws"] = tuple(float(v) for v in d["anchor_yaws"])
+        if d.get("radar_profile") is not None and not isinstance(d["radar_profile"], RadarProfile):
+            d["radar_profile"] = RadarProfile.from_dict(d["radar_profile"])
         return cls(**d)
 
     def replace(self, **changes: Any) -> "DetectorConfig":

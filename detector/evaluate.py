@@ -54,6 +54,7 @@ from detector.metrics import (
     range_band_subsets,
     threshold_key,
 )
+from detector.radar_match import check_drives, drive_radars
 from detector.uncertainty import GAUSSIAN_2D_SHARE, implied_position_share, implied_share_1d, mahalanobis2
 from geometry.angles import wrap_half_pi
 from sim.truth import open_truth
@@ -165,6 +166,19 @@ def reference_boxes(s: Session, frames: Sequence, truth: bool, what: str = "sele
     return used, gts, ign
 
 
+def _check_run_radar(s: Session, mrun: Any, frames: Sequence) -> float:
+    """The run's smooth-L1 beta, after refusing a run whose detector was trained for another radar
+    or grid than the drives of the frames it covers (detector/radar_match.py)."""
+    try:
+        cfg = DetectorConfig.from_dict(mrun.config or {})
+    except (TypeError, ValueError):  # a run without a detector config (e.g. written by a script)
+        return DetectorConfig().sl1_beta
+    if mrun.config and mrun.kind == "radar_detector":
+        check_drives(cfg, drive_radars(s, {f.drive_id for f in frames}).values(),
+                     f"model run {mrun.name} ({mrun.checkpoint_path})")
+    return cfg.sl1_beta
+
+
 def evaluate(db: str, run: str | int | None = None, split: str | None = None, truth: bool = False, *,
              iou_thresholds: Sequence[float] = IOU_THRESHOLDS, calibration_iou: float = 0.3) -> dict[str, Any]:
     """The eval report of one model run (module docstring); values are in [0, 1] or None."""
@@ -177,10 +191,7 @@ def evaluate(db: str, run: str | int | None = None, split: str | None = None, tr
             frames = covered_frames(s, mrun, split)
             if not frames:
                 raise ValueError(f"model run {mrun.name} covers no frame" + (f" of the {split} split" if split else ""))
-            try:
-                beta = DetectorConfig.from_dict(mrun.config or {}).sl1_beta
-            except (TypeError, ValueError):  # a run without a detector config (e.g. written by a script)
-                beta = DetectorConfig().sl1_beta
+            beta = _check_run_radar(s, mrun, frames)
             used, gts, ign = reference_boxes(s, frames, truth, what=f"model run {mrun.name} covers")
             preds = run_predictions(s, mrun.id, [f.id for f in used])
             scene_of = frame_scene_lookup(s) if truth else None

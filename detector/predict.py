@@ -1,5 +1,9 @@
 """Inference: `radarlabel predict` (DB frames -> a new model run) and `radarlabel detect` (one raw frame).
 
+Both refuse a checkpoint whose radar profile or grid differs from the drive's (detector/radar_match.py):
+`predict` reads each drive's profile from its DB row, `detect --drive D --frame K` from drive.json,
+and a `.npy` frame is the paper radar's snapshot.
+
 Boxes come from detector.decode.decode_outputs: score >= 0.5, rotated NMS at IoU 0.0001, stored
 form (length >= width, yaw in [-pi/2, pi/2)). Each prediction row keeps the score, the six raw
 sigmas (sigma_x_o, sigma_y_o, sigma_w_o, sigma_h_o, sigma_cos, sigma_sin: exp of the network's
@@ -28,7 +32,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 from tqdm import tqdm
 
-from db.engine import open_db, run_write
+from db.engine import open_db, run_write, session_scope
 from db.ingest import replace_predictions, upsert_model_run
 from db.models import SPLITS, Frame
 from detector.anchors import AnchorSet
@@ -36,9 +40,12 @@ from detector.checkpoint import load_checkpoint, model_from_checkpoint
 from detector.config import DetectorConfig
 from detector.dataset import check_input, frame_records, load_input
 from detector.decode import RAW_SIGMA_COLUMNS, UNCERTAINTY_COLUMNS, Detections, decode_outputs
+from detector.radar_match import check_drives, check_radar, drive_radars
 from radar.formats import compute_format
+from radar.profile import RadarProfile, paper_profile
 from radar.validate import load_adc
 from store.checksum import sha256_file
+from store.drive import open_drive
 
 __all__ = ["detection_rows", "predict", "detect", "run_network"]
 
@@ -111,6 +118,8 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
         if lacking:
             raise ValueError(f"{len(lacking)} of {len(records)} frames have no {cfg.data_format} array "
                              f"(first: frame {lacking[0].frame_id}); {ckpt['path']} needs {cfg.data_format} inputs")
+        with session_scope(engine) as s:   # another radar's or grid's drives: refused before any write
+            check_drives(cfg, drive_radars(s, {r.drive_id for r in records}).values(), ckpt["path"])
         load_input(records[0], cfg)  # a checkpoint for another grid fails here, before any write
         with engine.connect() as conn:
             max_id = int(conn.execute(select(func.max(Frame.id))).scalar() or 0)
@@ -151,17 +160,39 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
             "score_calibrated": ckpt.get("score_calibration") is not None}
 
 
-def detect(adc_path: str, model: str, *, threads: int | None = None, device: str | None = None) -> dict[str, Any]:
-    """One raw ADC frame (.npy, complex (1024, 32)) end to end: DSP into the checkpoint's format,
-    network, decoding; returns the boxes with uncertainty and the timings."""
+def _raw_frame(adc_path: str | None, drive: str | None, frame: int | None
+               ) -> tuple[np.ndarray, RadarProfile | None, str]:
+    """(frame, its radar profile or None for the paper radar's .npy snapshot, what it is)."""
+    if (adc_path is None) == (drive is None):
+        raise ValueError("give either a raw ADC .npy or --drive DRIVE --frame K")
+    if drive is None:
+        assert adc_path is not None
+        return load_adc(adc_path), None, str(adc_path)
+    if frame is None or frame < 0:
+        raise ValueError(f"--drive {drive} needs --frame K, a radar frame counted from 0")
+    rec = open_drive(drive)
+    if frame >= rec.n_radar_frames:
+        raise ValueError(f"--frame {frame} is out of range: {drive} has {rec.n_radar_frames} radar frames")
+    return rec.read_radar(frame), rec.radar_profile, f"{drive} radar frame {frame}"
+
+
+def detect(adc_path: str | None, model: str, *, drive: str | None = None, frame: int | None = None,
+           threads: int | None = None, device: str | None = None) -> dict[str, Any]:
+    """One raw radar frame end to end: DSP into the checkpoint's format, network, decoding; returns
+    the boxes with uncertainty and the timings. The frame is a .npy (the paper radar's complex
+    (1024, 32) snapshot) or radar frame `frame` of `drive`, computed with the drive's radar
+    profile; a checkpoint trained for another radar is refused."""
     ckpt, net, cfg, anchors, dev = load_model(model, threads, device)
-    adc = load_adc(adc_path)
+    adc, profile, what = _raw_frame(adc_path, drive, frame)
+    check_radar(cfg, profile if profile is not None else paper_profile(), ckpt["path"],
+                what if profile is not None else f"{what} (a .npy frame is the paper radar's snapshot)")
     t0 = time.monotonic()
-    img = compute_format(adc, cfg.data_format, cfg.bev_resolution)
+    img = compute_format(adc, cfg.data_format, cfg.bev_resolution, profile=profile)
     t1 = time.monotonic()
-    x = check_input(np.asarray(img.image, dtype=np.float32), cfg, f"{adc_path} after the DSP")
+    x = check_input(np.asarray(img.image, dtype=np.float32), cfg, f"{what} after the DSP")
     det = run_network(net, cfg, anchors, x[None], dev, calibration=ckpt.get("score_calibration"))[0]
     t2 = time.monotonic()
-    return {"adc": str(adc_path), "checkpoint": str(model), "data_format": cfg.data_format,
-            "boxes": detection_rows(det), "dsp_ms": 1000 * (t1 - t0), "network_ms": 1000 * (t2 - t1),
-            "uncertainty": bool(cfg.use_variance)}
+    return {"adc": str(adc_path) if adc_path is not None else None, "drive": drive, "frame": frame,
+            "radar_profile": (profile or paper_profile()).name, "checkpoint": str(model),
+            "data_format": cfg.data_format, "boxes": detection_rows(det), "dsp_ms": 1000 * (t1 - t0),
+            "network_ms": 1000 * (t2 - t1), "uncertainty": bool(cfg.use_variance)}

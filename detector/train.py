@@ -12,6 +12,8 @@ OUT/train_log.jsonl gets one line of mean losses per `log_every` iterations. `re
 restores model, optimiser, scheduler, iteration and RNG state and continues the same epoch at
 the same batch (the sampler order is a function of seed and epoch only, and augmentation draws a
 function of (seed, epoch, frame)), so a killed run continues where its last checkpoint left off.
+The config records the radar profile of the training drives (they must share one radar and one
+build grid), and a resume onto drives of another radar or grid is refused (detector/radar_match.py).
 
 Devices: CUDA when present, else CPU. Multi-GPU: run under `torchrun --nproc_per_node=G`; with
 WORLD_SIZE > 1 the process group is initialised (NCCL on CUDA, Gloo on CPU), the model is wrapped
@@ -38,13 +40,14 @@ from torch.utils.data import DataLoader
 from torch.utils.data.distributed import DistributedSampler
 from tqdm import tqdm
 
-from db.engine import open_db
+from db.engine import open_db, session_scope
 from detector.anchors import AnchorSet, Targets, build_targets, compute_anchors, default_anchors, overlapping_anchors
 from detector.checkpoint import check_compatible, load_checkpoint, save_checkpoint, slim_checkpoint
 from detector.config import DetectorConfig, preset
 from detector.dataset import AugmentConfig, FrameRecord, RadarFrameDataset, collate, collect_records, records_boxes
 from detector.loss import detection_loss
 from detector.net import build_network
+from detector.radar_match import DriveRadar, check_radar, common_radar, drive_radars
 from radar.grid import BEVGrid
 from store.atomic import atomic_replace
 
@@ -247,10 +250,14 @@ def _checkpoint_to_resume(opts: TrainOptions, cfg: DetectorConfig, out: Path
     return ckpt, ck_cfg.replace(iterations=cfg.iterations)
 
 
-def _training_records(opts: TrainOptions, cfg: DetectorConfig) -> list[FrameRecord]:
+def _training_records(opts: TrainOptions, cfg: DetectorConfig) -> tuple[list[FrameRecord], DriveRadar]:
+    """The train split's records and the one radar (profile, build grid) of their drives."""
     engine = open_db(opts.db)
     try:
-        return collect_records(engine, cfg.data_format, opts.labels, "train", db_url=opts.db)
+        records = collect_records(engine, cfg.data_format, opts.labels, "train", db_url=opts.db)
+        with session_scope(engine) as s:
+            radars = drive_radars(s, {r.drive_id for r in records})
+        return records, common_radar(radars.values(), f"the train split of {opts.db}")
     finally:
         engine.dispose()
 
@@ -457,7 +464,10 @@ def train(opts: TrainOptions) -> dict[str, Any]:
     if rank == 0:
         _remove_partial_saves(out)
     ckpt, cfg = _checkpoint_to_resume(opts, cfg, out)
-    records = _training_records(opts, cfg)
+    records, radar = _training_records(opts, cfg)
+    if ckpt is not None:   # resuming on another radar's or another grid's drives is refused
+        check_radar(cfg, radar, str(out / CHECKPOINT_NAME))
+    cfg = cfg.replace(radar_profile=radar.profile)   # the checkpoint records its training data's radar
     if ckpt is None:
         anchors, how = anchors_for(records_boxes(records), k=3, seed=cfg.seed)
         cfg = cfg.with_anchors(anchors)

@@ -23,6 +23,8 @@ models = lazy_import("db.models")
 sqlalchemy = lazy_import("sqlalchemy")
 output = lazy_import("radarlabel.output")
 
+MAX_SYNC_WINDOW_S = 60.0   # scoring cost and memory grow with the window (autolabel/sync.py)
+
 
 def recorded_data_root(db_url: str) -> str | None:
     """The data folder an earlier build recorded in the DB (drives.meta['data_root'])."""
@@ -50,23 +52,26 @@ def build(drives: List[Path] = typer.Argument(..., help="Drive folders (docs/dri
           rate_hz: float = typer.Option(2.0, "--rate-hz", help="Kept frames per second (paper: 2 Hz)."),
           resolution: float = typer.Option(0.25, "--resolution", help="BEV grid resolution of img-fft/img-music "
                                            "in metres per pixel."),
-          sync_window_ms: float = typer.Option(150.0, "--sync-window-ms", help="Clock-offset search window, +-ms."),
+          sync_window_s: float = typer.Option(0.15, "--sync-window-s", help="Clock-offset search window, +- seconds "
+                                              "(default 0.15; widen it for clocks set by hand, e.g. a DCA1000 "
+                                              "capture's approximate --start-time; up to 60)."),
           truth: bool = typer.Option(True, "--truth/--no-truth", help="Import simulator truth of simulated drives "
                                      "into the truth table (evaluation only; never used to build)."),
           as_json: bool = JSON_OPTION) -> None:
     """Build drives into the DB: reflector calibration, LiDAR re-packing, automatic clock sync,
     pairing and 2 Hz downsampling, the four radar formats and the sweep in the radar frame per
     frame (docs/buildup.md). Idempotent and resumable; damaged frames are skipped and reported;
-    a drive that cannot be built is reported and the others go on. Exit code 1 if any failed."""
+    a drive that cannot be built is reported and the others go on. Exit code 1 if any failed.
+    A clock offset found at the edge of the --sync-window-s window is reported (widen the window)."""
     if data is None:
         root = recorded_data_root(db_url)
         if root is None:
             raise ValueError("--data is required: this DB has no data folder recorded yet")
         data = Path(root)
-    if not (sync_window_ms > 0 and sync_window_ms <= 1000):
-        raise ValueError(f"--sync-window-ms must be in (0, 1000], got {sync_window_ms}")
+    if not (0 < sync_window_s <= MAX_SYNC_WINDOW_S):
+        raise ValueError(f"--sync-window-s must be in (0, {MAX_SYNC_WINDOW_S:g}], got {sync_window_s}")
     options = buildup.BuildOptions(rate_hz=rate_hz, resolution_m=resolution,
-                                   sync=sync.SyncConfig(window_s=sync_window_ms / 1000.0))
+                                   sync=sync.SyncConfig(window_s=sync_window_s))
     n = workers if workers is not None else max(1, min(len(drives), os.cpu_count() or 1))
     report = runner.run_build([str(d) for d in drives], db_url, data, options, workers=n, import_truth=truth,
                               progress=True, log=output.log)

@@ -179,13 +179,18 @@ def calibrate_cmd(db_url: str = DB_OPTION,
 
 
 @app.command("detect")
-def detect_cmd(adc: str = typer.Argument(..., help="Raw ADC frame: .npy, complex (1024, 32)."),
+def detect_cmd(adc: Optional[str] = typer.Argument(None, help="Raw ADC frame: .npy, complex (1024, 32), the "
+                                                    "paper radar's snapshot; or use --drive/--frame."),
                model: str = typer.Option(..., "--model", help="Checkpoint."),
+               drive: Optional[str] = typer.Option(None, "--drive", help="A drive folder: its radar part is enough."),
+               frame: Optional[int] = typer.Option(None, "--frame", help="With --drive: the radar frame, counted "
+                                                   "from 0 in the drive's radar stream."),
                threads: Optional[int] = typer.Option(None, "--threads", help="torch CPU threads."),
                as_json: bool = JSON_OPTION) -> None:
-    """One raw radar frame end to end (DSP into the checkpoint's format, network, decoding): boxes with
-    their uncertainty in the radar frame."""
-    res = predict.detect(adc, model, threads=threads)
+    """One raw radar frame end to end (DSP into the checkpoint's format with the drive's radar profile,
+    network, decoding): boxes with their uncertainty in the radar frame. A checkpoint trained for
+    another radar profile than the frame's is refused."""
+    res = predict.detect(adc, model, drive=drive, frame=frame, threads=threads)
     if as_json:
         output.emit_json(res)
         return
