@@ -1,14 +1,18 @@
 """FMCW corner-radar ADC synthesis with a physical link budget (docs/sim.md).
 
-The signal follows the ADC contract of radar/params.py: a point scatterer at slant range r and
-array direction cosine u = y / r (= sin(azimuth) in the horizontal plane) adds
+The radar is a radar profile (radar/profile.py, `RadarConfig.profile`; sim/radar_profiles.py
+names the ones the simulator ships). A point scatterer at slant range r and array direction
+cosine u = y / r (= sin(azimuth) in the horizontal plane) adds, on every chirp of the frame and
+every virtual element (p_y, p_z), its beat tone at 2 S r / c, its carrier phase 4 pi r / lambda
+and the element phase exp(j pi (p_y u + p_z w)), its range advancing with its radial speed from
+chirp to chirp (sim/radar_synthesis.py). For the paper radar (one chirp, 32 RX) that is
     a * exp(j 2 pi (r / 0.15) n / 1024) * exp(j pi k u)
-to adc[n, k]. A frame is the sum over S scatterers, computed as one matrix product
-(1024 x S range phasors) @ (diag(a) (S x 32) azimuth phasors).
+on adc[n, k] (radar/params.py). Each chirp is one matrix product (N x S range phasors) @
+(diag(a) (S x elements) element phasors).
 
 Amplitudes come from the radar equation, P_r = P_t G(phi)^2 G_el(eps)^2 lambda^2 sigma /
 ((4 pi)^3 R^4), in watts at the receiver input of one channel, against thermal noise k T0 B F
-over the IF bandwidth B (= the complex sample rate). They are expressed in volts at the ADC
+over the IF bandwidth B (= the profile's complex sample rate). They are expressed in volts at the ADC
 input through a receiver gain chosen so the thermal noise is `noise_std_lsb` LSB per I/Q
 component; the frame is then quantised to int16 like a real capture. What a scene contributes:
 
@@ -30,14 +34,15 @@ component; the frame is then quantised to int16 like a real capture. What a scen
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from geometry.boxes import box_corners
 from geometry.frames import invert
-from radar.params import CARRIER_HZ, N_CHANNELS, N_SAMPLES, RANGE_RESOLUTION, SPEED_OF_LIGHT, WAVELENGTH
+from radar.params import CARRIER_HZ
+from radar.profile import RadarProfile, paper_profile
 from sim.radar_occlusion import segments_blocked
 from sim.radar_scatterers import (
     DIRECT,
@@ -54,7 +59,7 @@ from sim.radar_scatterers import (
     trihedral_peak_rcs,
     vehicle_visibility,
 )
-from sim.radar_synthesis import counts_to_complex, naive_synthesize, quantize, synthesize_adc
+from sim.radar_synthesis import counts_to_complex, naive_synthesize, quantize, synthesize_adc, synthesize_cube
 from sim.world import (
     BARRIER,
     CAR,
@@ -75,7 +80,9 @@ T0_K = 290.0
 
 @dataclass(frozen=True)
 class RadarConfig:
-    """Link-budget and receiver numbers (docs/sim.md gives the reasons for each)."""
+    """Link-budget and receiver numbers of one simulated radar (docs/sim.md gives the reasons for
+    each); the chirp, the frame and the array are `profile`'s (the paper radar by default,
+    sim.radar_profiles.radar_config builds the others)."""
 
     tx_power_dbm: float = 12.0
     element_gain_dbi: float = 8.0         # Tx and each Rx element at boresight
@@ -83,7 +90,6 @@ class RadarConfig:
     elevation_half_power_deg: float = 12.0  # one-way half-power half-width in elevation
     noise_figure_db: float = 13.0
     system_loss_db: float = 4.0           # two-way bumper fascia/radome 2 dB + feed lines 2 dB
-    sample_rate_hz: float = 20.0e6        # complex baseband; IF (noise) bandwidth
     noise_std_lsb: float = 4.0            # thermal noise per I/Q component, in ADC LSB
     full_scale_v: float = 1.0             # ADC input for code 32767
     max_range_m: float = 150.0            # the IF anti-alias filter ends the useful range
@@ -98,25 +104,31 @@ class RadarConfig:
     ghosts: bool = True
     ghost_max_range_m: float = 40.0
     artefacts: bool = True
+    profile: RadarProfile = field(default_factory=paper_profile)
 
     # ---- derived numbers
     @property
+    def sample_rate_hz(self) -> float:
+        """Complex baseband sample rate: the IF (noise) bandwidth."""
+        return self.profile.sample_rate_hz
+
+    @property
     def wavelength(self) -> float:
-        return WAVELENGTH
+        return self.profile.wavelength_m
 
     @property
     def chirp_sampling_s(self) -> float:
-        """Duration of the 1024 samples, i.e. the used part of the ramp."""
-        return N_SAMPLES / self.sample_rate_hz
+        """Duration of one chirp's samples, i.e. the used part of the ramp."""
+        return self.profile.samples_per_chirp / self.sample_rate_hz
 
     @property
     def slope_hz_per_s(self) -> float:
-        return (SPEED_OF_LIGHT / (2.0 * RANGE_RESOLUTION)) / self.chirp_sampling_s
+        return self.profile.slope_hz_per_s
 
     @property
     def range_doppler_s(self) -> float:
         """f_c / S: a scatterer with range rate rdot (m/s) appears rdot * this further away."""
-        return CARRIER_HZ / self.slope_hz_per_s
+        return self.profile.carrier_hz / self.slope_hz_per_s
 
     @property
     def noise_power_w(self) -> float:
@@ -139,8 +151,11 @@ class RadarConfig:
 
     @property
     def processing_gain(self) -> float:
-        """Coherent gain of the range FFT (1024) and the 32-channel beamformer, no window."""
-        return float(N_SAMPLES * N_CHANNELS)
+        """Coherent gain of the range FFT (samples), the azimuth beamformer (the azimuth row's
+        elements) and the Doppler integration over the loops, no window: 1024 x 32 for the
+        paper radar, 256 x 8 x 16 for the awr1843boost profile."""
+        p = self.profile
+        return float(p.samples_per_chirp * p.n_azimuth * p.n_loops)
 
     def link_constant(self) -> float:
         """P_t G0^2 lambda^2 / ((4 pi)^3 L) in W m^2: P_r = this * pattern * sigma / R^4."""
@@ -165,7 +180,7 @@ class RadarConfig:
 
 @dataclass
 class RadarFrame:
-    counts: np.ndarray        # (1024, 32, 2) int16 I/Q
+    counts: np.ndarray        # (loops, slots, rx, samples, 2) int16 I/Q, the drive format's frame
     clipped: int              # samples (I or Q) that hit the ADC limits
     scatterers: Scatterers
     visibility: Visibility
@@ -181,7 +196,6 @@ class RadarModel:
         self.T_ego_radar = np.asarray(T_ego_radar, dtype=np.float64)
         self.T_radar_ego = invert(self.T_ego_radar)
         self.artefacts = artefacts
-        self._k = np.arange(N_CHANNELS)
 
     # ------------------------------------------------------------------ geometry
     def to_radar(self, snap: WorldSnapshot) -> np.ndarray:
@@ -431,7 +445,7 @@ class RadarModel:
         # The reflector's boresight is its yaw; response falls off with the aspect angle.
         to_r = np.arctan2(-y, -x)
         asp = np.abs(np.mod(to_r - cub[:, 4] + np.pi, 2 * np.pi) - np.pi)
-        sig = trihedral_peak_rcs(cfg.reflector_edge_m) * np.exp(
+        sig = trihedral_peak_rcs(cfg.reflector_edge_m, cfg.wavelength) * np.exp(
             -math.log(2.0) * (asp / math.radians(cfg.reflector_half_power_deg)) ** 2)
         return self._finish(x, y, z, sig, ids, DIRECT, 1.0, np.full(n, -1))
 
@@ -540,19 +554,25 @@ class RadarModel:
         return synthesize_adc(rng_m, u, a, dtype)
 
     def frame(self, snap: WorldSnapshot, rng: np.random.Generator) -> RadarFrame:
-        """One raw ADC frame (int16 I/Q counts) of the snapshot, with its centres and truth."""
+        """One raw ADC frame (int16 I/Q counts, every chirp) of the snapshot, with its centres and truth."""
         cfg = self.config
+        prof = cfg.profile
         sc, vis = self.scatterers(snap)
         a = self.amplitudes(sc, rng)
         assert sc.rdot is not None   # set in Scatterers.__post_init__
         r_app = sc.rng_m + sc.rdot * cfg.range_doppler_s if cfg.range_doppler else sc.rng_m
-        adc = self.synthesize(r_app, sc.u, a, dtype=np.complex128)
-        if self.artefacts is not None and cfg.artefacts:
-            adc *= self.artefacts.channel_gain[None, :]   # receive-chain errors
-        noise = rng.standard_normal((N_SAMPLES, 2 * N_CHANNELS), dtype=np.float32)
-        adc.view(np.float64)[...] += noise * (cfg.noise_std_lsb * cfg.volts_per_lsb)
-        if self.artefacts is not None and cfg.artefacts:
-            adc += self.artefacts.frame_component(rng)
+        w = sc.z / np.maximum(sc.rng_m, 1e-9)
+        adc = synthesize_cube(prof, r_app, sc.rdot, sc.u, w, a)          # (loops, slots, rx, samples)
+        art = self.artefacts if self.artefacts is not None and cfg.artefacts else None
+        if art is not None:
+            adc *= art.element_gain[None, :, :, None]                    # transmit/receive-chain errors
+        lo, sl, nrx, n = adc.shape
+        # Drawn as (samples, chirps x rx x I/Q): the paper radar's (1024, 64) draw of format version 1.
+        noise = rng.standard_normal((n, 2 * lo * sl * nrx), dtype=np.float32) * (cfg.noise_std_lsb * cfg.volts_per_lsb)
+        adc.view(np.float64).reshape(lo, sl, nrx, n, 2)[...] += (
+            noise.reshape(n, lo * sl, nrx, 2).transpose(1, 2, 0, 3).reshape(lo, sl, nrx, n, 2))
+        if art is not None:
+            adc += art.frame_component(rng)
         counts, clipped = quantize(adc, cfg.volts_per_lsb)
         return RadarFrame(counts, clipped, sc, vis)
 

@@ -11,7 +11,8 @@ The artefacts are what makes a real corner radar's noise not shift-invariant:
   channels with the leakage's channel profile, new in every frame but with fixed statistics;
 * mount clutter: a few fixed weak reflections from the bumper fascia and the bracket
   (0.4..2.5 m, fixed azimuths, fixed phases);
-* a per-channel DC offset and per-channel gain/phase errors of the receive chain.
+* a per-RX DC offset and per-RX gain/phase errors of the receive chain, and (several TX) per-TX
+  gain/phase errors of the transmit chain.
 """
 from __future__ import annotations
 
@@ -22,8 +23,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from geometry.frames import pose_matrix
-from radar.params import N_CHANNELS, N_SAMPLES, RANGE_RESOLUTION
 from sim.radar_model import RadarConfig
+from sim.radar_synthesis import element_grid
 
 NOMINAL_RADAR = {"x": 3.75, "y": 0.85, "z": 0.50, "roll": 0.0, "pitch": 0.0, "yaw": math.radians(45.0)}
 NOMINAL_LIDAR = {"x": 1.30, "y": 0.0, "z": 1.95, "roll": 0.0, "pitch": 0.0, "yaw": 0.0}
@@ -59,63 +60,86 @@ def stable_seed(*parts) -> int:
 
 
 class RigArtefacts:
-    """Fixed radar artefacts of one rig, in volts at the ADC input (see module docstring)."""
+    """Fixed radar artefacts of one rig, in volts at the ADC input (see module docstring), sized
+    from the radar profile of `config`: per RX (receive chain, DC), per TX (transmit chain, the
+    TX's own leakage coupling), per virtual element (the fixed pattern), in the drive format's
+    frame layout (slots, rx, samples)."""
 
     LEAK_RANGES_M = (0.05, 0.18, 0.33)
 
     def __init__(self, seed: int, config: RadarConfig = RadarConfig()):
         rng = np.random.default_rng(np.random.SeedSequence([seed, 0xA27E]))
         self.config = config
+        prof = config.profile
+        ns, nrx, txs = prof.samples_per_chirp, prof.n_rx, sorted(set(prof.tx_order))
         sig_c2 = config.noise_power_v2          # thermal noise per complex sample (V^2)
-        n = np.arange(N_SAMPLES)[:, None]
-        k = np.arange(N_CHANNELS)
-        # Receive chain errors: ~0.25 dB and ~2 deg rms per channel.
-        self.channel_gain = ((1.0 + 0.03 * rng.standard_normal(N_CHANNELS))
-                             * np.exp(1j * np.radians(2.0) * rng.standard_normal(N_CHANNELS)))
-        # Leakage channel profile: smooth phase curvature plus ripple, +-25 % amplitude.
-        kk = (k - 15.5) / 15.5
-        phase = rng.uniform(-np.pi, np.pi) + rng.uniform(1.0, 3.0) * kk ** 2 + 0.4 * rng.standard_normal(N_CHANNELS)
-        self.leak_profile = (1.0 + 0.25 * rng.standard_normal(N_CHANNELS)) * np.exp(1j * phase)
+        n = np.arange(ns)
+        k = np.arange(nrx)
+        # Receive chain errors: ~0.25 dB and ~2 deg rms per RX.
+        self.rx_gain = ((1.0 + 0.03 * rng.standard_normal(nrx))
+                        * np.exp(1j * np.radians(2.0) * rng.standard_normal(nrx)))
+        # Leakage channel profile per TX: smooth phase curvature over the RX plus ripple, +-25 %.
+        half = max((nrx - 1) / 2.0, 0.5)
+        kk = (k - half) / half
+        leak = {}
+        for tx in txs:
+            phase = rng.uniform(-np.pi, np.pi) + rng.uniform(1.0, 3.0) * kk ** 2 + 0.4 * rng.standard_normal(nrx)
+            leak[tx] = (1.0 + 0.25 * rng.standard_normal(nrx)) * np.exp(1j * phase)
+        self.leak_profile = np.stack([leak[tx] for tx in prof.tx_order])          # (slots, rx)
+        # Transmit chain errors (several TX only; their own stream keeps one-TX rigs as they were):
+        # ~0.25 dB and ~3 deg rms per TX, what TI's per-TX phase-shifter calibration leaves.
+        if len(txs) > 1:
+            trng = np.random.default_rng(np.random.SeedSequence([seed, 0xA27E, 1]))
+            tx_err = dict(zip(txs, (1.0 + 0.03 * trng.standard_normal(len(txs)))
+                              * np.exp(1j * np.radians(3.0) * trng.standard_normal(len(txs))), strict=True))
+            self.element_gain = np.stack([tx_err[tx] * self.rx_gain for tx in prof.tx_order])
+        else:
+            self.element_gain = np.stack([self.rx_gain for _ in prof.tx_order])
         leak_db = 30.0                            # per-sample power over thermal noise
         amps = np.array([1.0, 0.35, 0.15]) * math.sqrt(10 ** (leak_db / 10) * sig_c2)
-        fixed = np.zeros((N_SAMPLES, N_CHANNELS), dtype=np.complex128)
+        dr = prof.range_resolution_m
+        fixed = np.zeros((len(prof.tx_order), nrx, ns), dtype=np.complex128)
         for r, a in zip(self.LEAK_RANGES_M, amps, strict=True):
             ph = rng.uniform(0, 2 * np.pi)
-            fixed += (a * np.exp(1j * ph) * np.exp(2j * np.pi * (r / RANGE_RESOLUTION) * n / N_SAMPLES)
-                      * self.leak_profile[None, :])
-        # Mount clutter: 6 fixed reflections, processed SNR 15..35 dB.
+            fixed += ((a * np.exp(1j * ph) * np.exp(2j * np.pi * (r / dr) * n / ns))[None, None, :]
+                      * self.leak_profile[:, :, None])
+        # Mount clutter: 6 fixed reflections, processed SNR 15..35 dB, seen by every element.
+        p_y = element_grid(prof)[:, :, 0]
         self.mount_clutter = []
         for _ in range(6):
             r = float(rng.uniform(0.4, 2.5))
             phi = float(rng.uniform(-np.radians(75), np.radians(75)))
             snr = 10 ** (rng.uniform(15.0, 35.0) / 10)
             a = math.sqrt(snr / config.processing_gain * sig_c2) * np.exp(1j * rng.uniform(0, 2 * np.pi))
-            fixed += (a * np.exp(2j * np.pi * (r / RANGE_RESOLUTION) * n / N_SAMPLES)
-                      * np.exp(1j * np.pi * k * math.sin(phi)) * self.channel_gain)[:, :]
+            fixed += ((a * np.exp(2j * np.pi * (r / dr) * n / ns))[None, None, :]
+                      * np.exp(1j * np.pi * p_y * math.sin(phi))[:, :, None] * self.element_gain[:, :, None])
             self.mount_clutter.append((r, phi, 10 * math.log10(snr)))
-        # DC offset per channel: 2..8 LSB.
+        # DC offset per RX: 2..8 LSB.
         lsb = config.volts_per_lsb
-        self.dc = rng.uniform(2.0, 8.0, N_CHANNELS) * lsb * np.exp(1j * rng.uniform(0, 2 * np.pi, N_CHANNELS))
-        fixed += self.dc[None, :]
-        self.fixed_adc = fixed.astype(np.complex64)
+        self.dc = rng.uniform(2.0, 8.0, nrx) * lsb * np.exp(1j * rng.uniform(0, 2 * np.pi, nrx))
+        fixed += self.dc[None, :, None]
+        self.fixed_adc = fixed.astype(np.complex64)           # (slots, rx, samples)
         # Phase-noise skirt: per-bin power (after the range FFT) relative to the thermal floor,
         # P(b) = P0 / (1 + (b / b0)^2), two-sided around the leakage at bin 0.
-        b = np.arange(N_SAMPLES)
-        bb = np.minimum(b, N_SAMPLES - b).astype(np.float64)
+        b = np.arange(ns)
+        bb = np.minimum(b, ns - b).astype(np.float64)
         self.skirt_p0 = 3.8
         self.skirt_b0 = 3.0
         rel = self.skirt_p0 / (1.0 + (bb / self.skirt_b0) ** 2)
-        self._skirt_amp = np.sqrt(rel * N_SAMPLES * sig_c2)
+        self._skirt_amp = np.sqrt(rel * ns * sig_c2)
 
     def skirt(self, rng: np.random.Generator) -> np.ndarray:
-        """One frame of phase-noise skirt (1024, 32) complex64."""
-        y = (rng.standard_normal(N_SAMPLES) + 1j * rng.standard_normal(N_SAMPLES)) * (self._skirt_amp / math.sqrt(2))
-        x = np.fft.ifft(y)
-        return (x[:, None] * self.leak_profile[None, :]).astype(np.complex64)
+        """One frame of phase-noise skirt (loops, slots, rx, samples) complex64, new in every chirp."""
+        prof = self.config.profile
+        lo, sl, ns = prof.n_loops, len(prof.tx_order), prof.samples_per_chirp
+        y = ((rng.standard_normal((lo * sl, ns)) + 1j * rng.standard_normal((lo * sl, ns)))
+             * (self._skirt_amp / math.sqrt(2)))
+        x = np.fft.ifft(y, axis=-1).reshape(lo, sl, 1, ns)
+        return (x * self.leak_profile[None, :, :, None]).astype(np.complex64)
 
     def frame_component(self, rng: np.random.Generator) -> np.ndarray:
         """What the rig adds to every frame: the fixed pattern plus a fresh skirt."""
-        return self.fixed_adc + self.skirt(rng)
+        return self.fixed_adc[None] + self.skirt(rng)
 
 
 @dataclass

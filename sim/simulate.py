@@ -17,21 +17,21 @@ from tqdm import tqdm
 from geometry.boxes import normalize_boxes
 from geometry.frames import invert
 from radar.grid import BEVGrid
-from radar.params import BANDWIDTH_HZ, CARRIER_HZ, FRAME_RATE_HZ, N_CHANNELS, N_SAMPLES, RANGE_RESOLUTION
-from radar.profile import paper_profile
+from radar.params import BANDWIDTH_HZ, CARRIER_HZ, N_CHANNELS, N_SAMPLES, RANGE_RESOLUTION
+from radar.profile import RadarProfile
 from sim.calibration import Reflector, build_calibration
 from sim.lidar import LidarConfig, cast_sweep, count_points_per_object
 from sim.radar_model import RadarConfig, RadarModel, Visibility
+from sim.radar_profiles import radar_config
 from sim.rig import NOMINAL_LIDAR_MOUNT, NOMINAL_RADAR_MOUNT, Clocks, Rig
 from sim.scenes import SCENE_CODES, DriveLayout, build_drive
 from sim.traffic import DYNAMIC_ID0
 from sim.world import VEHICLE, World, WorldSnapshot, cuboids_to_frame, ego_matrix
 from store.drive import ADC_LAYOUT, DriveWriter
-from store.radar_chunks import v1_to_v2
 
 DRIVE_T0 = 100.0          # true time of the drive's first radar frame (s)
 CALIB_T0 = 10.0           # true time of the calibration sequence's first frame
-CHUNK_FRAMES = 50         # radar frames per chunk file (1 s)
+CHUNK_SECONDS = 1.0       # radar frames per chunk file: one second's (50 at the paper's 50 Hz)
 TRUTH_RADIUS_M = 80.0     # truth lists vehicles within this distance of the ego
 DEFAULT_LIDAR_START_DEG = 45.0   # front-left, inside the radar's field of view
 
@@ -46,6 +46,7 @@ class SimOptions:
     calib_seconds: float = 2.5
     overwrite: bool = False
     progress: bool = True
+    radar_profile: str = "paper"      # sim.radar_profiles.SIM_PROFILES
 
 
 def _truth_rows(world: World, snap: WorldSnapshot, T_ego_radar: np.ndarray, vis: Visibility, frame: int,
@@ -100,16 +101,18 @@ def _sequence(writer: DriveWriter, seq: str, world: World, rig: Rig, model: Rada
               truth: bool, bar: tqdm | None, stats: dict[str, float]) -> dict:
     """Radar frames and LiDAR sweeps of one sequence, chunk by chunk, with truth tables."""
     lcfg = LidarConfig()
-    period = 1.0 / FRAME_RATE_HZ
+    prof = model.config.profile
+    period = prof.frame_period_s
+    chunk_frames = max(1, int(round(CHUNK_SECONDS / period)))
     t_frames = t0 + np.arange(n_frames) * period
     t_sweeps = t0 + clocks.lidar_phase_s + np.arange(n_sweeps) / lcfg.rate_hz
     ego_rows: list[tuple] = []
     sweep_rows = []
     last_counts: tuple[float, dict] | None = None
     j = 0
-    n_chunks = int(math.ceil(n_frames / CHUNK_FRAMES))
+    n_chunks = int(math.ceil(n_frames / chunk_frames))
     for c in range(n_chunks):
-        a, b = c * CHUNK_FRAMES, min(n_frames, (c + 1) * CHUNK_FRAMES)
+        a, b = c * chunk_frames, min(n_frames, (c + 1) * chunk_frames)
         t_hi = t_frames[b] if b < n_frames else t0 + n_frames * period + 1.0
         # LiDAR sweeps that start in this chunk (they are needed for the radar truth's counts).
         chunk_sweeps = []
@@ -135,7 +138,8 @@ def _sequence(writer: DriveWriter, seq: str, world: World, rig: Rig, model: Rada
                     sweep_rows = []
             j += 1
         rng_r = np.random.default_rng(np.random.SeedSequence(seed_stream + [1, c]))
-        frames = np.empty((b - a, N_SAMPLES, N_CHANNELS, 2), dtype=np.int16)
+        frames = np.empty((b - a, prof.n_loops, len(prof.tx_order), prof.n_rx, prof.samples_per_chirp, 2),
+                          dtype=np.int16)
         radar_rows = []
         for i in range(a, b):
             t = float(t_frames[i])
@@ -158,7 +162,7 @@ def _sequence(writer: DriveWriter, seq: str, world: World, rig: Rig, model: Rada
                 bar.update(1)
         if chunk_sweeps:
             last_counts = chunk_sweeps[-1]
-        writer.write_radar_chunk(seq, c, v1_to_v2(frames), clocks.radar_clock(t_frames[a:b]))
+        writer.write_radar_chunk(seq, c, frames, clocks.radar_clock(t_frames[a:b]))
         if truth and seq == "drive":
             writer.write_truth(f"radar/chunk_{c:06d}.npz", arrays=_concat_rows(radar_rows))
     if truth and sweep_rows:
@@ -176,9 +180,9 @@ class _Lengths:
     calib_sweeps: int
 
     @classmethod
-    def of(cls, opts: SimOptions) -> "_Lengths":
-        return cls(int(round(opts.seconds * FRAME_RATE_HZ)), int(round(opts.seconds * 10.0)),
-                   int(round(opts.calib_seconds * FRAME_RATE_HZ)), int(round(opts.calib_seconds * 10.0)))
+    def of(cls, opts: SimOptions, frame_period_s: float) -> "_Lengths":
+        return cls(int(round(opts.seconds / frame_period_s)), int(round(opts.seconds * 10.0)),
+                   int(round(opts.calib_seconds / frame_period_s)), int(round(opts.calib_seconds * 10.0)))
 
 
 def _check_seconds(seconds: float) -> None:
@@ -243,12 +247,12 @@ def _truth_meta(opts: SimOptions, rig_id: str, rig: Rig, clocks: Clocks, layout:
         "scene_codes": SCENE_CODES,
         "segments": segments,
         "calibration": {"reflectors": [r.as_dict() for r in reflectors], "ego_pose": [0.0, 0.0, 0.0],
-                        "t_true": [CALIB_T0, CALIB_T0 + calib_frames / FRAME_RATE_HZ]},
+                        "t_true": [CALIB_T0, CALIB_T0 + calib_frames * cfg.profile.frame_period_s]},
         "radar_visible": {"snr_threshold_db": cfg.visible_snr_db,
                           "definition": "centre inside radar.grid.BEVGrid() (radar frame), not fully occluded "
                                         "(at least one scattering centre with transmission >= 0.1), and the summed "
-                                        "expected processed SNR of its direct returns (range FFT x 32-channel gain, "
-                                        "no window loss, after occlusion) >= snr_threshold_db"},
+                                        "expected processed SNR of its direct returns (" + _gain_words(cfg.profile)
+                                        + ", no window loss, after occlusion) >= snr_threshold_db"},
         "truth_radius_m": TRUTH_RADIUS_M,
         "tables": {"radar": "truth/radar/chunk_NNNNNN.npz, one row per (radar frame, vehicle)",
                    "lidar": "truth/lidar/chunk_NNNNNN.npz, one row per (sweep, vehicle) at the sweep start"},
@@ -260,14 +264,14 @@ def simulate_drive(out: str | Path, opts: SimOptions) -> dict:
     _check_seconds(opts.seconds)
     wall0 = time.perf_counter()
     rig_id = opts.rig_id if opts.rig_id else f"sim-rig-{opts.seed}"
-    cfg = RadarConfig()
+    cfg = radar_config(opts.radar_profile)
     rig = Rig.from_id(rig_id, cfg)
     clocks = Clocks.draw(opts.seed)
     layout = build_drive(opts.scene, opts.seconds, opts.seed, t_start=DRIVE_T0)
     calib_world, reflectors = build_calibration(rig, opts.seed, cfg)
     model = RadarModel(rig.T_ego_radar, rig.artefacts, cfg)
     writer = DriveWriter(out, overwrite=opts.overwrite)
-    n = _Lengths.of(opts)
+    n = _Lengths.of(opts, cfg.profile.frame_period_s)
     if n.frames < 1 or n.sweeps < 1:
         raise ValueError(f"--seconds {opts.seconds} is too short: need at least one LiDAR sweep (0.1 s)")
     stats: dict[str, float] = {"radar_s": 0.0, "lidar_s": 0.0, "truth_s": 0.0, "clipped": 0, "scatterers": 0}
@@ -278,12 +282,41 @@ def simulate_drive(out: str | Path, opts: SimOptions) -> dict:
     writer.finish(drive_metadata(rig_id, cfg, int(stats["clipped"]) - clip_calib, clip_calib))
     wall = time.perf_counter() - wall0
     return {"drive": str(Path(out)), "seconds": opts.seconds, "scene": opts.scene, "seed": opts.seed,
-            "rig_id": rig_id, "radar_frames": n.frames, "lidar_sweeps": n.sweeps,
+            "rig_id": rig_id, "radar_profile": cfg.profile.name, "radar_frames": n.frames, "lidar_sweeps": n.sweeps,
             "calibration": {"radar_frames": n.calib_frames, "lidar_sweeps": n.calib_sweeps},
             "clipped_samples": stats["clipped"],
             "mean_scatterers": stats["scatterers"] / max(1, n.frames + n.calib_frames),
             "wall_s": wall, "radar_s": stats["radar_s"], "lidar_s": stats["lidar_s"],
             "sim_seconds_per_wall_second": (opts.seconds + opts.calib_seconds) / wall}
+
+
+def _gain_words(p: RadarProfile) -> str:
+    """The processing gain behind the truth's processed SNR, in words."""
+    if p.n_loops == 1 and len(p.tx_order) == 1:
+        return f"range FFT x {p.n_azimuth}-channel gain"
+    return f"range FFT x {p.n_azimuth}-element beamformer x {p.n_loops}-loop Doppler integration"
+
+
+def radar_metadata(cfg: RadarConfig) -> dict:
+    """drive.json's radar section for the radar simulated: its profile, and the paper radar's
+    summary keys derived from that profile (the paper radar's as they always were)."""
+    p = cfg.profile
+    if p.name == "paper":
+        head = {"n_samples": N_SAMPLES, "n_channels": N_CHANNELS, "range_resolution_m": RANGE_RESOLUTION,
+                "carrier_hz": CARRIER_HZ, "bandwidth_hz": BANDWIDTH_HZ}
+        conv = ("one chirp, RX k at y = k lambda/2 (k to the left); a scatterer at range r, azimuth phi adds "
+                "exp(j2pi (r/0.15) n/1024) exp(j pi k sin phi) (radar/params.py)")
+    else:
+        head = {"n_samples": p.samples_per_chirp, "n_rx": p.n_rx, "n_virtual": len(p.elements),
+                "n_chirps": p.n_chirps, "range_resolution_m": p.range_resolution_m, "carrier_hz": p.carrier_hz,
+                "bandwidth_hz": p.sampled_bandwidth_hz}
+        conv = (f"TDM-MIMO: {p.n_loops} loops of TX {list(p.tx_order)}, {p.n_rx} RX; virtual element (tx, rx) at "
+                "p_y half-wavelengths (to the left) in radar.profile; a scatterer at range r, azimuth phi adds "
+                "exp(j2pi (2 S r / c) n / fs) exp(j pi p_y sin phi) on each chirp (docs/radar-profile.md)")
+    return {"profile": p.as_dict(), **head, "sample_rate_hz": cfg.sample_rate_hz,
+            "chirp_sampling_s": cfg.chirp_sampling_s, "chirp_slope_hz_per_s": cfg.slope_hz_per_s,
+            "frame_rate_hz": 1.0 / p.frame_period_s, "clock": "radar",
+            "convention": conv}
 
 
 def drive_metadata(rig_id: str, cfg: RadarConfig, clipped: int, clipped_calib: int) -> dict:
@@ -292,13 +325,7 @@ def drive_metadata(rig_id: str, cfg: RadarConfig, clipped: int, clipped_calib: i
     return {
         "rig_id": rig_id,
         "source": {"kind": "sim", "generator": "radarlabel sim"},
-        "radar": {"profile": paper_profile().as_dict(),
-                  "n_samples": N_SAMPLES, "n_channels": N_CHANNELS, "range_resolution_m": RANGE_RESOLUTION,
-                  "carrier_hz": CARRIER_HZ, "bandwidth_hz": BANDWIDTH_HZ, "sample_rate_hz": cfg.sample_rate_hz,
-                  "chirp_sampling_s": cfg.chirp_sampling_s, "chirp_slope_hz_per_s": cfg.slope_hz_per_s,
-                  "frame_rate_hz": FRAME_RATE_HZ, "clock": "radar",
-                  "convention": "one chirp, RX k at y = k lambda/2 (k to the left); a scatterer at range r, "
-                                "azimuth phi adds exp(j2pi (r/0.15) n/1024) exp(j pi k sin phi) (radar/params.py)",
+        "radar": {**radar_metadata(cfg),
                   "adc": {"dtype": "int16", "layout": ADC_LAYOUT,
                           "volts_per_lsb": cfg.volts_per_lsb, "full_scale_v": cfg.full_scale_v,
                           "noise_std_lsb": cfg.noise_std_lsb, "noise_power_v2": cfg.noise_power_v2,

@@ -29,15 +29,20 @@ def simulate(out: Path = typer.Option(..., "--out", help="Drive folder to write 
                                                    "radar's field of view."),
              calib_seconds: float = typer.Option(2.5, "--calib-seconds", help="Length of the calibration "
                                                  "sequence."),
+             radar_profile: str = typer.Option("paper", "--radar-profile", help="Radar to simulate: `paper` (the "
+                                               "paper's 1024-sample 32-RX corner radar) or `awr1843boost` (TI "
+                                               "AWR1843BOOST, TDM-MIMO TX0/TX2 x 4 RX, 16 loops, 256 samples; "
+                                               "sim/profiles/awr1843boost.cfg)."),
              overwrite: bool = typer.Option(False, "--overwrite", help="Replace a drive already in --out."),
              as_json: bool = JSON_OPTION) -> None:
-    """Simulate a drive: FMCW radar ADC at 50 Hz, a 64-beam LiDAR at 10 Hz on its own clock, a
+    """Simulate a drive: FMCW radar ADC (every chirp) at 50 Hz, a 64-beam LiDAR at 10 Hz on its own clock, a
     calibration sequence with corner reflectors, and the truth (docs/sim.md, docs/drive-format.md)."""
     if not (calib_seconds >= 0.2 and math.isfinite(calib_seconds)):
         raise ValueError(f"--calib-seconds must be at least 0.2, got {calib_seconds}")
     options = sim_simulate.SimOptions(seconds=seconds, scene=scene.value, seed=seed, rig_id=rig,
                                       lidar_start_azimuth=math.radians(lidar_start_deg),
-                                      calib_seconds=calib_seconds, overwrite=overwrite, progress=True)
+                                      calib_seconds=calib_seconds, overwrite=overwrite, progress=True,
+                                      radar_profile=radar_profile)
     res = sim_simulate.simulate_drive(out, options)
     if as_json:
         output.emit_json(res)
