@@ -291,6 +291,10 @@ def validate_drive(path: str | Path) -> list[Problem]:
     j = root / DRIVE_JSON
     if (root / (DRIVE_JSON + TMP_SUFFIX)).exists():
         problems.append(Problem("temp_file", DRIVE_JSON + TMP_SUFFIX, "leftover temporary metadata file"))
+    for left in sorted(root.iterdir()):   # store.drive_parts' staging folders (.PART.importing.tmp)
+        if left.is_dir() and left.name.endswith(TMP_SUFFIX):
+            problems.append(Problem("temp_file", left.name, "leftover folder of an interrupted import (ignored by "
+                                    "the reader; the next import of that part removes it)"))
     if not j.is_file():
         problems.append(Problem("missing_metadata", DRIVE_JSON, "missing: the recording is incomplete "
                                 "(drive.json is written last)", fatal=True))
@@ -337,9 +341,10 @@ def validate_drive(path: str | Path) -> list[Problem]:
                 problems.append(Problem("count_mismatch", sub or ".", f"{n_sweeps} lidar sweeps on disk, "
                                         f"drive.json says {want['lidar_sweeps']}", seq))
     # Missing files are reported once: drop duplicates (listed-in-manifest and numbering gap).
+    # Each missing part is its own problem (they all point at drive.json).
     seen, out = set(), []
     for p in problems:
-        once = (p.code, p.path)
+        once = (p.code, p.path, p.message if p.code == "missing_part" else "")
         if once in seen:
             continue
         seen.add(once)
