@@ -43,10 +43,12 @@ arithmetic with a full eigh per bin: the benchmark baseline and the test oracle.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 from numpy.lib.stride_tricks import sliding_window_view
 
 from radar.grid import PolarGrid
@@ -195,47 +197,62 @@ def _snapshots(range_spec: np.ndarray, cfg: MusicConfig) -> tuple[np.ndarray, in
 # ---------------------------------------------------------------------------------------------
 # Vectorised MUSIC
 
-@lru_cache(maxsize=8)
-def _real_q_block(L: int) -> np.ndarray:
-    """(2L, 2L) real matrix mapping [Re x | Im x] to [Re(Q^H x) | Im(Q^H x)] (row vectors)."""
-    qc = unitary_q(L).conj()          # x^T conj(Q) = (Q^H x)^T
-    blk = np.block([[qc.real, qc.imag], [-qc.imag, qc.real]])
-    blk.setflags(write=False)
-    return blk
+@njit(cache=True, nogil=True)
+def _covariance_kernel(yr: np.ndarray, yi: np.ndarray, L: int) -> np.ndarray:
+    """C (L, L, n) from Re y and Im y (S, n_ch, n): the bin index innermost, so each step is a
+    vector operation over the bins. Row p of X holds Re z_p and Im z_p of every subarray, times
+    sqrt 2 (the mirrored sums and differences of Q^H, see smoothed_covariance_real)."""
+    S, n_ch, n = yr.shape
+    M = n_ch - L + 1
+    h = L // 2
+    x = np.empty((L, 2 * M, n))
+    c = np.zeros((L, L, n))
+    r2 = math.sqrt(2.0)
+    for s in range(S):
+        for m in range(M):
+            for p in range(h):
+                lo, hi = m + p, m + L - 1 - p
+                for b in range(n):
+                    x[p, m, b] = yr[s, lo, b] + yr[s, hi, b]             # Re z_p
+                    x[p, M + m, b] = yi[s, lo, b] + yi[s, hi, b]         # Im z_p
+                    x[L - h + p, m, b] = yi[s, lo, b] - yi[s, hi, b]     # Re z_{L-h+p}
+                    x[L - h + p, M + m, b] = yr[s, hi, b] - yr[s, lo, b]  # Im z_{L-h+p}
+            if L % 2:
+                for b in range(n):
+                    x[h, m, b] = r2 * yr[s, m + h, b]
+                    x[h, M + m, b] = r2 * yi[s, m + h, b]
+        for p in range(L):
+            for q in range(p, L):
+                for t in range(2 * M):
+                    for b in range(n):
+                        c[p, q, b] += x[p, t, b] * x[q, t, b]
+    scale = 0.5 / (M * S)
+    for p in range(L):
+        for q in range(p, L):
+            for b in range(n):
+                c[p, q, b] *= scale
+                c[q, p, b] = c[p, q, b]
+    return c
+
+
+def _covariances(y: np.ndarray, L: int) -> np.ndarray:
+    """Real C (L, L, n) for y (n, n_ch) or (S, n, n_ch), the mean over the S snapshots."""
+    y3 = y[None] if y.ndim == 2 else y
+    yt = y3.transpose(0, 2, 1)
+    return _covariance_kernel(np.ascontiguousarray(yt.real), np.ascontiguousarray(yt.imag), L)
 
 
 def smoothed_covariance_real(y: np.ndarray, L: int) -> np.ndarray:
     """Real symmetric (n, L, L) C = Q^H R_fb Q of the smoothed, forward-backward covariances.
 
     C = Re(Z Z^H) / M with Z = Q^H [y_0 .. y_{M-1}] the transformed subarrays, i.e. the
-    Gram matrix of the 2M real vectors Re z_m, Im z_m. For even L, Q^H only adds and
-    subtracts mirrored elements (z_p = (x_p + x_{L-1-p}) / sqrt 2 and
-    z_{L/2+p} = j (x_{L-1-p} - x_p) / sqrt 2), so the real vectors come from sliding windows
-    of Re y and Im y without a matrix product.
+    Gram matrix of the 2M real vectors Re z_m, Im z_m (Q^H J conj(R_f) J Q = conj(Q^H R_f Q),
+    so the backward half only takes the real part). Q^H only adds and subtracts mirrored
+    elements (z_p = (x_p + x_{L-1-p}) / sqrt 2, z_{L-h+p} = j (x_{L-1-p} - x_p) / sqrt 2 for
+    p < h = L // 2, and z_h = x_h for odd L), so the real vectors need no matrix product.
+    music works on the (L, L, n) layout of the same numbers.
     """
-    n, n_ch = y.shape
-    M = n_ch - L + 1
-    if L % 2:
-        ri = np.concatenate([sliding_window_view(y.real, L, axis=1),
-                             sliding_window_view(y.imag, L, axis=1)], axis=2)   # (n, M, 2L)
-        z = (ri.reshape(n * M, 2 * L) @ _real_q_block(L)).reshape(n, 2 * M, L)
-        zt = np.ascontiguousarray(z.transpose(0, 2, 1))
-        c = zt @ z
-        c *= 1.0 / M
-        return c
-    h = L // 2
-    yr = sliding_window_view(np.ascontiguousarray(y.real), M, axis=1)   # (n, L, M): y[b, l + m]
-    yi = sliding_window_view(np.ascontiguousarray(y.imag), M, axis=1)
-    fr, fi = yr[:, :h], yi[:, :h]                                        # x_p
-    br, bi = yr[:, L - 1:L - 1 - h:-1], yi[:, L - 1:L - 1 - h:-1]        # x_{L-1-p}
-    xt = np.empty((n, L, 2 * M))
-    np.add(fr, br, out=xt[:, :h, :M])          # Re z_p       (times sqrt 2)
-    np.add(fi, bi, out=xt[:, :h, M:])          # Im z_p
-    np.subtract(fi, bi, out=xt[:, h:, :M])     # Re z_{h+p} = -Im(x_{L-1-p} - x_p)
-    np.subtract(br, fr, out=xt[:, h:, M:])     # Im z_{h+p} = Re(x_{L-1-p} - x_p)
-    c = xt @ xt.transpose(0, 2, 1)
-    c *= 0.5 / M
-    return c
+    return np.ascontiguousarray(_covariances(np.asarray(y, dtype=np.complex128), L).transpose(2, 0, 1))
 
 
 def music(range_spec: np.ndarray, polar: PolarGrid, config: MusicConfig = MusicConfig()) -> MusicResult:
@@ -244,24 +261,21 @@ def music(range_spec: np.ndarray, polar: PolarGrid, config: MusicConfig = MusicC
     y, n, L, kmax, M = _snapshots(range_spec, cfg)
     n_az = polar.n_azimuth
 
-    if y.ndim == 3:   # several snapshots per range bin (the loops of a multi-chirp frame)
-        c = np.mean([smoothed_covariance_real(ys, L) for ys in y], axis=0)
-    else:
-        c = smoothed_covariance_real(y, L)
+    c = _covariances(y, L)                 # (L, L, n); several snapshots per bin are averaged
     diag = np.arange(L)
-    tr = np.einsum("bii->b", c)
-    live = tr > 0.0                                    # an all-zero bin has order 0, flat row
-    c[:, diag, diag] += (cfg.loading / L) * tr[:, None]
+    tr = c[diag, diag].sum(axis=0)
+    live = tr > 0.0                        # an all-zero bin has order 0, flat row
+    c[diag, diag] += (cfg.loading / L) * tr
     order = np.zeros(n, dtype=np.int64)
 
     cand = np.flatnonzero(live) if kmax > 0 else np.zeros(0, dtype=np.int64)
 
     g = None
     if cand.size:
-        cs = c if cand.size == n else c[cand]
-        lam, tri, conv = eigvalsh_tridiag(cs)                         # ascending (nc, L)
+        cs = c if cand.size == n else c[:, :, cand]
+        lam, tri, conv = eigvalsh_tridiag(cs, matrix_axis=2)          # ascending (nc, L)
         if not conv.all():
-            lam[~conv] = np.linalg.eigvalsh(cs[~conv])
+            lam[~conv] = np.linalg.eigvalsh(cs[:, :, ~conv].transpose(2, 0, 1))
         k = _mdl(lam, M, kmax)
         order[cand] = k
         rows = np.flatnonzero(k > 0)
@@ -282,10 +296,10 @@ def music(range_spec: np.ndarray, polar: PolarGrid, config: MusicConfig = MusicC
     return MusicResult(pseudo=pseudo, order=order)
 
 
-def _signal_projectors(c: np.ndarray, tri: tuple[np.ndarray, np.ndarray, np.ndarray], lam: np.ndarray,
+def _signal_projectors(c: np.ndarray, tri: tuple[np.ndarray, ...], lam: np.ndarray,
                        rows: np.ndarray, k: np.ndarray, kmax: int) -> np.ndarray:
-    """G = Es Es^T of the k signal eigenvectors of c[rows], given all of c's ascending eigenvalues
-    lam and tridiagonal forms tri (radar.smalleig.eigvalsh_tridiag).
+    """G = Es Es^T of the k signal eigenvectors of the matrices `rows` of c (L, L, n), given all of
+    c's ascending eigenvalues lam and tridiagonal forms tri (radar.smalleig.eigvalsh_tridiag).
 
     Compiled inverse iteration on the tridiagonal form: shift lambda_i + 1e-14 lambda_1
     (the eigenvalues are accurate to a few 1e-16 lambda_1), a fixed random start vector per
@@ -293,11 +307,11 @@ def _signal_projectors(c: np.ndarray, tri: tuple[np.ndarray, np.ndarray, np.ndar
     signal eigenvalues). Any bin with a vector whose residual |(T - lambda_i) x| exceeds
     1e-10 lambda_1 gets a full LAPACK eigh instead.
     """
-    v, ok = top_eigenvectors(tri, lam, rows, k, _start_vectors(c.shape[-1], kmax))
+    v, ok = top_eigenvectors(tri, lam, rows, k, _start_vectors(c.shape[0], kmax))
     bad = ~ok | ~np.isfinite(v).all(axis=(1, 2))
     if bad.any():
         kk = v.shape[1]
-        _, vecs = np.linalg.eigh(c[rows[bad]])
+        _, vecs = np.linalg.eigh(c[:, :, rows[bad]].transpose(2, 0, 1))
         full = vecs[:, :, ::-1][:, :, :kk].transpose(0, 2, 1)         # top kk as rows
         keep = np.arange(kk)[None, :, None] < k[bad][:, None, None]
         v[bad] = np.where(keep, full, 0.0)

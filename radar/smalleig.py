@@ -136,26 +136,105 @@ def _ql_eigenvalues(d: np.ndarray, e: np.ndarray) -> bool:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _ql_step(di: np.ndarray, di1: np.ndarray, ei: np.ndarray, ei1: np.ndarray, s: np.ndarray, c: np.ndarray,
+             p: np.ndarray, g: np.ndarray, lim: np.ndarray, i: int) -> None:
+    """Row i of one QL sweep for every matrix b with i < lim[b] (the others pass unchanged),
+    written branch-free so that it compiles to vector operations. An exact underflow (r = 0)
+    sets lim[b] = -1: that matrix's sweep stops there."""
+    for b in range(di.shape[0]):
+        act = i < lim[b]
+        sb, cb, pb, gb = s[b], c[b], p[b], g[b]
+        f = sb * ei[b]
+        bb = cb * ei[b]
+        r = math.sqrt(f * f + gb * gb)
+        und = act & (r == 0.0)
+        step = act & (r != 0.0)
+        inv = 1.0 / r
+        sn = f * inv
+        cn = gb * inv
+        gg = di1[b] - pb
+        rr = (di[b] - gg) * sn + 2.0 * cn * bb
+        pn = sn * rr
+        ei1[b] = r if act else ei1[b]
+        di1[b] = (gg + pn) if step else ((di1[b] - pb) if und else di1[b])
+        s[b] = sn if step else sb
+        c[b] = cn if step else cb
+        p[b] = pn if step else pb
+        g[b] = (cn * rr - bb) if step else gb
+        lim[b] = -1 if und else lim[b]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _ql_lockstep(d: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """Implicit QL on all tridiagonals (d, e) (L, n) at once, in place: d gets the (unsorted)
+    eigenvalues. The same l for every matrix, each with its own split point m and shift; a
+    matrix whose l has converged, or whose sweep is shorter, passes through the step unchanged
+    (a select, so the step is a vector operation over the n matrices). False where a
+    matrix did not converge in 60 sweeps of one l."""
+    L, n = d.shape
+    ok = np.ones(n, dtype=np.bool_)
+    m = np.empty(n, dtype=np.int64)
+    s, c, p, g = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    live = np.empty(n, dtype=np.bool_)
+    lim = np.empty(n, dtype=np.int64)
+    for l in range(L - 1):  # noqa: E741 - the textbook's name
+        for it in range(61):
+            top = l
+            for b in range(n):
+                mb = l
+                while mb < L - 1 and abs(e[mb, b]) > EPS * (abs(d[mb, b]) + abs(d[mb + 1, b])):
+                    mb += 1
+                m[b] = mb
+                live[b] = mb > l
+                top = max(top, mb)
+            if top == l:
+                break
+            if it == 60:
+                for b in range(n):
+                    if live[b]:
+                        ok[b] = False
+                break
+            for b in range(n):
+                gb = (d[l + 1, b] - d[l, b]) / (2.0 * e[l, b])
+                r = math.sqrt(gb * gb + 1.0)
+                g[b] = d[m[b], b] - d[l, b] + e[l, b] / (gb + (r if gb >= 0.0 else -r))
+                s[b], c[b], p[b] = 1.0, 1.0, 0.0
+            for b in range(n):
+                lim[b] = m[b] if live[b] else -1
+            for i in range(top - 1, l - 1, -1):
+                _ql_step(d[i], d[i + 1], e[i], e[i + 1], s, c, p, g, lim, i)
+            for b in range(n):
+                if live[b] and lim[b] < 0:             # underflow: split there, search again
+                    e[m[b], b] = 0.0
+                    live[b] = False
+            for b in range(n):
+                if live[b]:
+                    d[l, b] -= p[b]
+                    e[l, b] = g[b]
+                    e[m[b], b] = 0.0
+    return ok
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _eigvalsh_tridiag(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    L, n = a.shape[0], a.shape[2]
+    n = a.shape[2]
     d, e, hv = _tridiagonalise(a)
-    lam = np.empty((n, L))
-    ok = np.empty(n, dtype=np.bool_)
-    dw = np.empty(L)
-    ew = np.empty(L)
+    dw = d.copy()
+    ok = _ql_lockstep(dw, e.copy())
+    lam = np.ascontiguousarray(dw.T)
     for b in range(n):
-        dw[:] = d[:, b]
-        ew[:] = e[:, b]
-        ok[b] = _ql_eigenvalues(dw, ew)
-        lam[b] = dw
-    return lam, np.ascontiguousarray(d.T), np.ascontiguousarray(e.T), hv, ok
+        lam[b].sort()
+    return lam, np.ascontiguousarray(d.T), np.ascontiguousarray(e.T), np.ascontiguousarray(hv.transpose(2, 0, 1)), ok
 
 
-def eigvalsh_tridiag(c: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
-    """For c (n, L, L) real symmetric: ascending eigenvalues (n, L), the tridiagonal forms
-    (d, e (n, L), Householder vectors (L, L, n)) for `top_eigenvectors`, and a per-matrix
-    convergence flag (False: use LAPACK for that matrix)."""
-    a = np.ascontiguousarray(np.asarray(c, dtype=np.float64).transpose(1, 2, 0))
+def eigvalsh_tridiag(c: np.ndarray, matrix_axis: int = 0) -> tuple[np.ndarray, tuple[np.ndarray, ...], np.ndarray]:
+    """Eigenvalues of a stack of real symmetric matrices, c (n, L, L) (matrix_axis=0) or
+    (L, L, n) (matrix_axis=2, the kernels' own layout, no transpose); c is not modified.
+    Returns the ascending eigenvalues (n, L), the tridiagonal forms (d, e (n, L), Householder
+    vectors (n, L, L)) for `top_eigenvectors`, and a per-matrix convergence flag (False: use
+    LAPACK for that matrix)."""
+    c = np.asarray(c, dtype=np.float64)
+    a = np.array(c.transpose(1, 2, 0) if matrix_axis == 0 else c, order="C")
     lam, d, e, hv, ok = _eigvalsh_tridiag(a)
     return lam, (d, e, hv), ok
 
@@ -227,7 +306,6 @@ def _top_eigenvectors(d: np.ndarray, e: np.ndarray, hv: np.ndarray, lam: np.ndar
     v = np.zeros((ns, kk, L))
     ok = np.ones(ns, dtype=np.bool_)
     x = np.empty(L)
-    w = np.empty(L)
     dg, u1, u2 = np.empty(L), np.empty(L), np.empty(L)
     for j in range(ns):
         b = bins[j]
@@ -257,16 +335,16 @@ def _top_eigenvectors(d: np.ndarray, e: np.ndarray, hv: np.ndarray, lam: np.ndar
             if not math.sqrt(res) <= tol * top:
                 ok[j] = False
             v[j, i] = x
-        for i in range(k[j]):                     # x -> H_0 (H_1 (... H_{L-3} x))
-            for h in range(L - 3, -1, -1):
-                w[:] = hv[h, :, b]
-                s = 2.0 * _dot(w, v[j, i])
+        for h in range(L - 3, -1, -1):            # x -> H_0 (H_1 (... H_{L-3} x))
+            w = hv[b, h]
+            for i in range(k[j]):
+                sc = 2.0 * _dot(w, v[j, i])
                 for r in range(L):
-                    v[j, i, r] -= s * w[r]
+                    v[j, i, r] -= sc * w[r]
     return v, ok
 
 
-def top_eigenvectors(tri: tuple[np.ndarray, np.ndarray, np.ndarray], lam: np.ndarray, bins: np.ndarray,
+def top_eigenvectors(tri: tuple[np.ndarray, ...], lam: np.ndarray, bins: np.ndarray,
                      k: np.ndarray, start: np.ndarray, shift: float = 1e-14,
                      tol: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:
     """The k[j] eigenvectors of the largest eigenvalues of matrix bins[j] (from eigvalsh_tridiag's

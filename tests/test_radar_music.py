@@ -9,6 +9,8 @@ from radar.fft import range_fft
 from radar.formats import grids
 from radar.music import (
     MusicConfig,
+    _signal_projectors,
+    _start_vectors,
     _trig_basis,
     _trig_map,
     music,
@@ -17,6 +19,7 @@ from radar.music import (
     steering,
     unitary_q,
 )
+from radar.smalleig import eigvalsh_tridiag, top_eigenvectors
 from radar.synthetic import demo_scene_adc, point_targets_adc
 
 
@@ -111,16 +114,18 @@ def test_trig_polynomial_map():
 def test_signal_projector_safety_net():
     """A bin whose inverse iteration cannot converge (here: a wrong eigenvalue) falls back to a
     full eigh, so the projector is still exact."""
-    from radar.music import _signal_projectors
-
     rng = np.random.default_rng(0)
     vecs = np.linalg.qr(rng.standard_normal((16, 16)))[0]
     lam = np.array([5.0, 2.0] + [1e-3] * 14)
     c = (vecs * lam) @ vecs.T
-    c = np.stack([c, c])
-    lam_asc = np.stack([np.sort(lam), np.sort(lam)])
+    c = np.stack([c, c], axis=-1)                 # (L, L, n): the layout music works in
+    lam_asc, tri, conv = eigvalsh_tridiag(c, matrix_axis=2)
+    assert conv.all()
+    np.testing.assert_allclose(lam_asc, np.stack([np.sort(lam)] * 2), atol=1e-14)
     lam_asc[1, -2] = 3.0                          # bin 1 gets a wrong second eigenvalue
-    g = _signal_projectors(c, np.arange(2), lam_asc, np.array([2, 2]), 6)
+    _, ok = top_eigenvectors(tri, lam_asc, np.arange(2), np.array([2, 2]), _start_vectors(16, 6))
+    assert ok.tolist() == [True, False]           # the residual check catches it
+    g = _signal_projectors(c, tri, lam_asc, np.arange(2), np.array([2, 2]), 6)
     truth = vecs[:, :2] @ vecs[:, :2].T
     np.testing.assert_allclose(g[0], truth, atol=1e-9)
     np.testing.assert_allclose(g[1], truth, atol=1e-9)
