@@ -77,11 +77,20 @@ def _times(cloud: np.ndarray, stamp: float, xyz: np.ndarray, period: float) -> t
     return stamp + frac * period, "azimuth"
 
 
+_BEAM_COUNTS = (1, 2, 4, 8, 16, 32, 40, 64, 128)   # spinning LiDARs have one of these beam counts
+
+
 def _rings(cloud: np.ndarray, xyz: np.ndarray) -> np.ndarray:
-    """uint8 ring per point, 0 = the highest beam (by median elevation)."""
+    """uint8 ring per point, 0 = the highest beam.
+
+    A ring field whose ids run monotonically with elevation keeps its numbering, flipped where the
+    driver counts from the lowest beam (Velodyne): ring = N - 1 - id, N the smallest usual beam
+    count above every id, so a beam that saw nothing in one sweep does not renumber the others.
+    Otherwise (no field, or ids out of elevation order) the rings are ranked by median elevation."""
     names = cloud.dtype.names or ()
     elev = np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1]))
     raw = next((np.asarray(cloud[n]).astype(np.int64) for n in _RING_FIELDS if n in names), None)
+    field = raw is not None
     if raw is None:
         # Elevation clusters: beams of a spinning LiDAR sit at fixed elevations.
         deg = np.degrees(elev)
@@ -91,6 +100,13 @@ def _rings(cloud: np.ndarray, xyz: np.ndarray) -> np.ndarray:
         raw = np.searchsorted(edges, deg)
     ids, inv = np.unique(raw, return_inverse=True)
     med = np.array([np.median(elev[inv == k]) for k in range(len(ids))])
+    if field and len(ids) > 1 and ids.min() >= 0:
+        step = np.diff(med)
+        n = next((c for c in _BEAM_COUNTS if c > ids.max()), int(ids.max()) + 1)
+        if np.all(step > 0) and n <= 256:          # id 0 the lowest beam
+            return (n - 1 - raw).astype(np.uint8)
+        if np.all(step < 0) and ids.max() < 256:   # id 0 the highest beam already
+            return raw.astype(np.uint8)
     rank = np.empty(len(ids), dtype=np.int64)
     rank[np.argsort(-med, kind="stable")] = np.arange(len(ids))
     if len(ids) > 256:
@@ -98,9 +114,24 @@ def _rings(cloud: np.ndarray, xyz: np.ndarray) -> np.ndarray:
     return rank[inv].astype(np.uint8)
 
 
-def estimate_columns(ring: np.ndarray) -> int:
-    """Firing columns per sweep: the point count of the fullest ring (a ring fires once a column)."""
-    return int(np.bincount(ring).max()) if ring.size else 0
+def estimate_columns(ring: np.ndarray, t: np.ndarray, period: float) -> int:
+    """Firing columns per sweep. Each ring fires once a column, so the typical time between two
+    consecutive points of one ring is the column period (the median over rings, robust to
+    columns without a return); without distinct times, the point count of the fullest ring."""
+    if not ring.size:
+        return 0
+    steps = []
+    for r in np.unique(ring):
+        tr = np.sort(t[ring == r])
+        d = np.diff(tr)
+        d = d[d > 0]
+        if d.size >= 8:
+            steps.append(float(np.median(d)))
+    if steps and period > 0:
+        n = int(round(period / float(np.median(steps))))
+        if n >= 1:
+            return n
+    return int(np.bincount(ring).max())
 
 
 def normalise_sweep(cloud: np.ndarray, stamp: float, period: float, where: str,
@@ -129,10 +160,13 @@ def normalise_sweep(cloud: np.ndarray, stamp: float, period: float, where: str,
     if top > 1.0:                      # 0..255 (Velodyne) or raw counts: scale into [0, 1]
         inten = inten / (255.0 if top <= 255.0 else top)
     ring = _rings(cloud, xyz)
-    n_cols = int(columns) if columns else estimate_columns(ring)
+    n_cols = int(columns) if columns else estimate_columns(ring, t, float(period))
     t_start = float(t[0])
     frac = (t - t_start) / float(period)
-    column = np.clip(np.floor(frac * n_cols), 0, n_cols - 1).astype(np.int32)
+    # A thousandth of a column of slack: a time stored as float32 seconds after the stamp is off
+    # by a few ns, which must not move a point at a column's first instant into the column before
+    # (a laser's own firing offset inside a column is microseconds, far above it).
+    column = np.clip(np.floor(frac * n_cols + 1e-3), 0, n_cols - 1).astype(np.int32)
     points = np.column_stack([xyz, np.clip(inten, 0.0, 1.0)]).astype(np.float32)
     return ImportedSweep(points, t, ring, column, t_start, time_field, int((~finite).sum()), int(zero.sum()),
                          {"columns": n_cols, "span_s": float(t[-1] - t[0])})

@@ -47,7 +47,7 @@ def _damage(root: Path) -> None:
     with np.load(c1) as z:
         adc, t = z["adc"], z["t"]
     tmp = root / "radar" / "bad.npz"
-    write_npz(tmp, {"adc": adc[:, :, :31], "t": t})
+    write_npz(tmp, {"adc": adc[:, :, :, :31], "t": t})
     os.replace(tmp, c1)
     meta["files"]["radar/chunk_000001.npz"]["bytes"] = c1.stat().st_size   # so the shape check is reached
     c2 = root / "radar" / "chunk_000002.npz"

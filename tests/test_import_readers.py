@@ -382,3 +382,24 @@ def test_bad_rig_files_name_the_field(tmp_path: Path, text: str, message: str) -
     (tmp_path / "rig.yaml").write_text(text)
     with pytest.raises(RigError, match=message):
         read_rig(tmp_path / "rig.yaml")
+
+
+def test_velodyne_rings_keep_their_numbers_when_a_beam_saw_nothing() -> None:
+    """16 beams, the top one (Velodyne id 15) without a return in this sweep: the others must not
+    be renumbered, and the columns come from each ring's firing period, not its point count."""
+    n_cols, period = 90, 0.1
+    col = np.repeat(np.arange(n_cols), 15)
+    ring = np.tile(np.arange(15), n_cols)                      # ids 0..14: beam 15 returned nothing
+    keep = (col * 7 + ring) % 5 != 0                           # and a fifth of the returns are missing
+    col, ring = col[keep], ring[keep]
+    pts = np.zeros(len(col), dtype=VELODYNE)
+    az = -2 * np.pi * col / n_cols
+    elev = np.radians(-15.0 + 2.0 * ring)
+    pts["x"], pts["y"], pts["z"] = 20 * np.cos(az) * np.cos(elev), 20 * np.sin(az) * np.cos(elev), 20 * np.sin(elev)
+    pts["ring"] = ring
+    pts["time"] = (col * (period / n_cols) - period).astype(np.float32)   # stamped at the last packet
+    sw = normalise_sweep(pts, 50.0, period, "test")
+    assert sw.stats["columns"] == n_cols
+    order = np.argsort(pts["time"], kind="stable")
+    np.testing.assert_array_equal(sw.ring, 15 - ring[order])   # 0 = the (absent) top beam
+    np.testing.assert_array_equal(sw.column, col[order])
