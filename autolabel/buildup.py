@@ -155,8 +155,16 @@ def _problem_summary(problems: list) -> list[str]:
 _KINDS = ("data_fft", "data_music", "img_fft", "img_music", "sweep")
 _NOT_CONFIDENT = ("clock offset not confident (confidence {:.2f} < " + str(CONFIDENT) + "): "
                   "check it, or set one with `radarlabel drive set-offset`")
-_AT_EDGE = ("clock offset {:+.1f} ms is at the edge of the +-{:g} s search window: widen it with "
-            "--sync-window-s (or set one with `radarlabel drive set-offset`)")
+
+
+def window_edge_note(sync_info: dict) -> str | None:
+    """The note for a clock offset found at the edge of its search window (autolabel.sync's
+    at_edge), from the sync summary a build stores (SyncResult.to_dict()); None otherwise."""
+    if not sync_info.get("at_edge"):
+        return None
+    return (f"clock offset {float(sync_info['offset_s']) * 1e3:+.1f} ms is at the edge of the "
+            f"+-{float(sync_info['window_s']):g} s search window: widen it with --sync-window-s "
+            "(or set one with `radarlabel drive set-offset`)")
 
 
 @dataclass
@@ -329,8 +337,9 @@ def _clock_offset(pl: _Planning, T: np.ndarray, geometry: ScanGeometry, cut: flo
     if pl.reuse and pl.stored and pl.stored["estimate_offset"] is not None \
             and old_sync.get("source") == "estimate" and old_sync.get("T_key") == _T_key(T):
         sync_info = dict(pl.old["sync"])
-        if sync_info.get("at_edge"):
-            pl.notes.append(_AT_EDGE.format(float(pl.stored["estimate_offset"]) * 1e3, sync_info.get("window_s")))
+        edge = window_edge_note(sync_info)
+        if edge:
+            pl.notes.append(edge)
         elif not sync_info.get("confident", True):
             pl.notes.append(_NOT_CONFIDENT.format(sync_info.get("confidence", 0)))
         pl.say(f"{pl.name}: clock offset reused from the last build")
@@ -346,7 +355,7 @@ def _clock_offset(pl: _Planning, T: np.ndarray, geometry: ScanGeometry, cut: flo
     res = sync_drive(sorted(ref_times), sweep_points, drive.radar_t, drive.read_radar, -float(t_er[2, 3]),
                      pl.options.sync, _range_doppler_s(drive.radar_profile), drive.radar_usable,
                      BEVGrid(pl.options.resolution_m), drive.radar_profile)
-    edge = _AT_EDGE.format(res.offset_s * 1e3, res.window_s) if res.at_edge else ""
+    edge = window_edge_note(res.to_dict()) or ""
     pl.say(f"{pl.name}: clock offset {res.offset_s * 1e3:+.2f} ms, confidence {res.confidence:.2f}"
            f"{'' if res.confident else ' (NOT confident)'}{'; ' + edge if edge else ''}")
     if edge:
@@ -510,4 +519,4 @@ def build_drive(path: str | Path, engine: Engine, data_root: str | Path, options
 
 
 __all__ = ["BuildOptions", "DrivePlan", "plan_drive", "build_frames", "frame_arrays", "commit_frames",
-           "finish_drive", "build_drive", "drive_name_of", "DERIVED_VERSION"]
+           "finish_drive", "build_drive", "drive_name_of", "window_edge_note", "DERIVED_VERSION"]

@@ -46,7 +46,8 @@ With nothing moving there is no moving object: motion = 0, the confidence is 0 a
 (then 0) is flagged as not confident (confidence < 0.5).
 
 The window: +-`window_s` (0.15 s by default; `radarlabel build --sync-window-s`). An offset found
-within one coarse step of its edge (`at_edge`) is flagged as not confident whatever its
+within one coarse step of its edge, or whose best coarse offset is the window's first or last
+(`at_edge`), is flagged as not confident whatever its
 confidence: the best score lies at the border, so the true offset may lie outside. Clocks that
 are only roughly aligned (a start time typed in for a DCA1000 capture) need a wider window; the
 cost grows with it: 2 W / coarse_step offsets are scored and the radar frames within W of the
@@ -483,16 +484,17 @@ def estimate_offset(objects: Sequence[ObjectPoints], radar_t: np.ndarray,
     offs = np.concatenate([coarse, fine])
     sc = np.concatenate([s, fs])
     by_offset = np.argsort(offs, kind="stable")
-    edge = at_window_edge(float(off), config)
+    edge = k in (0, len(coarse) - 1) or at_window_edge(float(off), config)
     return SyncResult(float(off), conf, conf >= CONFIDENT and not edge, sigma, n_moving, int(len(pb.xy)),
                       len(objects), float(np.median(speed)), len(frame_ids), offs[by_offset], sc[by_offset],
                       config.window_s, edge)
 
 
 def at_window_edge(offset_s: float, config: SyncConfig = SyncConfig()) -> bool:
-    """Whether an offset lies within one coarse step of the search window's edge: the score still
-    rose towards the edge, so the true offset may lie beyond it (a DCA1000 capture's
-    approximate --start-time, say) and the window should be widened."""
+    """Whether an offset lies within one coarse step of the search window's edge (or beyond it:
+    the fine search reaches two coarse steps past the best coarse offset): the score still rose
+    towards the edge, so the true offset may lie beyond it (a DCA1000 capture's approximate
+    --start-time, say) and the window should be widened."""
     return abs(offset_s) >= config.window_s - config.coarse_step_s
 
 

@@ -75,6 +75,10 @@ def build(drives: List[Path] = typer.Argument(..., help="Drive folders (docs/dri
     n = workers if workers is not None else max(1, min(len(drives), os.cpu_count() or 1))
     report = runner.run_build([str(d) for d in drives], db_url, data, options, workers=n, import_truth=truth,
                               progress=True, log=output.log)
+    for r in report["drives"]:   # an offset at the window's edge is said even under --json (on stderr)
+        note = buildup.window_edge_note(r.get("sync") or {})
+        if note:
+            output.log(f"{r['drive']}: {note}")
     if as_json:
         output.emit_json(report)
     else:
