@@ -48,6 +48,12 @@ def car(x, y, yaw=0.0, cls=CAR, size=(4.6, 1.85, 1.45)):
     return (VEHICLE, cls, x, y, size[0], size[1], yaw, -0.5, size[2] - 0.5)
 
 
+def paper_adc(counts, volts_per_lsb):
+    """The paper radar's (1024, 32) complex snapshot of a frame in the drive format's layout
+    (loops, slots, rx, samples, 2)."""
+    return counts_to_complex(counts[0, 0].transpose(1, 0, 2), volts_per_lsb)
+
+
 def spectrum(adc):
     """Unwindowed range FFT and 32-channel beamformer at u: power per (bin, u)."""
     return np.fft.fft(adc, axis=0)
@@ -118,7 +124,7 @@ def test_measured_snr_matches_link_budget():
     rng = np.random.default_rng(1)
     sig, noise = [], []
     for _ in range(20):
-        adc = counts_to_complex(m.frame(snap, rng).counts, cfg.volts_per_lsb)
+        adc = paper_adc(m.frame(snap, rng).counts, cfg.volts_per_lsb)
         spec = np.fft.fft(adc, axis=0)
         beam = spec @ np.ones(N_CHANNELS)
         sig.append(abs(beam[133]) ** 2)
@@ -216,9 +222,9 @@ def test_ghosts_mirror_vehicles_across_a_barrier():
     r, az = float(sc.rng_m[k]), math.atan2(sc.y[k], sc.x[k])
     m_off = RadarModel(np.eye(4), None, RadarConfig(fluctuation="none", ghosts=False))
     rng = np.random.default_rng(3)
-    on = np.mean([beam_power(counts_to_complex(m.frame(snap_of([veh, barrier]), rng).counts, 1.0), r, az)
+    on = np.mean([beam_power(paper_adc(m.frame(snap_of([veh, barrier]), rng).counts, 1.0), r, az)
                   for _ in range(8)])
-    off = np.mean([beam_power(counts_to_complex(m_off.frame(snap_of([veh, barrier]), rng).counts, 1.0), r, az)
+    off = np.mean([beam_power(paper_adc(m_off.frame(snap_of([veh, barrier]), rng).counts, 1.0), r, az)
                    for _ in range(8)])
     assert 10 * math.log10(on / off) > 10.0
 
@@ -234,17 +240,17 @@ def test_rig_artefacts_fixed_per_rig_and_not_shift_invariant():
 
     def mean_frame(seed):
         rng = np.random.default_rng(seed)
-        return np.mean([counts_to_complex(m.frame(empty, rng).counts, cfg.volts_per_lsb) for _ in range(32)], axis=0)
+        return np.mean([paper_adc(m.frame(empty, rng).counts, cfg.volts_per_lsb) for _ in range(32)], axis=0)
 
     m1, m2 = mean_frame(1), mean_frame(2)   # two "drives" of one rig
-    fixed = np.fft.fft(a.artefacts.fixed_adc, axis=0)
+    fixed = np.fft.fft(a.artefacts.fixed_adc[0].T, axis=0)
     d = np.fft.fft(m1 - m2, axis=0)
     # The fixed pattern (leakage, mount clutter) is the same in both; what differs is noise/sqrt(32).
     near = slice(0, 4)
     assert np.abs(d[near]).max() < 0.05 * np.abs(fixed[near]).max()
     # Noise floor: raised near the radar (leakage skirt), flat far out.
     rng = np.random.default_rng(4)
-    frames = [counts_to_complex(m.frame(empty, rng).counts, 1.0) - a.artefacts.fixed_adc / cfg.volts_per_lsb
+    frames = [paper_adc(m.frame(empty, rng).counts, 1.0) - a.artefacts.fixed_adc[0].T / cfg.volts_per_lsb
               for _ in range(16)]
     beams = np.mean([np.abs(np.fft.fft(np.fft.fft(f, axis=0), 64, axis=1)) ** 2 for f in frames], axis=0)
     p = beams.max(axis=1)      # strongest azimuth per range bin
@@ -256,7 +262,7 @@ def test_quantisation_noise_lsb_and_clipping_count():
     cfg = RadarConfig()
     m = RadarModel(np.eye(4), None, cfg)
     fr = m.frame(snap_of([]), np.random.default_rng(0))
-    assert fr.counts.dtype == np.int16 and fr.counts.shape == (N_SAMPLES, N_CHANNELS, 2)
+    assert fr.counts.dtype == np.int16 and fr.counts.shape == (1, 1, N_CHANNELS, N_SAMPLES, 2)
     assert fr.counts.std() == pytest.approx(cfg.noise_std_lsb, rel=0.05)
     assert fr.clipped == 0
     big = np.full((N_SAMPLES, N_CHANNELS), 2.0 * cfg.full_scale_v, dtype=np.complex64)
