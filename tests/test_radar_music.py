@@ -138,3 +138,75 @@ def test_other_subarray_lengths_match_loop(L, polar):
     fast, slow = music(y, polar, cfg), music_loop(y, polar, cfg)
     np.testing.assert_array_equal(fast.order, slow.order)
     assert np.abs(10 * np.log10(fast.pseudo) - 10 * np.log10(slow.pseudo)).max() < 0.05
+
+
+def _stack(L: int, rng: np.random.Generator) -> np.ndarray:
+    """Symmetric test matrices: random Gram matrices at scales 1e-30..1e30, rank-deficient ones,
+    zero, identity (one eigenvalue L times), a diagonal and an already tridiagonal one."""
+    x = rng.standard_normal((40, L, 2 * L))
+    x[:10, :, 2:] = 0.0                                    # rank 2
+    c = x @ x.transpose(0, 2, 1)
+    c[10:20] *= np.logspace(-30, 30, 10)[:, None, None]
+    c[20] = 0.0
+    c[21] = np.eye(L)
+    c[22] = np.diag(np.arange(L, dtype=float))
+    c[23] = np.diag(np.ones(L)) * 2 + np.diag(np.ones(L - 1), 1) + np.diag(np.ones(L - 1), -1)
+    return c
+
+
+@pytest.mark.parametrize("L", [2, 3, 4, 8, 15, 16])
+def test_compiled_eigenvalues_match_lapack(L):
+    c = _stack(L, np.random.default_rng(L))
+    lam, (d, e, hv), conv = eigvalsh_tridiag(c)
+    assert conv.all()
+    ref = np.linalg.eigvalsh(c)
+    scale = np.maximum(np.abs(ref).max(axis=1, keepdims=True), 1e-300)
+    assert (np.abs(lam - ref) / scale).max() < 1e-13
+    assert (np.diff(lam, axis=1) >= 0).all()               # ascending, as eigvalsh
+    # The tridiagonal form is an orthogonal similarity of c: Q^T c Q = T.
+    for b in (0, 15, 39):
+        q = np.eye(L)
+        for j in range(L):
+            q = q @ (np.eye(L) - 2.0 * np.outer(hv[b, j], hv[b, j]))
+        t = np.diag(d[b]) + np.diag(e[b, :-1], 1) + np.diag(e[b, :-1], -1)
+        np.testing.assert_allclose(q.T @ c[b] @ q, t, atol=1e-12 * scale[b, 0])
+    # The layout music uses gives the same numbers.
+    lam2, _, _ = eigvalsh_tridiag(np.ascontiguousarray(c.transpose(1, 2, 0)), matrix_axis=2)
+    np.testing.assert_array_equal(lam2, lam)
+
+
+@pytest.mark.parametrize("L", [4, 16])
+def test_compiled_top_eigenvectors_span_the_signal_subspace(L):
+    """For separated top eigenvalues the k vectors span exactly LAPACK's top-k eigenvectors, also
+    for a cluster of two equal signal eigenvalues (Gram-Schmidt spans it)."""
+    rng = np.random.default_rng(L)
+    vecs = np.linalg.qr(rng.standard_normal((30, L, L)))[0]
+    lam = np.sort(rng.uniform(1e-3, 1e-2, (30, L)), axis=1)
+    lam[:, -3:] = [1.0, 3.0, 9.0]
+    lam[:10, -3:] = [1.0, 4.0, 4.0]                        # a cluster in the signal subspace
+    c = np.einsum("bij,bj,bkj->bik", vecs, lam, vecs)
+    lam_asc, tri, conv = eigvalsh_tridiag(c)
+    k = np.full(30, 3)
+    v, ok = top_eigenvectors(tri, lam_asc, np.arange(30), k, _start_vectors(L, 3))
+    assert ok.all()
+    truth = np.einsum("bij,bkj->bik", vecs[:, :, -3:], vecs[:, :, -3:])
+    np.testing.assert_allclose(v.transpose(0, 2, 1) @ v, truth, atol=1e-9)
+
+
+def test_eight_element_music_matches_loop(polar):
+    """The AWR1843BOOST-sized array (8 elements: L = 4, cap 2) on a busy scene: the first 8
+    channels of the paper radar's frame are an 8-element half-wavelength array."""
+    cfg = MusicConfig.for_elements(8)
+    y = range_fft(demo_scene_adc(5, noise_std=0.05), polar.n_range)[:, :8]
+    fast, slow = music(y, polar, cfg), music_loop(y, polar, cfg)
+    np.testing.assert_array_equal(fast.order, slow.order)
+    assert np.count_nonzero(fast.order == 2) > 10
+    assert np.abs(10 * np.log10(fast.pseudo) - 10 * np.log10(slow.pseudo)).max() < 0.05
+
+
+def test_snapshot_covariances_are_the_mean(polar):
+    """(S, n, channels) input: the covariance is the mean of the S single-snapshot ones."""
+    rng = np.random.default_rng(7)
+    y3 = rng.standard_normal((3, 20, 8)) + 1j * rng.standard_normal((3, 20, 8))
+    c3 = smoothed_covariance_real(y3, 4)
+    np.testing.assert_allclose(c3, np.mean([smoothed_covariance_real(ys, 4) for ys in y3], axis=0), atol=1e-14)
