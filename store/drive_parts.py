@@ -20,7 +20,7 @@ time or the place of the import, so importing the same files again gives byte-id
 
 The importers read the vendors' files with store.dca1000 / ti_config, store.rosbag_lidar,
 store.lidar_files and store.rig_file, and never hold a whole capture in memory: radar frames are
-decoded chunk by chunk from memory-mapped .bin files, LiDAR sweeps are written as they come.
+decoded chunk by chunk from the .bin files, LiDAR sweeps are written as they come.
 """
 from __future__ import annotations
 
@@ -194,11 +194,11 @@ def chunk_frames_for(frame_period_s: float) -> int:
 
 
 class _WordStream:
-    """The int16 words of a capture split over several .bin files, memory-mapped, read by range."""
+    """The int16 words of a capture split over several .bin files, read by range (one chunk in
+    memory at a time; a memory map would keep the whole capture resident)."""
 
     def __init__(self, paths: Sequence[Path]):
-        self.maps: list[np.ndarray] = []
-        self.offsets: list[int] = []
+        self.files: list[tuple[Path, int, int]] = []   # (path, first word, words)
         total = 0
         for p in paths:
             try:
@@ -207,17 +207,19 @@ class _WordStream:
                 raise CaptureError(f"{p}: cannot read the capture ({exc.strerror or exc})") from None
             if size % 2:
                 raise CaptureError(f"{p}: {size} bytes is not a whole number of int16 words")
-            self.maps.append(np.memmap(p, dtype="<i2", mode="r") if size else np.zeros(0, "<i2"))
-            self.offsets.append(total)
+            self.files.append((p, total, size // 2))
             total += size // 2
         self.n_words = total
 
     def take(self, start: int, count: int) -> np.ndarray:
         parts = []
-        for m, off in zip(self.maps, self.offsets, strict=True):
-            lo, hi = max(start, off), min(start + count, off + len(m))
+        for p, off, n in self.files:
+            lo, hi = max(start, off), min(start + count, off + n)
             if lo < hi:
-                parts.append(np.asarray(m[lo - off:hi - off]))
+                try:
+                    parts.append(np.fromfile(p, dtype="<i2", count=hi - lo, offset=2 * (lo - off)))
+                except OSError as exc:
+                    raise CaptureError(f"{p}: cannot read the capture ({exc.strerror or exc})") from None
         return np.concatenate(parts) if parts else np.zeros(0, "<i2")
 
 

@@ -24,7 +24,17 @@ import pytest
 from rosbags.rosbag1 import Writer as Ros1Writer
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Ros2Writer
-from test_import_readers import CFG, RIG, TS1, TS2, cloud_msg, target_frames, velodyne_points, write_two_lane
+from test_import_readers import (
+    CFG,
+    RIG,
+    TS1,
+    TS2,
+    cloud_msg,
+    target_frames,
+    velodyne_points,
+    write_four_lane,
+    write_two_lane,
+)
 
 from radar.formats import compute_format
 from radarlabel.cli import main
@@ -200,6 +210,22 @@ def test_validate_names_the_missing_part_and_dsp_needs_only_radar(tmp_path: Path
     assert rc == 1 and [p["code"] for p in rep["problems"]] == ["missing_part"]
     assert "no lidar part" in rep["problems"][0]["message"]
     assert "radarlabel import lidar-bag or lidar-files" in rep["problems"][0]["message"]
+
+
+def test_a_four_lane_capture_imports_every_chirp(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    cfg = CFG_RUN.replace("chirpCfg 1 1 0 0 0 0 0 4\n", "").replace("frameCfg 0 1 4", "frameCfg 0 0 4")
+    (tmp_path / "x.cfg").write_text(cfg)                          # an xWR14xx-style one-TX capture
+    iq = target_frames(cfg, 3, [(10.0, 0.2)])
+    write_four_lane(tmp_path / "c.bin", iq)
+    base = ["import", "radar-dca1000", tmp_path / "d", "--bin", tmp_path / "c.bin", "--config", tmp_path / "x.cfg",
+            "--board", "iwr1443boost", "--start-time", START]
+    rc, _, err = run(base + ["--lanes", "3"], capsys)
+    one_line_error(rc, err, "--lanes must be 2 or 4")
+    rc, _, err = run(base + ["--lanes", "4"], capsys)
+    assert rc == 0, err
+    d = open_drive(tmp_path / "d")
+    for k in range(3):
+        np.testing.assert_array_equal(d.read_radar_counts(k), iq[k])
 
 
 @pytest.mark.parametrize("kind", ["ros1", "ros2-sqlite3", "ros2-mcap"])
