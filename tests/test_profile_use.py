@@ -262,3 +262,18 @@ def test_build_flags_an_offset_at_the_edge_of_a_narrow_sync_window(moving_drive,
     sync = json.loads(stdout)["drives"][0]["sync"]
     assert sync["at_edge"] is False and "search window" not in err
     assert sync["offset_s"] == pytest.approx(true_offset, abs=0.003)
+
+
+def test_train_resume_refuses_a_checkpoint_of_another_radar(awr_drive, tmp_path, capsys):
+    db, _ = _db_with_awr_drive(tmp_path, awr_drive)
+    con = sqlite3.connect(db)
+    con.execute("UPDATE frames SET split = 'train', verification = 'verified'")
+    con.commit()
+    con.close()
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "checkpoint.pt").write_bytes(CKPT.read_bytes())    # the paper radar's checkpoint (--labels verified)
+    rc, _, err = run(["train", "--db", db, "--out", out, "--resume", "--iterations", 6001,
+                      "--set", "cosine_period=6000"], capsys)
+    one_line(rc, err, str(out / "checkpoint.pt"), PAPER_LINE, AWR_LINE, "drive awr-drive")
+    assert (out / "checkpoint.pt").read_bytes() == CKPT.read_bytes() and not (out / "model.pt").exists()
