@@ -164,7 +164,12 @@ class PartImport:
             meta[self.part] = section
         meta.update(top or {})
         meta.setdefault("parts", {})[self.part] = {"source": source}
-        write_json(self.drive / DRIVE_JSON, meta, fsync=True)
+        try:
+            write_json(self.drive / DRIVE_JSON, meta, fsync=True)
+        except BaseException:
+            if folder is not None:       # drive.json is unchanged: put the parts back as it lists them
+                self._move_out(folder)
+            raise
         shutil.rmtree(self.drive / replaced_name(self.part), ignore_errors=True)
         self.meta = meta
         return meta
@@ -176,6 +181,12 @@ class PartImport:
         if final.exists():
             os.replace(final, old)
         os.replace(new, final)
+
+    def _move_out(self, folder: str) -> None:
+        final, old = self.drive / folder, self.drive / replaced_name(self.part)
+        os.replace(final, self.staging / folder)
+        if old.exists():
+            os.replace(old, final)
 
     def _sequence(self) -> dict[str, Any]:
         assert self.writer is not None

@@ -313,6 +313,22 @@ def test_a_killed_import_leaves_drive_json_as_it_was(tmp_path: Path, capsys: pyt
     assert validate_drive(drive) == [] and tree(drive) == files
 
 
+def test_an_import_whose_drive_json_cannot_be_written_puts_the_old_part_back(
+        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    drive = full_drive(tmp_path, capsys)[0]
+    before = tree(drive)
+    other = tmp_path / "other"
+    other.mkdir()
+    bins = write_capture(other, 5)
+    (drive / "drive.json.tmp").mkdir()                              # write_json's temporary name is taken
+    rc, _, err = run(["import", "radar-dca1000", drive, "--bin", bins[0], "--config", other / "radar.cfg",
+                      "--board", "awr1843boost", "--start-time", START, "--overwrite"], capsys)
+    one_line_error(rc, err, str(drive / "drive.json"))
+    assert tree(drive) == before and open_drive(drive).n_radar_frames == 45
+    (drive / "drive.json.tmp").rmdir()
+    assert validate_drive(drive) == []
+
+
 # ------------------------------------------------------------------------------- bad input
 
 def test_bad_captures_and_configs(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
