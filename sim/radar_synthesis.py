@@ -81,10 +81,10 @@ def synthesize_cube(profile: RadarProfile, rng_m: np.ndarray, rdot: np.ndarray, 
     complex128 by default: a multi-threaded BLAS sums in another order, and double precision
     keeps that from changing an int16 code, so a seed gives the same files."""
     lo, sl, nrx, n = profile.n_loops, len(profile.tx_order), profile.n_rx, profile.samples_per_chirp
-    out = np.zeros((lo, sl, nrx, n), dtype=dtype)
     s_n = rng_m.size
     if s_n == 0:
-        return out
+        return np.zeros((lo, sl, nrx, n), dtype=dtype)
+    out = np.empty((lo, sl, nrx, n), dtype=dtype)
     grid = element_grid(profile)
     lam, dr, tc = profile.wavelength_m, profile.range_resolution_m, profile.chirp_period_s
     step = None
@@ -103,8 +103,9 @@ def synthesize_cube(profile: RadarProfile, rng_m: np.ndarray, rdot: np.ndarray, 
         cur = _range_phasors(np.exp(2j * np.pi * (r0 / dr) / n), n, dtype)
         for l0 in range(0, lo, block):
             nb = min(block, lo - l0)
-            R = np.empty((nb, n, s_n), dtype=dtype)
-            R[0] = cur
+            R = cur[None] if nb == 1 else np.empty((nb, n, s_n), dtype=dtype)
+            if nb > 1:
+                R[0] = cur
             for j in range(1, nb):
                 assert step is not None
                 np.multiply(R[j - 1], step, out=R[j])
