@@ -82,7 +82,7 @@ def build_calibration(rig: Rig, seed: int, config: RadarConfig = RadarConfig(),
     world = StaticWorld(tab, ego_pose=(0.0, 0.0, 0.0), first_id=1, scene="calibration")
     T_le = invert(rig.T_ego_lidar)
     T_re = invert(T_er)
-    peak = 10 * math.log10(trihedral_peak_rcs(config.reflector_edge_m))
+    peak = 10 * math.log10(trihedral_peak_rcs(config.reflector_edge_m, config.wavelength))
     refl = [Reflector(obj_id=i, world=pe, radar=apply(T_re, pe[None])[0], lidar=apply(T_le, pe[None])[0],
                       aim_error_deg=err, peak_rcs_dbsm=peak) for i, pe, err in refl_rows]
     return world, refl
