@@ -181,8 +181,9 @@ class _Lengths:
 
     @classmethod
     def of(cls, opts: SimOptions, frame_period_s: float) -> "_Lengths":
-        return cls(int(round(opts.seconds / frame_period_s)), int(round(opts.seconds * 10.0)),
-                   int(round(opts.calib_seconds / frame_period_s)), int(round(opts.calib_seconds * 10.0)))
+        rate = 1.0 / frame_period_s          # 50.0 exactly for the paper radar's 20 ms
+        return cls(int(round(opts.seconds * rate)), int(round(opts.seconds * 10.0)),
+                   int(round(opts.calib_seconds * rate)), int(round(opts.calib_seconds * 10.0)))
 
 
 def _check_seconds(seconds: float) -> None:
@@ -247,7 +248,7 @@ def _truth_meta(opts: SimOptions, rig_id: str, rig: Rig, clocks: Clocks, layout:
         "scene_codes": SCENE_CODES,
         "segments": segments,
         "calibration": {"reflectors": [r.as_dict() for r in reflectors], "ego_pose": [0.0, 0.0, 0.0],
-                        "t_true": [CALIB_T0, CALIB_T0 + calib_frames * cfg.profile.frame_period_s]},
+                        "t_true": [CALIB_T0, CALIB_T0 + calib_frames / (1.0 / cfg.profile.frame_period_s)]},
         "radar_visible": {"snr_threshold_db": cfg.visible_snr_db,
                           "definition": "centre inside radar.grid.BEVGrid() (radar frame), not fully occluded "
                                         "(at least one scattering centre with transmission >= 0.1), and the summed "

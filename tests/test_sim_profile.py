@@ -145,7 +145,8 @@ def test_cube_follows_the_per_chirp_formula_with_motion_and_elevation():
 def test_paper_radar_frames_are_what_they_were():
     """A fixed scene, rig and seed: the paper radar's int16 frames hash as before the profile
     change (computed with the one-snapshot model of drive format version 1)."""
-    rows = [(VEHICLE, CAR, 14.0, 6.0, 4.6, 1.85, 0.3, -0.5, 0.95), (VEHICLE, TRUCK, 30.0, -8.0, 10.0, 2.5, 1.2, -0.5, 3.0),
+    rows = [(VEHICLE, CAR, 14.0, 6.0, 4.6, 1.85, 0.3, -0.5, 0.95),
+            (VEHICLE, TRUCK, 30.0, -8.0, 10.0, 2.5, 1.2, -0.5, 3.0),
             (BARRIER, CONCRETE, 20.0, 12.0, 40.0, 0.5, 0.1, -0.5, 0.3),
             (POLE, METAL_POLE, 9.0, -4.0, 0.2, 0.2, 0.0, -0.5, 6.0),
             (REFLECTOR, TRIHEDRAL, 6.0, 1.0, 0.14, 0.14, math.pi, -0.07, 0.07)]
