@@ -33,6 +33,7 @@ from test_import_readers import (
     target_frames,
     velodyne_points,
     write_four_lane,
+    write_pcd,
     write_two_lane,
 )
 
@@ -265,6 +266,22 @@ def test_kitti_files_get_their_time_from_the_azimuth_and_say_so(tmp_path: Path,
     assert "derived from the azimuth" in err
     s = open_drive(tmp_path / "d").lidar_sweeps()[1]
     assert s.t_start == pytest.approx(1317042145.1, abs=1e-6) and s.t[-1] - s.t[0] == pytest.approx(0.1 * 359 / 360)
+
+
+def test_pcd_files_keep_their_time_field(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    folder = tmp_path / "pcd"
+    folder.mkdir()
+    for i in range(3):
+        pts = velodyne_points(200)
+        write_pcd(folder / f"{i:06d}.pcd", pts[np.isfinite(pts["x"])], binary=True)   # its ASCII rows are floats
+    (tmp_path / "t.txt").write_text("".join(f"{START + 0.1 * i:.6f}\n" for i in range(3)))
+    rc, out, err = run(["import", "lidar-files", tmp_path / "d", "--dir", folder, "--format", "pcd",
+                        "--timestamps", tmp_path / "t.txt", "--json"], capsys)
+    assert rc == 0, err
+    rep = json.loads(out)
+    assert (rep["sweeps"], rep["points"], rep["time_field"], rep["n_beams"]) == (3, 3 * 199, "time", 4)
+    s = open_drive(tmp_path / "d").lidar_sweeps()[2]
+    assert s.t_start == pytest.approx(START + 0.2 - 0.1, abs=1e-6) and s.t[-1] == pytest.approx(START + 0.2, abs=1e-6)
 
 
 # ----------------------------------------------------------------------------- killed imports
