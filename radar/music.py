@@ -23,17 +23,19 @@ a covariance, so (all documented in docs/radar-dsp.md):
    returned divided by its own maximum; radar.formats multiplies it by that bin's FFT peak
    power (the MUSIC pseudo-spectrum carries no power of its own).
 
-Vectorised implementation (`music`), all bins at once:
+Vectorised implementation (`music`), all bins at once, no Python loop per bin:
 - Forward-backward averaged covariances are centro-Hermitian, so with the unitary matrix Q of
   Huarng & Yeh (J Q = conj(Q)), C = Q^H R Q is real symmetric: C = Re(Z Z^H) / M with
   Z = Q^H [subarrays]. Real arithmetic throughout, and the real steering vector
-  b(u) = Q^H a(u) has the same projections as a(u).
-- Eigenvalues come from one batched eigvalsh (LAPACK, eigenvalues only, about 2-3x cheaper
-  than with eigenvectors), then MDL picks k per bin.
-- Only the k <= 6 signal eigenvectors are computed: one step of inverse iteration with the
-  eigenvalue as shift (one batched solve for all (bin, eigenvalue) pairs), then Gram-Schmidt
-  per bin (which also spans clusters of close eigenvalues). A residual check sends any bin
-  that did not converge to a full eigh.
+  b(u) = Q^H a(u) has the same projections as a(u). A compiled kernel builds all bins' C in
+  the (L, L, n_bins) layout.
+- Eigenvalues come from radar.smalleig (numba): Householder tridiagonalisation and implicit QL
+  with every range bin in lockstep (vector operations over the bins), about 3-5x cheaper than
+  one batched LAPACK eigvalsh, which is call overhead for 16 x 16 matrices. MDL then picks k.
+- Only the k <= 6 signal eigenvectors are computed: inverse iteration on the tridiagonal form
+  with the eigenvalue as shift, Gram-Schmidt per bin (which also spans clusters of close
+  eigenvalues), back-transform. A residual check sends any bin that did not converge to a full
+  LAPACK eigh, and a tridiagonal whose QL did not converge gets LAPACK's eigenvalues.
 - b^T G b with G = Es Es^T is a trigonometric polynomial in u = sin(phi) of degree L - 1, whose
   2L - 1 coefficients are a fixed linear map of G's entries. The whole pseudo-spectrum is then
   (n_bins, L*L) @ (L*L, 2L-1) @ (2L-1, n_azimuth).

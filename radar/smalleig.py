@@ -1,22 +1,25 @@
 """Compiled eigensolver for stacks of small real symmetric matrices (MUSIC's 4 x 4 to 16 x 16).
 
-numpy's batched LAPACK eigvalsh costs about 11-37 us per 16 x 16 matrix, nearly all of it call
-overhead, and it dominated the vectorised MUSIC. These numba kernels do the textbook dense path
-per matrix, with no Python or LAPACK call per matrix:
+numpy's batched LAPACK eigvalsh costs about 11 us per 16 x 16 matrix on one core, mostly call
+overhead and scalar code, and it dominated the vectorised MUSIC. These numba kernels take the
+textbook dense path with the matrix index innermost, (L, L, n), so that every arithmetic step
+is one vector operation over all n matrices:
 
 1. Householder tridiagonalisation T = Q^T C Q (Q = H_0 ... H_{L-3}, the unit Householder
    vectors kept), backward stable like LAPACK's dsytrd.
 2. Eigenvalues of T by the implicit QL method with Wilkinson shifts (EISPACK tql1 /
-   Numerical Recipes tqli), absolute accuracy a few eps * |C| like LAPACK's dsterf; a matrix
-   that has not converged after 60 sweeps per eigenvalue is flagged, and the caller falls back
-   to LAPACK for it.
-3. Only the eigenvectors asked for: inverse iteration on T (two tridiagonal solves with partial
-   pivoting, O(L) each, from a fixed start vector per index), modified Gram-Schmidt against the
-   bin's earlier vectors (which spans clusters of close eigenvalues), a residual check
-   |T x - lambda x| <= tol * lambda_max, and the back-transform x -> Q x. Vectors that fail
-   the residual check are flagged for the caller's full LAPACK eigh.
+   Numerical Recipes tqli), absolute accuracy a few eps * |C| like LAPACK's dsterf. All
+   matrices iterate in lockstep on the same l; one whose l has converged, or whose sweep is
+   shorter, passes the step unchanged (a branch-free select). A matrix not converged after
+   60 sweeps of one l is flagged, and the caller uses LAPACK for it.
+3. Only the eigenvectors asked for, per matrix: inverse iteration on T (two tridiagonal solves
+   with partial pivoting, O(L) each, from a fixed start vector per index), modified
+   Gram-Schmidt against the matrix's earlier vectors (which spans clusters of close
+   eigenvalues), a residual check |T x - lambda x| <= tol * lambda_max, and the back-transform
+   x -> Q x. Matrices whose vectors fail the check are flagged for the caller's LAPACK eigh.
 
-The kernels are compiled on first use (about a second) and cached next to this file.
+The kernels are compiled on first use and cached next to this file (numba's cache=True): the
+first call in a fresh checkout takes tens of seconds, later processes load them in about 1 s.
 """
 from __future__ import annotations
 
@@ -215,18 +218,6 @@ def _ql_lockstep(d: np.ndarray, e: np.ndarray) -> np.ndarray:
     return ok
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def _eigvalsh_tridiag(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    n = a.shape[2]
-    d, e, hv = _tridiagonalise(a)
-    dw = d.copy()
-    ok = _ql_lockstep(dw, e.copy())
-    lam = np.ascontiguousarray(dw.T)
-    for b in range(n):
-        lam[b].sort()
-    return lam, np.ascontiguousarray(d.T), np.ascontiguousarray(e.T), np.ascontiguousarray(hv.transpose(2, 0, 1)), ok
-
-
 def eigvalsh_tridiag(c: np.ndarray, matrix_axis: int = 0) -> tuple[np.ndarray, tuple[np.ndarray, ...], np.ndarray]:
     """Eigenvalues of a stack of real symmetric matrices, c (n, L, L) (matrix_axis=0) or
     (L, L, n) (matrix_axis=2, the kernels' own layout, no transpose); c is not modified.
@@ -235,8 +226,11 @@ def eigvalsh_tridiag(c: np.ndarray, matrix_axis: int = 0) -> tuple[np.ndarray, t
     LAPACK for that matrix)."""
     c = np.asarray(c, dtype=np.float64)
     a = np.array(c.transpose(1, 2, 0) if matrix_axis == 0 else c, order="C")
-    lam, d, e, hv, ok = _eigvalsh_tridiag(a)
-    return lam, (d, e, hv), ok
+    d, e, hv = _tridiagonalise(a)
+    dw = d.copy()
+    ok = _ql_lockstep(dw, e.copy())
+    lam = np.sort(dw.T, axis=1)
+    return lam, (np.ascontiguousarray(d.T), np.ascontiguousarray(e.T), np.ascontiguousarray(hv.transpose(2, 0, 1))), ok
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
