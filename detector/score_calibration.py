@@ -34,6 +34,7 @@ from detector.evaluate import reference_boxes
 from detector.metrics import match_frame
 from detector.platt import apply_calibration, fit_platt
 from detector.predict import load_model, run_network
+from detector.radar_match import check_drives, drive_radars
 
 __all__ = ["calibrate_checkpoint", "FLOOR_SCORE"]
 
@@ -57,6 +58,7 @@ def calibrate_checkpoint(db: str, model: str, *, split: str = "val", truth: bool
         if not records:
             raise ValueError(f"the {split} split of {db} is empty; run `radarlabel split --db {db}` first")
         with session_scope(engine) as s:
+            check_drives(cfg, drive_radars(s, {r.drive_id for r in records}).values(), ckpt["path"])
             frames = list(s.scalars(select(Frame).where(Frame.id.in_([r.frame_id for r in records]))
                                     .order_by(Frame.id)))
             used, gts, ign = reference_boxes(s, frames, truth, what=f"of the {split} split")

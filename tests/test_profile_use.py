@@ -1,7 +1,8 @@
 """The radar profile where the detector and the tools meet drives (issue 13).
 
 - a checkpoint trained for the paper radar is refused, with one line naming both profiles, on a
-  drive recorded by another radar (detect --drive, predict on DB drives, eval of a run);
+  drive recorded by another radar (detect --drive; predict, eval, calibrate-scores and
+  train --resume on DB drives);
 - `dsp --drive D --frame K` computes a drive's frame with its profile: the peak lands at the
   point target, one format or all four in one .npz;
 - `detect --drive D --frame K` on a simulated paper drive with the committed checkpoint gives the
@@ -137,7 +138,7 @@ def _db_with_awr_drive(tmp_path: Path, awr_drive: Path) -> tuple[str, list[int]]
     return db, ids
 
 
-def test_predict_and_eval_refuse_a_paper_checkpoint_on_another_radars_drive(awr_drive, tmp_path, capsys):
+def test_predict_eval_and_calibrate_refuse_a_paper_checkpoint_on_another_radars_drive(awr_drive, tmp_path, capsys):
     db, ids = _db_with_awr_drive(tmp_path, awr_drive)
     rc, _, err = run(["predict", "--db", db, "--model", CKPT], capsys)
     one_line(rc, err, str(CKPT), PAPER_LINE, AWR_LINE, "drive awr-drive")
@@ -152,6 +153,15 @@ def test_predict_and_eval_refuse_a_paper_checkpoint_on_another_radars_drive(awr_
         engine.dispose()
     rc, _, err = run(["eval", "--db", db, "--run", "paper-run", "--truth"], capsys)
     one_line(rc, err, "model run paper-run", PAPER_LINE, AWR_LINE)
+    con = sqlite3.connect(db)
+    con.execute("UPDATE frames SET split = 'val'")
+    con.commit()
+    con.close()
+    copy = tmp_path / "copy.pt"
+    copy.write_bytes(CKPT.read_bytes())
+    rc, _, err = run(["calibrate-scores", "--db", db, "--model", copy, "--truth"], capsys)
+    one_line(rc, err, str(copy), PAPER_LINE, AWR_LINE)
+    assert copy.read_bytes() == CKPT.read_bytes()
 
 
 # ----------------------------------------------------------------------------- dsp --drive
