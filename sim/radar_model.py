@@ -550,7 +550,12 @@ class RadarModel:
 
     def synthesize(self, rng_m: np.ndarray, u: np.ndarray, a: np.ndarray,
                    dtype: type[np.complexfloating] = np.complex64) -> np.ndarray:
-        """The frame's noiseless ADC sum (sim.radar_synthesis.synthesize_adc)."""
+        """The paper radar's noiseless (1024, 32) sum (sim.radar_synthesis.synthesize_adc), for
+        tests and the benchmark; `frame` uses synthesize_cube, which gives these numbers bit for
+        bit for the paper profile and every chirp of any other profile."""
+        if self.config.profile.name != "paper":
+            raise ValueError(f"synthesize is the paper radar's one-chirp sum; profile "
+                             f"{self.config.profile.name!r} frames come from synthesize_cube")
         return synthesize_adc(rng_m, u, a, dtype)
 
     def frame(self, snap: WorldSnapshot, rng: np.random.Generator) -> RadarFrame:
