@@ -121,7 +121,7 @@ def two_lane_words(counts: np.ndarray) -> np.ndarray:
 
 
 def export_dca1000(drive: Drive, out: Path, progress: Callable[[int], None] | None = None) -> dict[str, Any]:
-    """OUT/adc_data.bin (2 lanes), OUT/capture.cfg, OUT/board.yaml and OUT/rig.yaml; returns what
+    """OUT/adc_data.bin (2 lanes), OUT/capture.cfg, OUT/BOARD.yaml and OUT/rig.yaml; returns what
     `radarlabel import radar-dca1000` needs to read it back."""
     prof = drive.radar_profile
     n = drive.n_radar_frames
@@ -141,9 +141,10 @@ def export_dca1000(drive: Drive, out: Path, progress: Callable[[int], None] | No
                 if progress is not None:
                     progress(1)
     _write_text(out / "capture.cfg", cfg)
-    _write_text(out / "board.yaml", board_yaml(prof))
+    board = out / f"{prof.name}.yaml"   # named like the board, which rig.yaml names
+    _write_text(board, board_yaml(prof))
     _write_text(out / "rig.yaml", rig_yaml(drive))
-    return {"bin": str(binf), "config": str(out / "capture.cfg"), "board": str(out / "board.yaml"),
+    return {"bin": str(binf), "config": str(out / "capture.cfg"), "board": str(board),
             "rig": str(out / "rig.yaml"), "start_time": float(t[0]) if n else None, "frames": n}
 
 
