@@ -206,12 +206,25 @@ def test_a_moving_cars_azimuth_is_kept_by_the_slot_compensation(board):
 # ------------------------------------------------------------------ a drive
 
 
+AWR = dict(seconds=0.2, scene="highway", seed=4, calib_seconds=0.4, progress=False, radar_profile="awr1843boost")
+
+
 @pytest.fixture(scope="module")
 def awr_drive(tmp_path_factory):
     out = tmp_path_factory.mktemp("awr") / "drive"
-    res = simulate_drive(out, SimOptions(seconds=0.2, scene="highway", seed=4, calib_seconds=0.4, progress=False,
-                                         radar_profile="awr1843boost"))
-    return out, res
+    return out, simulate_drive(out, SimOptions(**AWR))
+
+
+def _digest(folder) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_awr_drive_same_seed_same_files(awr_drive, tmp_path):
+    twin = tmp_path / "twin"
+    simulate_drive(twin, SimOptions(**AWR))
+    a, b = _digest(awr_drive[0]), _digest(twin)
+    assert a == b and any(k.startswith("radar/") for k in a)
 
 
 def test_awr_drive_validates_and_describes_its_radar(awr_drive):
