@@ -45,13 +45,12 @@ Confidence in [0, 1] (docs/buildup.md):
 With nothing moving there is no moving object: motion = 0, the confidence is 0 and the offset
 (then 0) is flagged as not confident (confidence < 0.5).
 
-The window: +-`window_s` (0.15 s by default; `radarlabel build --sync-window-s`). An offset found
-within one coarse step of its edge, or whose best coarse offset is the window's first or last
-(`at_edge`), is flagged as not confident whatever its
-confidence: the best score lies at the border, so the true offset may lie outside. Clocks that
-are only roughly aligned (a start time typed in for a DCA1000 capture) need a wider window; the
-cost grows with it: 2 W / coarse_step offsets are scored and the radar frames within W of the
-runs' sweeps are read.
+The window: +-`window_s` (0.15 s by default; `radarlabel build --sync-window-s`). An offset
+within one coarse step of the window's edge, or whose best coarse offset is the grid's first or
+last (`at_edge`), is flagged as not confident whatever its confidence: the best score lies at the
+border, so the true offset may lie outside. Clocks that are only roughly aligned (a start time
+typed in for a DCA1000 capture) need a wider window. The cost grows with it: 2 W / coarse_step
+offsets are scored, and the radar frames within W of the runs' sweeps are read.
 """
 from __future__ import annotations
 
