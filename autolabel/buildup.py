@@ -154,7 +154,8 @@ def _problem_summary(problems: list) -> list[str]:
 # ----------------------------------------------------------------------------- stage 1
 _KINDS = ("data_fft", "data_music", "img_fft", "img_music", "sweep")
 _NOT_CONFIDENT = ("clock offset not confident (confidence {:.2f} < " + str(CONFIDENT) + "): "
-                  "check it, or set one with `radarlabel drive set-offset`")
+                  "check it, or set one with `radarlabel drive set-offset`; if the clocks may differ by "
+                  "more than the +-{:g} s searched, widen --sync-window-s")
 
 
 def window_edge_note(sync_info: dict) -> str | None:
@@ -341,7 +342,8 @@ def _clock_offset(pl: _Planning, T: np.ndarray, geometry: ScanGeometry, cut: flo
         if edge:
             pl.notes.append(edge)
         elif not sync_info.get("confident", True):
-            pl.notes.append(_NOT_CONFIDENT.format(sync_info.get("confidence", 0)))
+            pl.notes.append(_NOT_CONFIDENT.format(sync_info.get("confidence", 0),
+                                                  float(sync_info.get("window_s") or pl.options.sync.window_s)))
         pl.say(f"{pl.name}: clock offset reused from the last build")
         return float(pl.stored["estimate_offset"]), sync_info, {}
     raw = _SweepCache(pl.inputs)
@@ -361,7 +363,7 @@ def _clock_offset(pl: _Planning, T: np.ndarray, geometry: ScanGeometry, cut: flo
     if edge:
         pl.notes.append(edge)
     elif not res.confident:
-        pl.notes.append(_NOT_CONFIDENT.format(res.confidence))
+        pl.notes.append(_NOT_CONFIDENT.format(res.confidence, res.window_s))
     return (res.offset_s, {"source": "estimate", "T_key": _T_key(T), **res.to_dict()},
             {"clock_offset_s": res.offset_s, "clock_offset_confidence": res.confidence})
 

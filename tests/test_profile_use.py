@@ -7,14 +7,16 @@
   point target, one format or all four in one .npz;
 - `detect --drive D --frame K` on a simulated paper drive with the committed checkpoint gives the
   same boxes as the same frame saved as the paper radar's .npy snapshot;
-- the build's clock sync flags an offset at the edge of a narrow --sync-window-s window, and the
-  drive row keeps the drive's radar profile.
+- the build's clock sync flags an offset at the edge of a narrow --sync-window-s window, finds a
+  radar clock started 0.7 s late in a +-1 s window, and the drive row keeps the drive's radar
+  profile.
 """
 from __future__ import annotations
 
 import hashlib
 import json
 import math
+import shutil
 import sqlite3
 from pathlib import Path
 
@@ -36,6 +38,7 @@ from radar.profile import RadarProfile, paper_profile
 from radarlabel.cli import main
 from sim.simulate import SimOptions, simulate_drive
 from store.drive import DriveWriter, open_drive
+from store.drive_writer import write_radar_chunk_file
 
 REPO = Path(__file__).resolve().parent.parent
 CKPT = REPO / "checkpoints" / "radar-cpu-small.pt"
@@ -265,13 +268,32 @@ def test_build_flags_an_offset_at_the_edge_of_a_narrow_sync_window(moving_drive,
     assert meta["build_options"]["sync_window_s"] == window
     one_line(*run(["build", moving_drive, "--db", db, "--data", data, "--sync-window-s", 0], capsys)[::2],
              "--sync-window-s must be in (0, 60]")
-    # widened, the same drive's offset is found inside the window, and nothing is flagged
-    rc, stdout, err = run(["build", moving_drive, "--db", db, "--data", data, "--workers", 1,
-                           "--sync-window-s", 0.1, "--no-truth", "--json"], capsys)
+
+
+
+def shifted_copy(src: Path, dst: Path, shift_s: float) -> Path:
+    """A copy of a drive whose radar clock starts `shift_s` late, as when a DCA1000 capture's
+    --start-time is off: every radar timestamp (drive and calibration) moves by shift_s."""
+    shutil.copytree(src, dst)
+    for f in sorted([*dst.glob("radar/chunk_*.npz"), *dst.glob("calib/radar/chunk_*.npz")]):
+        with np.load(f) as z:
+            adc, t = z["adc"], z["t"]
+        f.unlink()   # the copy's own file: the source stays intact
+        write_radar_chunk_file(f.parent, int(f.stem.split("_")[1]), adc, t + shift_s)
+    return dst
+
+
+def test_a_wide_sync_window_finds_an_approximate_start_time(moving_drive, tmp_path, capsys):  # noqa: F811
+    shift = 0.7
+    drive = shifted_copy(moving_drive, tmp_path / "shifted", shift)
+    truth = json.loads((drive / "truth" / "meta.json").read_text())
+    true_offset = -truth["clock"]["lidar_offset_s"] + shift   # about +0.64 s: far outside the default +-0.15 s
+    rc, stdout, err = run(["build", drive, "--db", tmp_path / "db.sqlite", "--data", tmp_path / "data",
+                           "--workers", 1, "--sync-window-s", 1.0, "--no-truth", "--json"], capsys)
     assert rc == 0, err
     sync = json.loads(stdout)["drives"][0]["sync"]
-    assert sync["at_edge"] is False and "search window" not in err
     assert sync["offset_s"] == pytest.approx(true_offset, abs=0.003)
+    assert sync["confident"] is True and sync["at_edge"] is False and "search window" not in err
 
 
 def test_train_resume_refuses_a_checkpoint_of_another_radar(awr_drive, tmp_path, capsys):
