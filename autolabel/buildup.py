@@ -70,6 +70,7 @@ class BuildOptions:
     resolution_m: float = 0.25        # BEV grid of img-fft / img-music
     sweep_margin_m: float = 10.0      # sweep points kept this far around the BEV area (radar frame)
     max_pair_dt_s: float = 0.012      # radar frame must lie this close to the sweep's reference time
+                                      # (or half a frame period for slower radars: pair_tolerance)
     calibration: CalibrationConfig = CalibrationConfig()
     sync: SyncConfig = SyncConfig()
 
@@ -368,11 +369,23 @@ def _clock_offset(pl: _Planning, T: np.ndarray, geometry: ScanGeometry, cut: flo
             {"clock_offset_s": res.offset_s, "clock_offset_confidence": res.confidence})
 
 
+def pair_tolerance(max_pair_dt_s: float, frame_period_s: float) -> float:
+    """How far a radar frame may lie from its sweep's reference time: `max_pair_dt_s`, or half a
+    frame period (plus 2 ms of timing jitter) for radars too slow to always have a frame that
+    close: the nearest frame is then up to half a period away. 12 ms at the paper's 50 Hz."""
+    return max(float(max_pair_dt_s), 0.5 * float(frame_period_s) + 0.002)
+
+
 def _pairs(pl: _Planning, ref_times: dict[int, float], offset: float, step: int) -> list[Pair]:
     """Radar frame <-> re-packed sweep pairs, downsampled to the kept rate."""
     drive = pl.inputs.drive
-    pairs, pair_notes = pair_frames(ref_times, drive.radar_t, drive.radar_usable, offset, step,
-                                    pl.options.max_pair_dt_s)
+    period = drive.radar_profile.frame_period_s
+    max_dt = pair_tolerance(pl.options.max_pair_dt_s, period)
+    pairs, pair_notes = pair_frames(ref_times, drive.radar_t, drive.radar_usable, offset, step, max_dt)
+    if max_dt > pl.options.max_pair_dt_s:
+        pl.notes.append(f"radar frame period {period * 1e3:.0f} ms: a sweep's reference time and its radar frame "
+                        f"may be up to {max_dt * 1e3:.0f} ms apart (a target at 15 m/s moves "
+                        f"{15.0 * max_dt:.2f} m in that time)")
     pl.notes.extend(pair_notes)
     if not pairs:
         pl.fail("no frame could be paired (" + "; ".join(pair_notes[:3]) + ")", False)
@@ -521,4 +534,4 @@ def build_drive(path: str | Path, engine: Engine, data_root: str | Path, options
 
 
 __all__ = ["BuildOptions", "DrivePlan", "plan_drive", "build_frames", "frame_arrays", "commit_frames",
-           "finish_drive", "build_drive", "drive_name_of", "window_edge_note", "DERIVED_VERSION"]
+           "finish_drive", "build_drive", "drive_name_of", "window_edge_note", "pair_tolerance", "DERIVED_VERSION"]
