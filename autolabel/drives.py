@@ -11,14 +11,12 @@ human boxes are never changed (autolabel.buildup.commit_frames).
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 from typing import Any, Callable
 
 from sqlalchemy import func, select
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
-from tqdm import tqdm
 
 from autolabel.buildup import BuildOptions, build_drive
 from autolabel.sync import SyncConfig
@@ -26,6 +24,7 @@ from db.engine import run_write, session_scope
 from db.ingest import count_human_labels, delete_drive, get_drive, set_drive_override
 from db.models import Drive, Frame
 from store.data_folder import remove_drive_dir
+from store.progress import Progress
 
 
 def _options_of(meta: dict):
@@ -81,15 +80,13 @@ def rederive(engine: Engine, name: str, log: Callable[[str], None] | None = None
         raise ValueError(f"drive {name!r} has no data folder recorded; build it first")
     bar = None
     if progress:
-
-        bar = tqdm(total=0, unit="frame", desc=f"re-derive {name}", file=sys.stderr, dynamic_ncols=True)
+        bar = Progress(f"re-derive {name}", "frame")
 
     def step(n: int) -> None:
         if bar is None:
             return
         if n < 0:
             bar.total = -n
-            bar.refresh()
         else:
             bar.update(n)
 

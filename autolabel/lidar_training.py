@@ -11,19 +11,18 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import tempfile
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
-from tqdm import tqdm
 
 from autolabel.lidar_bev import BEVRaster
 from autolabel.lidar_bev_train import Sample
 from sim.lidar_truth import LidarTimeTruth
 from sim.truth import open_truth
 from store.drive import open_drive
+from store.progress import Progress
 
 __all__ = ["build_samples", "save_samples", "load_samples"]
 
@@ -48,7 +47,7 @@ def build_samples(drives: Sequence[str | os.PathLike], every: int = 2, min_point
     total = sum(len(j[4]) for j in jobs)
     bar = None
     if progress:
-        bar = tqdm(total=total, unit="sweep", desc="prepare", file=sys.stderr, dynamic_ncols=True)
+        bar = Progress("prepare", "sweep", total)
     n_pos = n_ign = 0
     try:
         for _d, _drv, truth, sweeps, idx in jobs:

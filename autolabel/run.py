@@ -37,7 +37,6 @@ import logging
 import math
 import multiprocessing as mp
 import os
-import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field, replace
@@ -49,7 +48,6 @@ from numpy.typing import ArrayLike
 from sqlalchemy import and_, or_, select
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
-from tqdm import tqdm
 
 from autolabel.config import AutolabelConfig, load_autolabel_config
 from autolabel.fusion import FusedDetections, fuse_detections
@@ -67,6 +65,7 @@ from radar.grid import DEFAULT_RESOLUTION, BEVGrid
 from store.checksum import sha256_file
 from store.data_folder import array_kind, npz_bytes, write_atomic
 from store.frame_files import frame_array_path, read_radar_array, read_sweep_arrays, resolve_data_dir
+from store.progress import Progress
 
 __all__ = ["Detectors", "FrameLabels", "load_detectors", "sweep_problem", "label_sweep", "label_frame",
            "run_autolabel", "stage_path", "STAGE_DIR", "DETECTOR_NAMES", "config_key"]
@@ -452,8 +451,7 @@ class _Tally:
         self.warnings: list[str] = []
         self.errors: list[str] = []
         self.say = say
-        self.bar = (tqdm(total=n_frames, unit="frame", desc="autolabel", file=sys.stderr, dynamic_ncols=True)
-                    if progress else None)
+        self.bar = Progress("autolabel", "frame", n_frames) if progress else None
 
     def add(self, r: dict, in_process: bool) -> None:
         """One batch's report; a worker's warnings are logged here (the worker's logging is quiet)."""

@@ -25,7 +25,6 @@ from pathlib import Path
 from typing import Any, Callable
 
 from sqlalchemy.engine import Engine
-from tqdm import tqdm
 
 # autolabel.buildup (and radar.formats with it) is imported here, before any fork, so that
 # workers start at once.
@@ -33,6 +32,7 @@ from autolabel.buildup import BuildOptions, DrivePlan, build_frames, commit_fram
 from autolabel.pairing import Pair
 from autolabel.workers import init_worker_process, set_parent_death_signal
 from db.engine import normalize_url, open_db
+from store.progress import Progress
 
 _ENGINES: dict[str, Engine] = {}
 
@@ -131,15 +131,14 @@ class _Build:
 
     def make_bar(self) -> None:
         if self.progress:
-            self.bar = tqdm(total=0, unit="frame", desc="build", file=sys.stderr, dynamic_ncols=True)
+            self.bar = Progress("build", "frame")
 
     def planned(self, st: _DriveState, plan: DrivePlan) -> list[list[Pair]]:
         """Record a drive's plan; its work in chunks of `batch` frames."""
         st.plan = plan
         todo = plan.todo
         if self.bar is not None:
-            self.bar.total += len(todo)
-            self.bar.refresh()
+            self.bar.add_total(len(todo))
         return [todo[i:i + self.batch] for i in range(0, len(todo), self.batch)]
 
     def frames_done(self, st: _DriveState, chunk: list[Pair], built: int | None,

@@ -6,13 +6,11 @@ the same seed gives byte-identical files (on one machine and BLAS build).
 from __future__ import annotations
 
 import math
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from geometry.boxes import normalize_boxes
 from geometry.frames import invert
@@ -28,6 +26,7 @@ from sim.scenes import SCENE_CODES, DriveLayout, build_drive
 from sim.traffic import DYNAMIC_ID0
 from sim.world import VEHICLE, World, WorldSnapshot, cuboids_to_frame, ego_matrix
 from store.drive import ADC_LAYOUT, DriveWriter
+from store.progress import Progress
 
 DRIVE_T0 = 100.0          # true time of the drive's first radar frame (s)
 CALIB_T0 = 10.0           # true time of the calibration sequence's first frame
@@ -98,7 +97,7 @@ def _concat_rows(rows: list[dict]) -> dict[str, np.ndarray]:
 
 def _sequence(writer: DriveWriter, seq: str, world: World, rig: Rig, model: RadarModel, clocks: Clocks,
               t0: float, n_frames: int, n_sweeps: int, seed_stream: list[int], start_az: float,
-              truth: bool, bar: tqdm | None, stats: dict[str, float]) -> dict:
+              truth: bool, bar: Progress | None, stats: dict[str, float]) -> dict:
     """Radar frames and LiDAR sweeps of one sequence, chunk by chunk, with truth tables."""
     lcfg = LidarConfig()
     prof = model.config.profile
@@ -199,8 +198,7 @@ def _record(writer: DriveWriter, drive_world: World, calib_world: World, rig: Ri
     drive's sequence result and the samples clipped in the calibration sequence."""
     bar = None
     if opts.progress:
-        bar = tqdm(total=n.frames + n.calib_frames, unit="frame", desc="simulate", file=sys.stderr,
-                   dynamic_ncols=True)
+        bar = Progress("simulate", "frame", n.frames + n.calib_frames)
     try:
         # The calibration sequence writes no truth (its ego stands still at the origin), so its
         # result is not needed; the truth meta gives its time span.

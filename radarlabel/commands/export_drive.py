@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import shlex
-import sys
 from enum import Enum
 from pathlib import Path
 
@@ -15,7 +14,7 @@ from radarlabel.options import JSON_OPTION
 drive_export = lazy_import("store.drive_export")
 store_drive = lazy_import("store.drive")
 output = lazy_import("radarlabel.output")
-tqdm = lazy_import("tqdm")
+progress = lazy_import("store.progress")
 
 
 class DriveExport(str, Enum):
@@ -53,8 +52,7 @@ def export_drive(drive_dir: Path = typer.Argument(..., help="The drive folder to
         raise ValueError(f"{out} exists and is not a folder")
     d = store_drive.open_drive(drive_dir)
     total = d.n_radar_frames if to is DriveExport.dca1000 else len(d.lidar_sweeps())
-    bar = tqdm.tqdm(total=total, desc=f"export {to.value}", unit="frame" if to is DriveExport.dca1000 else "sweep",
-                    file=sys.stderr, disable=None)
+    bar = progress.Progress(f"export {to.value}", "frame" if to is DriveExport.dca1000 else "sweep", total)
     try:
         if to is DriveExport.rosbag2:
             res = drive_export.export_rosbag2(d, out, topic=topic, storage=storage, progress=bar.update)

@@ -2,7 +2,6 @@
 folder, one part per command (docs/import.md; the assembly rules are store.drive_parts')."""
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Any, Callable, Optional
 
@@ -13,7 +12,7 @@ from radarlabel.lazy import lazy_import
 from radarlabel.options import JSON_OPTION
 
 drive_parts = lazy_import("store.drive_parts")
-tqdm = lazy_import("tqdm")
+progress = lazy_import("store.progress")
 output = lazy_import("radarlabel.output")
 
 import_app = typer.Typer(help="Real recordings into a drive folder, one part per command: radar (DCA1000), "
@@ -26,15 +25,14 @@ OVERWRITE: Any = typer.Option(False, "--overwrite", help="Replace the part if th
 
 
 class _Bar:
-    """A tqdm bar on stderr (off when stderr is not a terminal), fed (done, total) by an importer."""
+    """Progress on stderr (store.progress: a bar on a terminal, plain lines in a log), fed (done, total)
+    by an importer."""
 
     def __init__(self, desc: str, unit: str):
-        self.bar = tqdm.tqdm(desc=desc, unit=unit, file=sys.stderr, disable=None)
+        self.bar = progress.Progress(desc, unit)
 
     def __call__(self, done: int, total: int) -> None:
-        if total and self.bar.total != total:
-            self.bar.total = total
-        self.bar.update(done - self.bar.n)
+        self.bar.set_done(done, total or None)
 
     def close(self) -> None:
         self.bar.close()

@@ -17,7 +17,7 @@ from radarlabel.lazy import lazy_import
 from radarlabel.options import DB_OPTION, Truth
 from radarlabel.stopping import stop_on_signals
 
-tqdm = lazy_import("tqdm")
+progress = lazy_import("store.progress")
 db_engine = lazy_import("db.engine")
 rerun_serve = lazy_import("detector.rerun_serve")
 rerun_view = lazy_import("detector.rerun_view")
@@ -103,7 +103,7 @@ def _write(db_url: str, run: str | None, frames: str | None, truth: Truth, out: 
         path = (out.resolve() if out is not None else view_data.default_out_path(db_url, plan.run_name))
         written = _Written(plan, path, 0.0)
         totals = written.totals
-        bar = tqdm.tqdm(total=len(plan.frames), desc="view", unit="frame", file=sys.stderr, disable=None)
+        bar = progress.Progress("view", "frame", len(plan.frames))
 
         def count(summary: Any) -> None:  # a FrameSummary
             totals["predictions"] += summary.n_preds
