@@ -168,11 +168,10 @@ def _raw_frame(adc_path: str | None, drive: str | None, frame: int | None
     if drive is None:
         assert adc_path is not None
         return load_adc(adc_path), None, str(adc_path)
-    if frame is None or frame < 0:
+    if frame is None:
         raise ValueError(f"--drive {drive} needs --frame K, a radar frame counted from 0")
     rec = open_drive(drive)
-    if frame >= rec.n_radar_frames:
-        raise ValueError(f"--frame {frame} is out of range: {drive} has {rec.n_radar_frames} radar frames")
+    frame = rec.frame_number(frame)
     return rec.read_radar(frame), rec.radar_profile, f"{drive} radar frame {frame}"
 
 

@@ -148,6 +148,15 @@ class Recording:
     def n_radar_frames(self) -> int:
         return int(self._build_index()[1].size)
 
+    def frame_number(self, k: int, what: str = "--frame") -> int:
+        """Radar frame k (counted from 0 in this sequence's radar stream), checked: a negative or
+        too large k is refused with one line naming the valid range."""
+        n = self.n_radar_frames
+        if not 0 <= int(k) < n:
+            raise ValueError(f"{what} {k} is out of range: {self.root} has {n} radar frames"
+                             + (f" (0..{n - 1})" if n else ""))
+        return int(k)
+
     def _locate(self, i: int) -> tuple[int, int]:
         index, t = self._build_index()
         n = t.size

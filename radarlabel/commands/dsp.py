@@ -54,9 +54,7 @@ def _frame(adc: Optional[Path], drive: Optional[Path], frame: Optional[int], rev
     if frame is None:
         raise ValueError(f"--drive {drive} needs --frame K (a radar frame counted from 0)")
     rec = store_drive.open_drive(drive)
-    n = rec.n_radar_frames
-    if not 0 <= frame < n:
-        raise ValueError(f"--frame {frame} is out of range: {drive} has {n} radar frames (0..{n - 1})")
+    frame = rec.frame_number(frame)
     prof = rec.radar_profile
     return rec.read_radar(frame), prof, {"drive": str(drive), "frame": frame,
                                          "t": float(rec.radar_timestamps()[frame]), "radar_profile": prof.name}

@@ -25,10 +25,7 @@ def render_frame(
 ) -> None:
     """Compute data-fft, img-fft, data-music and img-music of one radar frame and draw them side by side."""
     drive = store_drive.open_drive(drive_dir)
-    n = drive.n_radar_frames
-    i = n // 2 if frame < 0 else frame
-    if not 0 <= i < n:
-        raise ValueError(f"--frame {frame} is out of range: the drive has {n} radar frames")
+    i = drive.frame_number(drive.n_radar_frames // 2 if frame < 0 else frame)
     images = formats.compute_all(drive.read_radar(i), resolution, profile=drive.radar_profile)
     t = float(drive.radar_timestamps()[i])
     path = figures.four_formats_png(images, out, title=f"{Path(drive_dir).name}: radar frame {i} (t = {t:.2f} s)")
