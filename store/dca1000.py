@@ -21,7 +21,7 @@ import numpy as np
 
 from store.ti_config import ConfigError, TiCapture
 
-__all__ = ["CaptureError", "capture_frames", "decode_frames", "read_capture", "LANES"]
+__all__ = ["CaptureError", "CaptureStream", "capture_frames", "decode_frames", "read_capture", "LANES"]
 
 LANES = (2, 4)
 
@@ -30,17 +30,35 @@ class CaptureError(ValueError):
     """A raw capture that does not match its configuration (the message names the file)."""
 
 
-def _words(paths: Sequence[str | os.PathLike]) -> np.ndarray:
-    parts = []
-    for p in paths:
-        try:
-            raw = Path(p).read_bytes()
-        except OSError as exc:
-            raise CaptureError(f"{p}: cannot read the capture ({exc.strerror or exc})") from None
-        if len(raw) % 2:
-            raise CaptureError(f"{p}: {len(raw)} bytes is not a whole number of int16 words")
-        parts.append(np.frombuffer(raw, dtype="<i2"))
-    return np.concatenate(parts) if parts else np.zeros(0, dtype="<i2")
+class CaptureStream:
+    """The int16 words of a capture split over several .bin files, read by range (one chunk in
+    memory at a time; a memory map would keep the whole capture resident)."""
+
+    def __init__(self, paths: Sequence[str | os.PathLike]) -> None:
+        self.files: list[tuple[Path, int, int]] = []   # (path, first word, words)
+        total = 0
+        for p in map(Path, paths):
+            try:
+                size = p.stat().st_size
+            except OSError as exc:
+                raise CaptureError(f"{p}: cannot read the capture ({exc.strerror or exc})") from None
+            if size % 2:
+                raise CaptureError(f"{p}: {size} bytes is not a whole number of int16 words")
+            self.files.append((p, total, size // 2))
+            total += size // 2
+        self.n_words = total
+
+    def take(self, start: int, count: int) -> np.ndarray:
+        """`count` words from word `start` on, across file boundaries."""
+        parts = []
+        for p, off, n in self.files:
+            lo, hi = max(start, off), min(start + count, off + n)
+            if lo < hi:
+                try:
+                    parts.append(np.fromfile(p, dtype="<i2", count=hi - lo, offset=2 * (lo - off)))
+                except OSError as exc:
+                    raise CaptureError(f"{p}: cannot read the capture ({exc.strerror or exc})") from None
+        return np.concatenate(parts) if parts else np.zeros(0, "<i2")
 
 
 def capture_frames(n_words: int, cap: TiCapture, where: str) -> int:
@@ -81,7 +99,7 @@ def decode_frames(words: np.ndarray, cap: TiCapture, lanes: int = 2) -> np.ndarr
 def read_capture(paths: Sequence[str | os.PathLike], cap: TiCapture, lanes: int = 2) -> np.ndarray:
     """Decode the .bin files of one capture (in order) with its configuration."""
     cap.check_decodable()
-    words = _words(paths)
+    stream = CaptureStream(paths)
     where = ", ".join(str(p) for p in paths)
-    capture_frames(len(words), cap, where)
-    return decode_frames(words, cap, lanes)
+    capture_frames(stream.n_words, cap, where)
+    return decode_frames(stream.take(0, stream.n_words), cap, lanes)

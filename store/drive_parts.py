@@ -34,7 +34,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 import numpy as np
 
 from radar.profile import ProfileError, RadarProfile
-from store.dca1000 import CaptureError, capture_frames, decode_frames
+from store.dca1000 import CaptureStream, capture_frames, decode_frames
 from store.drive_layout import (
     ADC_LAYOUT,
     DRIVE_JSON,
@@ -204,36 +204,6 @@ def chunk_frames_for(frame_period_s: float) -> int:
     return max(1, int(round(1.0 / frame_period_s)))
 
 
-class _WordStream:
-    """The int16 words of a capture split over several .bin files, read by range (one chunk in
-    memory at a time; a memory map would keep the whole capture resident)."""
-
-    def __init__(self, paths: Sequence[Path]):
-        self.files: list[tuple[Path, int, int]] = []   # (path, first word, words)
-        total = 0
-        for p in paths:
-            try:
-                size = p.stat().st_size
-            except OSError as exc:
-                raise CaptureError(f"{p}: cannot read the capture ({exc.strerror or exc})") from None
-            if size % 2:
-                raise CaptureError(f"{p}: {size} bytes is not a whole number of int16 words")
-            self.files.append((p, total, size // 2))
-            total += size // 2
-        self.n_words = total
-
-    def take(self, start: int, count: int) -> np.ndarray:
-        parts = []
-        for p, off, n in self.files:
-            lo, hi = max(start, off), min(start + count, off + n)
-            if lo < hi:
-                try:
-                    parts.append(np.fromfile(p, dtype="<i2", count=hi - lo, offset=2 * (lo - off)))
-                except OSError as exc:
-                    raise CaptureError(f"{p}: cannot read the capture ({exc.strerror or exc})") from None
-        return np.concatenate(parts) if parts else np.zeros(0, "<i2")
-
-
 @dataclass
 class RadarImport:
     """What `import_radar_dca1000` did (the command prints it)."""
@@ -264,7 +234,7 @@ def import_radar_dca1000(drive: str | Path, bins: Sequence[str | Path], config: 
     if not np.isfinite(start_time):
         raise ValueError(f"--start-time must be a finite number of seconds, got {start_time}")
     job = PartImport(drive, "radar", overwrite)
-    stream = _WordStream(paths)
+    stream = CaptureStream(paths)
     where = ", ".join(str(p) for p in paths)
     n_frames = capture_frames(stream.n_words, cap, where)
     per_chunk = chunk_frames_for(cap.frame_period_s)
