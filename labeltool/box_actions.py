@@ -19,7 +19,7 @@ from labeltool.box_ops import BoxOps
 from labeltool.config import NEIGHBOUR_RADIUS_M, OVERLAP_IOU, VEHICLE_LENGTH_M, VEHICLE_WIDTH_M
 from labeltool.history import Added, AutoEdit, DeletedHuman, Entry, HumanEdit, Multi, ReviewChange
 from labeltool.session_base import Outcome, SessionBase
-from labeltool.views import BOX_FIELDS, BoxView, Result, item_at, step_id
+from labeltool.views import BOX_FIELDS, BoxView, Result, item_at, review_order, step_id
 from review import queries as lq
 from review.fit import FitError, GroundModel, fit_box, ground_model, pi_periodic_mean
 from store.frame_files import FrameDataError, load_sweep
@@ -37,20 +37,19 @@ class BoxActions(SessionBase):
             return self.record(Result(True, "" if bid is None else f"box {bid} selected"))
 
     def select_step(self, step: int) -> Result:
-        """Select the next / previous box, pending ones first, then by range."""
+        """Select the next / previous box in review order (views.review_order)."""
         with self.lock:
             if not self.boxes:
                 return self.record(Result(False, "no boxes in this frame", "info"))
-            order = sorted(self.boxes, key=lambda b: (b.review != "pending", b.range_m, b.id))
-            return self.select(step_id([b.id for b in order], self.selected, step))
+            return self.select(step_id([b.id for b in review_order(self.boxes)], self.selected, step))
 
     def select_first_pending(self) -> Result:
-        """Select the nearest pending box (none left: keep the selection)."""
+        """Select the nearest pending box in the radar's field of view, else the nearest pending
+        one outside it (none left: keep the selection)."""
         with self.lock:
-            pending = sorted((b for b in self.boxes if b.review == "pending"), key=lambda b: (b.range_m, b.id))
-            if not pending:
-                return Result(True, "")
-            self.selected = pending[0].id
+            first = review_order(self.boxes)
+            if first and first[0].review == "pending":
+                self.selected = first[0].id
             return Result(True, "")
 
     def box_at(self, x: float, y: float, margin_m: float = 0.5) -> BoxView | None:

@@ -1,9 +1,11 @@
-"""The undo / redo history of one open frame. Undo and redo are DB actions too: each entry knows
-the row versions its last run left, so undoing a change someone else has since overwritten is
-refused like any stale edit."""
+"""The undo / redo history of one open frame. Undo and redo are DB actions too. The history keeps
+the version each row had after this session's own last write of it (History.versions, whichever
+action, undo or redo wrote it): an undo expects those, so undoing a run of one's own edits of a
+box goes through, while undoing a change someone else has since overwritten is refused like any
+stale edit. The versions an entry keeps are what it saw, used for rows the session never wrote."""
 from __future__ import annotations
 
-from labeltool.box_ops import DBOps
+from labeltool.box_ops import DBOps, RowVersions
 from labeltool.views import BoxView
 
 
@@ -21,11 +23,13 @@ class Entry:
 
 
 class History:
-    """Two stacks of entries; a new action clears the redo stack."""
+    """Two stacks of entries; a new action clears the redo stack. A refused undo or redo stays
+    where it was (it applies again once the other change is undone, or never)."""
 
     def __init__(self) -> None:
         self.undo: list[Entry] = []
         self.redo: list[Entry] = []
+        self.versions = RowVersions()   # row -> version this session's own last write left
 
     def push(self, entry: Entry) -> None:
         self.undo.append(entry)
@@ -34,6 +38,7 @@ class History:
     def clear(self) -> None:
         self.undo.clear()
         self.redo.clear()
+        self.versions.clear()
 
     def stacks(self, verb: str) -> tuple[list[Entry], list[Entry]]:
         """(the stack an undo / redo takes its entry from, the stack it goes to)."""
@@ -45,12 +50,14 @@ class ReviewChange(Entry):
         self.label, self.bid, self.before, self.after, self.v = label, box.id, before, after, box.version
 
     def undo(self, ops: DBOps) -> int | None:
-        self.v = ops.set_review(self.bid, self.before, self.v).version
-        return self.bid
+        nb = ops.set_review(self.bid, self.before, self.v)
+        self.v = nb.version
+        return nb.id
 
     def redo(self, ops: DBOps) -> int | None:
-        self.v = ops.set_review(self.bid, self.after, self.v).version
-        return self.bid
+        nb = ops.set_review(self.bid, self.after, self.v)
+        self.v = nb.version
+        return nb.id
 
 
 class HumanEdit(Entry):
@@ -58,12 +65,14 @@ class HumanEdit(Entry):
         self.label, self.bid, self.before, self.after, self.v = label, box.id, before, after, box.version
 
     def undo(self, ops: DBOps) -> int | None:
-        self.v = ops.edit(self.bid, self.v, **self.before).version
-        return self.bid
+        nb = ops.edit(self.bid, self.v, **self.before)
+        self.v = nb.version
+        return nb.id
 
     def redo(self, ops: DBOps) -> int | None:
-        self.v = ops.edit(self.bid, self.v, **self.after).version
-        return self.bid
+        nb = ops.edit(self.bid, self.v, **self.after)
+        self.v = nb.version
+        return nb.id
 
 
 class AutoEdit(Entry):
@@ -84,6 +93,7 @@ class AutoEdit(Entry):
     def redo(self, ops: DBOps) -> int | None:
         assert self.av is not None, "redo follows an undo"
         h = ops.edit(self.aid, self.av, **self.after)
+        ops.written.moved[self.hid] = h.id    # later entries that name the old correction act on this one
         self.hid, self.hv = h.id, h.version
         return self.hid
 
@@ -97,8 +107,9 @@ class Added(Entry):
         return None
 
     def redo(self, ops: DBOps) -> int | None:
-        self.v = ops.restore(self.bid, self.v).version
-        return self.bid
+        nb = ops.restore(self.bid, self.v)
+        self.v = nb.version
+        return nb.id
 
 
 class DeletedHuman(Added):

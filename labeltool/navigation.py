@@ -16,7 +16,7 @@ from db.validation import annotator_name
 from labeltool.gold import GoldMode, GoldState
 from labeltool.predictions import frame_predictions
 from labeltool.session_base import LabelMode, ReviewMode, SessionBase
-from labeltool.views import BoxView, Result
+from labeltool.views import BoxView, Result, name_frames
 from review import queries as lq
 
 GOLD_MESSAGE = "gold frame: review it blind; your boxes are compared with the verified labels"
@@ -46,13 +46,14 @@ class Navigation(SessionBase):
                 with session_scope(self.c.engine) as s:
                     fb = q.frame_with_boxes(s, frame_id)
                     view = self.frame_view(s, fb.frame)
+                    lease_note = name_frames(s, lease_note) if lease_note else None
                     boxes = [BoxView.of(b) for b in fb.boxes]
                     mode: ReviewMode = LabelMode() if gold_review_id is None \
                         else GoldMode(GoldState.read(s, gold_review_id, frame_id))
                     run_id, preds = (frame_predictions(s, frame_id, self.run_id) if mode.refusal("predictions") is None
                                      else (self.run_id, []))
             except (RecordNotFoundError, DatabaseBusyError) as exc:
-                return self.record(Result(False, f"cannot open frame {frame_id}: {exc}", "error"))
+                return self.record(Result(False, f"cannot open frame (database id {frame_id}): {exc}", "error"))
             self.frame, self.boxes, self.mode = view, boxes, mode
             self.run_id, self.predictions, self.selected_prediction = run_id, preds, None
             self.lease_note = lease_note
@@ -60,7 +61,7 @@ class Navigation(SessionBase):
             self.history.clear()
             self._ground_cache = None
             mode.show(self)
-            msg = message or f"frame {view.index} of {view.drive_name}"
+            msg = message or view.name
             if lease_note:
                 msg = f"{msg} (read-only: {lease_note})"
             return self.record(Result(True, msg, "warning" if lease_note else "info", frame_changed=True))

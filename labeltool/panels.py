@@ -9,6 +9,7 @@ from typing import Any
 
 from db.models import SCENES
 from geometry.uncertainty_shapes import ellipse_axes
+from labeltool.views import scene_label
 
 
 @dataclass(frozen=True)
@@ -99,7 +100,7 @@ def frame_text(session: Any) -> str:
     counts = session.counts()
     boxes = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no boxes"
     lines = [" ".join(tags),
-             f"state **{state}** · scene **{f.scene or 'untagged'}** · "
+             f"state **{state}** · scene **{scene_label(f.scene)}** · "
              f"{'subset #' + str(f.subset_order) if f.in_subset else 'not in the subset'}",
              f"boxes: {boxes}",
              f"annotator **{session.annotator}** · saved actions: {session.saved_actions}"]

@@ -25,7 +25,7 @@ from labeltool.history import SceneChange
 from labeltool.navigation import Navigation
 from labeltool.prediction_actions import PredictionActions
 from labeltool.session_base import Outcome
-from labeltool.views import Result
+from labeltool.views import Result, scene_label
 
 
 class ReviewSession(Navigation, BoxActions, PredictionActions):
@@ -72,7 +72,8 @@ class ReviewSession(Navigation, BoxActions, PredictionActions):
             def fn(ops: DBOps) -> Outcome:
                 ver = ops.set_scene(list(before), scene, versions)
                 extra = f" and the next {len(before) - 1} frame(s)" if len(before) > 1 else ""
-                return SceneChange(f"scene {scene}", before, scene, ver), self.selected, f"scene {scene}{extra}"
+                label = f"scene {scene_label(scene)}"
+                return SceneChange(label, before, scene, ver), self.selected, f"{label}{extra}"
 
             return self.act("scene", fn)
 

@@ -13,18 +13,19 @@ from __future__ import annotations
 import threading
 from typing import Any, Callable, ClassVar, Mapping
 
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from db import queries as q
 from db.engine import run_write, session_scope
 from db.errors import ConflictError, DatabaseBusyError, InvalidEditError, LeaseHeldError, RecordNotFoundError
-from db.models import Frame
+from db.models import Annotator, Box, Frame
 from db.validation import annotator_name
 from labeltool.box_ops import DBOps
 from labeltool.config import SessionHost
 from labeltool.history import Entry, History, MarkChange
 from labeltool.predictions import frame_predictions
-from labeltool.views import BoxView, FrameView, PredictionView, Result
+from labeltool.views import BoxView, FrameView, PredictionView, Result, name_frames
 from review.fit import GroundModel
 
 # an action: fn(ops) -> (undo entry, box to select, message; None: nothing changed). ops is a
@@ -79,10 +80,9 @@ class LabelMode(ReviewMode):
         src, dst = s.history.stacks(verb)
         entry = src[-1]
         try:
-            sel = s.transact(lambda ops: (entry.undo if verb == "undo" else entry.redo)(ops))
+            sel = s.transact(lambda ops: (entry.undo if verb == "undo" else entry.redo)(ops), history=True)
         except REFUSED as exc:
-            src.pop()  # it can never apply again
-            return s.refused(exc)
+            return s.refused(exc)   # it stays on its stack
         src.pop()
         dst.append(entry)
         return s.record(s.saved(sel, f"{verb}: {entry.label}"))
@@ -105,7 +105,7 @@ class LabelMode(ReviewMode):
         def fn(ops: DBOps) -> Outcome:
             v = ops.mark(state, note, f.version)
             return MarkChange(f"mark {state}", before, (state, note), v), s.selected, \
-                f"frame {f.index} of {f.drive_name} marked {state}"
+                f"{f.name} marked {state}"
 
         r = s.act(f"mark {state}", fn)
         if r.ok and s.c.config.advance_after_finish:
@@ -172,23 +172,54 @@ class SessionBase:
         return r
 
     def refused(self, exc: BaseException) -> Result:
-        """A refused write: the message says why, and the frame is re-read to show what is stored."""
-        if isinstance(exc, LeaseHeldError):
-            msg = f"Refused: {exc}"
-        elif isinstance(exc, ConflictError):
-            msg = f"Refused, someone else changed it first: {exc}"
-        elif isinstance(exc, InvalidEditError):
-            msg = f"Invalid: {exc}"
-        elif isinstance(exc, DatabaseBusyError):
-            msg = f"Not saved, the database is busy: {exc}"
-        else:
-            msg = f"Not saved: {exc}"
-        level = "warning" if isinstance(exc, InvalidEditError) else "error"
+        """A refused write: the message says why (frames named as the panel names them, and who
+        changed a row first), and the frame is re-read to show what is stored."""
+        seen = ({b.id: b.version for b in self.boxes}, self.frame.version if self.frame else None)
         try:
             self.reread()
         except Exception:  # noqa: BLE001 - keep the refusal message even if the re-read fails
             pass
+        try:
+            with session_scope(self.c.engine) as s:
+                text = name_frames(s, str(exc))
+                who = self._changed_by(s, *seen) if isinstance(exc, ConflictError) else set()
+        except Exception:  # noqa: BLE001 - the message as the DB gave it
+            text, who = str(exc), set()
+        if isinstance(exc, LeaseHeldError):
+            msg = f"Refused: {text}"
+        elif isinstance(exc, ConflictError):
+            others = sorted(who - {self.annotator})
+            if others:
+                msg = f"Refused, {' and '.join(others)} changed it first: {text}"
+            elif who:
+                msg = f"Refused, the frame changed elsewhere under your own name (another window?): {text}"
+            else:
+                msg = f"Refused, the frame changed elsewhere: {text}"
+        elif isinstance(exc, InvalidEditError):
+            msg = f"Invalid: {text}"
+        elif isinstance(exc, DatabaseBusyError):
+            msg = f"Not saved, the database is busy: {text}"
+        else:
+            msg = f"Not saved: {text}"
+        level = "warning" if isinstance(exc, InvalidEditError) else "error"
         return self.record(Result(False, msg, level))
+
+    def _changed_by(self, s: Session, box_versions: dict[int, int], frame_version: int | None) -> set[str]:
+        """Who wrote the open frame's rows that changed since this session last read them (the
+        boxes' last writers; the frame's last audited writer when the frame row changed)."""
+        changed = [b.id for b in self.boxes if box_versions.get(b.id) != b.version]
+        gone = [bid for bid in box_versions if self.box(bid) is None]
+        ids = changed + gone
+        who: set[str] = set()
+        if ids:
+            rows = s.execute(select(Box.updated_by_id, Annotator.name)
+                             .outerjoin(Annotator, Annotator.id == Box.updated_by_id).where(Box.id.in_(ids))).all()
+            who |= {name if a is not None else "the auto-labeller" for a, name in rows}
+        if self.frame is not None and frame_version is not None and self.frame.version != frame_version:
+            last = q.audit_history(s, self.frame.id, limit=1)
+            if last and last[0].annotator_id is not None:
+                who.add(s.scalar(select(Annotator.name).where(Annotator.id == last[0].annotator_id)) or "")
+        return who - {""}
 
     def saved(self, sel: int | None, message: str) -> Result:
         """After a committed write: count it, re-read the frame, select sel if it is still there."""
@@ -198,17 +229,23 @@ class SessionBase:
         self.keep_selection(sel)
         return Result(True, message, changed=True)
 
-    def transact(self, fn: Callable[[DBOps], Any]) -> Any:
-        """Run fn(ops) as one write transaction that also renews this session's lease."""
+    def transact(self, fn: Callable[[DBOps], Any], *, history: bool = False) -> Any:
+        """Run fn(ops) as one write transaction that also renews this session's lease. The row
+        versions it leaves go to the history once it commits; history: an undo or redo, which
+        expects the rows this session wrote at the versions its own last write left."""
         frame = self.frame
         assert frame is not None
         now = self.c.clock()
+        last: list[DBOps] = []
 
         def work(s: Session) -> Any:
             q.acquire_lease(s, frame.id, annotator=self.annotator, ttl_s=self.c.config.lease_ttl_s, now=now)
-            return fn(DBOps(s, self.annotator, frame.id, now))
+            ops = DBOps(s, self.annotator, frame.id, now, own=self.history.versions if history else None)
+            last[:] = [ops]   # a retried transaction starts again
+            return fn(ops)
 
         out = run_write(self.c.engine, work)
+        self.history.versions.update(last[0].written)
         self.lease_note = None
         return out
 

@@ -4,19 +4,47 @@ the tests can read them after the transaction that made them has closed."""
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, Sequence, TypeVar
 
 import numpy as np
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from db.models import Box, Drive, Frame
 from geometry.boxes import points_in_boxes
 from geometry.uncertainty_shapes import covariance_matrix
+from radar.grid import BEVGrid
+from radar.params import AZIMUTH_FOV
 from store.frame_files import FrameFiles
 
 BOX_FIELDS = ("cx", "cy", "length", "width", "yaw")
+UNTAGGED = "untagged"     # how a frame with no scene tag reads (the Scene dropdown offers it too)
+RADAR_VIEW = BEVGrid()   # the area the radar images cover (its extent; the resolution does not matter)
+_FRAME_ID = re.compile(r"\bframe (\d+)\b")
+
+
+def frame_name(index: int, drive_name: str) -> str:
+    """How a person reads a frame everywhere (panel, messages): its place in its drive."""
+    return f"frame {index} of {drive_name}"
+
+
+def scene_label(scene: str | None) -> str:
+    """A frame's scene tag as a person reads it: the tag, or "untagged"."""
+    return scene or UNTAGGED
+
+
+def name_frames(s: Session, text: str) -> str:
+    """text with each "frame <database id>" (how db messages name frames) written as frame_name,
+    so a message and the panel never name one frame two ways."""
+    ids = {int(m) for m in _FRAME_ID.findall(text)}
+    if not ids:
+        return text
+    names = {f.id: frame_name(f.index, name) for f, name in
+             s.execute(select(Frame, Drive.name).join(Drive, Drive.id == Frame.drive_id).where(Frame.id.in_(ids)))}
+    return _FRAME_ID.sub(lambda m: names.get(int(m.group(1)), f"frame (database id {m.group(1)})"), text)
 
 
 class HasParams(Protocol):
@@ -100,6 +128,19 @@ class BoxView:
     def is_label(self) -> bool:
         """Counts as a label now (not rejected)."""
         return self.review != "rejected"
+
+    @property
+    def in_view(self) -> bool:
+        """Its centre lies in the radar's field of view: inside the BEV grid's area and the
+        radar's azimuth field of view (a box behind the sensor is no place to start reviewing)."""
+        inside = bool(RADAR_VIEW.contains(np.array(self.cx), np.array(self.cy)))
+        return inside and AZIMUTH_FOV[0] <= self.azimuth <= AZIMUTH_FOV[1]
+
+
+def review_order(boxes: Sequence[BoxView]) -> list[BoxView]:
+    """The order a reviewer walks a frame's boxes (J / K, and the first one selected): pending
+    before reviewed, inside the radar's field of view before outside, then nearest first."""
+    return sorted(boxes, key=lambda b: (b.review != "pending", not b.in_view, b.range_m, b.id))
 
 
 @dataclass(frozen=True)
@@ -187,6 +228,10 @@ class FrameView:
     subset_order: int | None
     files: FrameFiles
     lidar_xy: tuple[float, float]          # the LiDAR's position in the radar frame (calibration)
+
+    @property
+    def name(self) -> str:
+        return frame_name(self.index, self.drive_name)
 
     @classmethod
     def read(cls, s: Session, frame: Frame, data_base_dir: Path | None) -> FrameView:
