@@ -30,7 +30,7 @@ from labeltool import panels
 from labeltool.controller import Controller, ControllerConfig, ReviewSession
 from labeltool.prediction_panel import PredictionPanel
 from labeltool.view import SceneView, lut, top_down_camera
-from labeltool.views import Result
+from labeltool.views import UNTAGGED, Result, scene_label
 from radar.formats import RadarImage
 from review.fit import points_in_box
 from store.frame_files import IMAGE_FORMATS, FrameDataError, load_image, load_sweep
@@ -119,7 +119,7 @@ class ClientUI:
             self.note = g.add_text("Note", "", hint="Needed to flag a frame")
             grp = g.add_button_group("Finish", ("Skip", "Flag"))
             grp.on_click(lambda e: self._do(self._skip if e.target.value == "Skip" else self._flag))
-            self.scene_pick = g.add_dropdown("Scene", SCENES, initial_value=SCENES[1])
+            self.scene_pick = g.add_dropdown("Scene", (UNTAGGED, *SCENES), initial_value=UNTAGGED)
             self.scene_n = g.add_number("Also the next N frames", 0, min=0, max=10000, step=1)
             g.add_button("Apply scene").on_click(lambda e: self._do(lambda: self._scene(self.scene_pick.value)))
 
@@ -230,7 +230,7 @@ class ClientUI:
         return r
 
     def _scene(self, scene: str) -> Result:
-        return self.session.set_scene(scene, int(self.scene_n.value or 0))
+        return self.session.set_scene(None if scene == UNTAGGED else scene, int(self.scene_n.value or 0))
 
     def _fit(self) -> Result:
         return self.session.fit_to_lidar(self._points)
@@ -439,8 +439,8 @@ class ClientUI:
             self.error_panel.visible = True
         else:
             self.error_panel.visible = False
-        if s.frame is not None and s.frame.scene and self.scene_pick.value != s.frame.scene:
-            self.scene_pick.value = s.frame.scene
+        if s.frame is not None and self.scene_pick.value != scene_label(s.frame.scene):
+            self.scene_pick.value = scene_label(s.frame.scene)   # the frame's real state, untagged too
         self.status.content = panels.frame_text(s)
 
     def _notify(self, r: Result) -> None:
