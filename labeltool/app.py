@@ -28,6 +28,7 @@ from db.engine import session_scope
 from db.models import SCENES
 from labeltool import panels
 from labeltool.controller import Controller, ControllerConfig, ReviewSession
+from labeltool.guard import ReviewControls, setup_notice
 from labeltool.prediction_panel import PredictionPanel
 from labeltool.view import SceneView, lut, top_down_camera
 from labeltool.views import UNTAGGED, Result, scene_label
@@ -68,9 +69,15 @@ class ClientUI:
     def _build_gui(self) -> None:
         """The side panel top to bottom, then the hotkeys and the clicks on the scene."""
         g = self.client.gui
-        self._build_status(g)
-        self._build_box_folder(g)
-        self._build_frame_folder(g)
+        notice = setup_notice(self.app.controller.engine)   # nothing to review: say why, disable the buttons
+        if notice is not None:
+            g.add_markdown(f"**Nothing to review.** {notice}.")
+        review = ReviewControls(g)
+        self._build_status(review)
+        self._build_box_folder(review)
+        self._build_frame_folder(review)
+        if notice is not None:
+            review.disable()
         self._build_view_folder(g)
         self.predictions = PredictionPanel(g, self.session, self.view, self.app.controller, do=self._do,
                                            submit=self.app.submit)   # the "Predictions" and "Review queue" folders
@@ -469,6 +476,7 @@ class LabelApp:
                  config: ControllerConfig | None = None, verbose: bool = False) -> None:
         self.annotator = annotator
         self.controller = Controller(engine, config)
+        self.notice = setup_notice(engine)   # `serve` prints it; each page shows its own
         for name in ("inferno", "turbo"):  # build the colour tables before the first client waits
             lut(name)
         self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="labeltool-bg")

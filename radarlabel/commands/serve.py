@@ -25,6 +25,7 @@ from radarlabel.stopping import stop_on_signals
 db_engine = lazy_import("db.engine")
 validation = lazy_import("db.validation")
 labeltool_app = lazy_import("labeltool.app")
+guard = lazy_import("labeltool.guard")
 auth_proxy = lazy_import("labeltool.auth_proxy")
 controller = lazy_import("labeltool.controller")
 output = lazy_import("radarlabel.output")
@@ -92,6 +93,9 @@ def serve(db_url: str = DB_OPTION,
             _start(servers, engine, host, port, name, verbose, config, token)
             typer.echo(f"label tool: {_url(host, port, token)}  (database "
                        f"{db_engine.describe(engine)}, annotator {name}; Ctrl-C stops)")
+            notice = guard.setup_notice(engine)
+            if notice is not None:   # the page says it too, with its review buttons disabled
+                output.log(f"nothing to review: {notice.replace('DB', db_url)}")
             while not stop.wait(0.5):
                 pass
             output.log("stopping the label tool ...")
