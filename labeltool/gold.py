@@ -23,7 +23,7 @@ from db.validation import validate_human_box
 from detector.metrics import match_frame
 from labeltool.history import Entry
 from labeltool.session_base import Action, ReviewMode, SessionBase
-from labeltool.views import BoxView, Result
+from labeltool.views import BoxView, Result, name_frames
 from review import queries as lq
 
 Snapshot = tuple[dict[int, BoxView], set[int], int]
@@ -212,7 +212,9 @@ class GoldMode(ReviewMode):
             run_write(s.c.engine, lambda db: q.record_gold_result(db, review_id, annotator=s.annotator,
                                                                    result=result, now=s.c.clock()))
         except (InvalidEditError, RecordNotFoundError, DatabaseBusyError, ConflictError) as exc:
-            return s.record(Result(False, f"gold result not saved: {exc}", "error"))
+            with session_scope(s.c.engine) as db:
+                why = name_frames(db, str(exc))   # frames as the panel names them
+            return s.record(Result(False, f"gold result not saved: {why}", "error"))
         s.saved_actions += 1
         s.c.invalidate_progress()
         matched = result["matched"]
