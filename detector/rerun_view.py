@@ -20,6 +20,7 @@ live in one annotation context at the root, so every entity uses the same class 
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import os
 from dataclasses import dataclass, field
@@ -44,7 +45,7 @@ __all__ = [
     "default_blueprint", "read_entity_rows", "db_to_uint8", "metres_to_pixels", "pixels_to_metres", "height_colours",
     "CLASS_TP", "CLASS_FP", "CLASS_FN", "CLASS_TRUTH", "CLASS_PRED", "CLASS_IGNORED",
     "CLASS_ELLIPSE_1SIGMA", "CLASS_ELLIPSE_2SIGMA", "CLASS_YAW_WEDGE", "CLASS_SIZE_INNER",
-    "CLASS_SIZE_OUTER", "CLASSES", "ENTITY",
+    "CLASS_SIZE_OUTER", "CLASSES", "ENTITY", "SETTINGS_ENTITY",
 ]
 
 # ----------------------------------------------------------------------------- classes, paths
@@ -93,6 +94,7 @@ ENTITY = {
     "sigma_yaw": "series/sigma/yaw_rad",
     "info": "info",
 }
+SETTINGS_ENTITY = "recording/settings"   # static, only when given: the caller's settings as JSON
 
 # ----------------------------------------------------------------------------- inputs
 
@@ -511,11 +513,13 @@ def log_frame(rec: rr.RecordingStream, frame: FrameView, iou_threshold: float = 
 def write_recording(frames: Iterable[FrameView], out_path: str | os.PathLike, iou_threshold: float = 0.5,
                     application_id: str = "radarlabel", options: ViewOptions | None = None,
                     recording_id: str | None = None,
-                    on_frame: Callable[[FrameSummary], object] | None = None) -> Path:
+                    on_frame: Callable[[FrameSummary], object] | None = None,
+                    settings: dict[str, Any] | None = None) -> Path:
     """Write the frames into one .rrd at out_path (atomically) with the default blueprint.
 
     Frames may come from a generator (one at a time); `on_frame` gets each frame's FrameSummary
-    (counts, for a caller's totals or a progress bar). Returns the resolved path. Raises
+    (counts, for a caller's totals or a progress bar). `settings` is logged as JSON at
+    SETTINGS_ENTITY after the last frame, so `on_frame` may still fill it. Returns the resolved path. Raises
     ValueError for no frames or bad arrays (the message names the frame and the problem).
     """
     if not 0.0 < float(iou_threshold) <= 1.0:
@@ -537,6 +541,8 @@ def write_recording(frames: Iterable[FrameView], out_path: str | os.PathLike, io
             summary = log_frame(rec, frame, iou_threshold, options)
             if on_frame is not None:
                 on_frame(summary)
+        if settings is not None:
+            rec.log(SETTINGS_ENTITY, rr.AnyValues(settings_json=json.dumps(settings)), static=True)
         rec.flush()
         rec.disconnect()
         with atomic_replace(tmp, out):

@@ -25,11 +25,12 @@ What each frame holds:
 """
 from __future__ import annotations
 
+import json
 import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 from sqlalchemy import select
@@ -43,12 +44,12 @@ from db.queries import training_set
 from db.runs import covered_frames, get_run, run_predictions
 from detector.dataset import resolve_data_dir
 from detector.evaluate import frame_scene_lookup
-from detector.rerun_view import FrameView
+from detector.rerun_view import SETTINGS_ENTITY, FrameView, read_entity_rows
 from radar.grid import BEVGrid
 from store.frame_files import FrameFiles, load_image, load_sweep
 
 __all__ = ["TRUTH_MODES", "ViewFrame", "ViewPlan", "parse_frame_spec", "plan_view", "iter_frame_views",
-           "grid_of_image", "safe_name", "default_out_path"]
+           "grid_of_image", "safe_name", "default_out_path", "read_settings"]
 
 TRUTH_MODES = ("auto", "labels", "sim")
 REFERENCE_NAMES = {"labels": "verified labels", "sim": "simulator truth", "none": "none"}
@@ -80,6 +81,7 @@ class ViewPlan:
     n_covered: int                 # frames the run covers
     frames: list[ViewFrame]        # the selected ones, in position order
     reference: str                 # "labels", "sim" or "none"
+    reason: str = ""               # why this reference: asked for, or what `auto` found
 
     @property
     def reference_name(self) -> str:
@@ -162,6 +164,7 @@ def plan_view(session: Session, run: str | int | None = None, frames: str | None
         raise ValueError(f"no simulator truth for the drives of the {len(rows)} selected frames "
                          "(truth_boxes is empty for them); use --truth labels / auto")
     reference = truth if truth != "auto" else ("labels" if verified else "sim" if truth_drives else "none")
+    reason = _reason(truth, rows, truth_drives)
     out = []
     for p, r in rows:
         scored = (r.verification == "verified") if reference == "labels" else \
@@ -169,7 +172,35 @@ def plan_view(session: Session, run: str | int | None = None, frames: str | None
         out.append(ViewFrame(position=p, frame_id=int(r.id), drive_id=int(r.drive_id), radar_t=float(r.radar_t),
                              verification=r.verification, scene=r.scene, scored=scored))
     return ViewPlan(run_id=int(mrun.id), run_name=mrun.name, run_kind=mrun.kind, data_format=mrun.data_format,
-                    n_covered=len(covered), frames=out, reference=reference)
+                    n_covered=len(covered), frames=out, reference=reference, reason=reason)
+
+
+def _reason(truth: str, rows: Sequence[tuple[int, Any]], truth_drives: set[int]) -> str:
+    """Why plan_view chose its reference, in words for the terminal."""
+    if truth != "auto":
+        return f"--truth {truth}"
+    n = len(rows)
+    n_verified = sum(r.verification == "verified" for _, r in rows)
+    if n_verified:
+        hint = "; --truth sim scores them against the simulator's truth instead" if truth_drives else ""
+        return (f"--truth auto: {n_verified} of the {n} selected frames are verified, so their labels are the "
+                f"reference and the other frames are unscored{hint}")
+    n_truth = sum(r.drive_id in truth_drives for _, r in rows)
+    if n_truth:
+        return f"--truth auto: none of the {n} selected frames is verified, and {n_truth} have simulator truth"
+    return f"--truth auto: none of the {n} selected frames is verified or has simulator truth"
+
+
+def read_settings(path: Path) -> dict[str, Any] | None:
+    """The settings `radarlabel view` stored in a recording (its report: run, positions, reference,
+    iou, counts), or None for a recording without them or one rerun cannot read."""
+    try:
+        rows = read_entity_rows(path, SETTINGS_ENTITY)
+        raw = rows[-1]["settings_json"][0] if rows else None
+        settings = json.loads(raw) if raw else None
+    except Exception:  # noqa: BLE001 - an unreadable or foreign file simply has no settings
+        return None
+    return settings if isinstance(settings, dict) else None
 
 
 # ----------------------------------------------------------------------------- arrays

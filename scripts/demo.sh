@@ -33,7 +33,7 @@ $RL predict --db "$DB" --model checkpoints/radar-cpu-small.pt --name demo-cpu-sm
 $RL eval --db "$DB" --run demo-cpu-small --truth
 
 echo "== 7/8 a rerun recording of the predictions, their uncertainty and the truth" >&2
-$RL view --db "$DB" --run demo-cpu-small --out "$OUT/predictions.rrd"
+$RL view --db "$DB" --run demo-cpu-small --out "$OUT/predictions.rrd" --overwrite
 echo "demo: wrote $OUT/formats.png, $OUT/overlay.png, $OUT/predictions.rrd and the dataset in $DB" >&2
 
 if [ "${DEMO_SERVE:-1}" = "1" ]; then

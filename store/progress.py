@@ -98,18 +98,19 @@ class Progress:
         self.file.write(f"{self.desc}: {done} {units}{pct}{rate}, {dt:.1f} s\n")
         self.file.flush()
 
-    def close(self) -> None:
-        """End the display: close the bar, or write the last plain line."""
+    def close(self, final_line: bool = True) -> None:
+        """End the display: close the bar, or write the last plain line (not after a failure,
+        final_line=False, where the error message is the last line)."""
         if self._closed:
             return
         self._closed = True
         if self._bar is not None:
             self._bar.close()
-        elif self.enabled:
+        elif self.enabled and final_line:
             self._line(time.monotonic())
 
     def __enter__(self) -> "Progress":
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        self.close(final_line=exc_type is None)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import shlex
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Optional
 
@@ -42,10 +43,14 @@ def view(db_url: str = DB_OPTION,
                                               "(end exclusive). Default: all."),
          out: Optional[Path] = typer.Option(None, "--out", help="Recording to write (.rrd). Default: "
                                             "view-RUN.rrd next to a SQLite DB, else in the working folder."),
-         iou: float = typer.Option(0.5, "--iou", help="IoU at which a prediction matching a reference box is a TP."),
+         iou: Optional[float] = typer.Option(None, "--iou", help="IoU at which a prediction matching a reference "
+                                             "box is a TP. Default: 0.5.", show_default=False),
          truth: Truth = typer.Option(Truth.auto, "--truth", help="Reference: labels = final labels of verified "
                                      "frames; sim = the simulator's truth; auto = labels if any selected frame "
                                      "is verified, else simulator truth if there is any, else none."),
+         overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out recording. Without "
+                                        "it an existing one is never replaced: --serve serves it as it is (when "
+                                        "no option given differs from it), and without --serve view stops."),
          serve: bool = typer.Option(False, "--serve", help="Then serve the recording in rerun's web viewer on "
                                     "127.0.0.1 (no internet needed) until Ctrl-C."),
          web_port: int = typer.Option(9090, "--web-port", help="With --serve: the web viewer's port."),
@@ -55,8 +60,21 @@ def view(db_url: str = DB_OPTION,
     """Write a rerun recording of one model run: radar image, LiDAR, predictions coloured TP / FP / FN
     against the reference, their 1- and 2-sigma ellipses, yaw wedges and size outlines, per-frame counts."""
     _check_options(iou, out, serve, web_port, grpc_port)
-    written = _write(db_url, run, frames, truth, out, iou)
-    report, summary = _report(written, db_url, frames, truth, iou)
+    with opened_db(db_url) as engine:
+        with db_engine.session_scope(engine) as s:
+            plan = view_data.plan_view(s, run, frames, truth.value)
+    path = out.resolve() if out is not None else view_data.default_out_path(db_url, plan.run_name)
+    old = view_data.read_settings(path) if path.exists() else None
+    if path.exists() and not overwrite:
+        report, summary = _existing(path, old, plan, db_url, {"--run": run is not None, "--frames": frames is not None,
+                                                             "--truth": truth != Truth.auto, "--iou": iou is not None},
+                                    iou, serve)
+    else:
+        if old is not None and old.get("reference") != plan.reference:
+            output.log(f"reference changes: {path} was scored against {old.get('reference_name')} "
+                       f"({old.get('reason', '?')}); the new recording is scored against {plan.reference_name}")
+        written = _write(db_url, plan, frames, truth, path, 0.5 if iou is None else iou)
+        report, summary = _report(written, db_url)
     if not serve:
         if as_json:
             output.emit_json(report)
@@ -66,11 +84,11 @@ def view(db_url: str = DB_OPTION,
             typer.echo(f"or in a browser on this machine: {report['open']['web']}")
         return
     output.log(summary)
-    _serve(written.path, report, web_port, grpc_port, as_json)
+    _serve(path, report, web_port, grpc_port, as_json)
 
 
-def _check_options(iou: float, out: Path | None, serve: bool, web_port: int, grpc_port: int) -> None:
-    if not 0.0 < iou <= 1.0:
+def _check_options(iou: float | None, out: Path | None, serve: bool, web_port: int, grpc_port: int) -> None:
+    if iou is not None and not 0.0 < iou <= 1.0:
         raise ValueError(f"--iou must be in (0, 1], got {iou}")
     if out is not None and out.suffix != ".rrd":
         raise ValueError(f"--out must be a .rrd file, got {out}")
@@ -83,63 +101,112 @@ def _check_options(iou: float, out: Path | None, serve: bool, web_port: int, grp
             raise ValueError(f"--web-port and --grpc-port must differ (both {web_port})")
 
 
+def _describe(old: dict | None) -> str:
+    """A recording's settings in a few words."""
+    if old is None:
+        return "a recording without radarlabel view's settings in it"
+    return (f"model run {old['run']['name']}, {old['frames']} frames, scored against {old['reference_name']} "
+            f"at IoU {old['iou']:g}, written {old.get('written_at', '?')}")
+
+
+def _existing(path: Path, old: dict | None, plan: Any, db_url: str, given: dict[str, bool], iou: float | None,
+              serve: bool) -> tuple[dict, str]:
+    """An existing recording without --overwrite: the report to serve it as it is, or a ValueError
+    saying why not. Options given that differ from the file stop the command; options left at
+    their defaults that would now differ (a newer run, `auto` finding verified frames) are notes."""
+    what = _describe(old)
+    if not serve:
+        raise ValueError(f"{path} exists ({what}); view never replaces a recording without --overwrite: pass "
+                         "--overwrite to write it again, --serve to serve it as it is, or --out another file")
+    flags = [k for k, v in given.items() if v]
+    if old is None:
+        if flags:
+            raise ValueError(f"{path} exists ({what}), so {', '.join(flags)} cannot be checked against it; pass "
+                             "--overwrite to write it again or --out another file")
+        return {"out": str(path), "bytes": path.stat().st_size, "served_as_is": True,
+                "open": _open_commands(path, db_url, None, None, None, None)}, f"serving {path} as it is ({what})"
+    checks = [("--run", plan.run_id != old["run"]["id"], f"model run {plan.run_name}, the file holds "
+               f"{old['run']['name']}"),
+              ("--frames", [f.position for f in plan.frames] != old["positions"], f"{len(plan.frames)} frames "
+               f"selected, the file holds {old['frames']}"),
+              ("--truth", plan.reference != old["reference"], f"the reference would now be {plan.reference_name} "
+               f"({plan.reason}); the file is scored against {old['reference_name']} ({old.get('reason', '?')})"),
+              ("--iou", iou is not None and iou != old["iou"], f"IoU {iou}, the file used {old['iou']:g}")]
+    diffs = [f"{flag}: {text}" for flag, differs, text in checks if differs and given[flag]]
+    if diffs:
+        raise ValueError(f"{path} exists ({what}) and this request differs from it: {'; '.join(diffs)}. Pass "
+                         "--overwrite to replace it, or --out another file")
+    for flag, differs, text in checks:
+        if differs and not given[flag]:
+            output.log(f"note: {text}; the file is served as it is (--overwrite writes it again)")
+    report = {**old, "out": str(path), "bytes": path.stat().st_size, "served_as_is": True,
+              "open": _open_commands(path, db_url, old["run"]["name"], old.get("frames_spec"), old["reference"],
+                                     old["iou"])}
+    return report, f"serving {path} as it is ({what}; --overwrite writes it again)"
+
+
 @dataclass
 class _Written:
-    """What `_write` recorded: the plan, the file, the TP/FP/FN totals and the time it took."""
-    plan: Any
+    """What `_write` recorded: the settings stored in the file (with the counts), the file, the time it took."""
+    settings: dict
     path: Path
     seconds: float
-    totals: dict[str, int] = field(default_factory=lambda: {"tp": 0, "fp": 0, "fn": 0, "ignored": 0,
-                                                            "predictions": 0})
 
 
-def _write(db_url: str, run: str | None, frames: str | None, truth: Truth, out: Path | None,
-           iou: float) -> _Written:
-    """Plan the view and write the recording, with a progress bar on stderr."""
+def _write(db_url: str, plan: Any, frames: str | None, truth: Truth, path: Path, iou: float) -> _Written:
+    """Write the recording, with progress on stderr; its settings go into the file too."""
     t0 = time.monotonic()
+    settings: dict[str, Any] = {
+        "run": {"id": plan.run_id, "name": plan.run_name, "kind": plan.run_kind, "data_format": plan.data_format,
+                "frames_covered": plan.n_covered},
+        "frames": len(plan.frames), "frames_spec": frames, "positions": [f.position for f in plan.frames],
+        "frame_ids": [f.frame_id for f in plan.frames], "truth": truth.value, "reference": plan.reference,
+        "reference_name": plan.reference_name, "reason": plan.reason, "scored_frames": plan.n_scored, "iou": iou,
+        "tp": 0, "fp": 0, "fn": 0, "ignored": 0, "predictions": 0,
+        "written_at": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}
+    bar = progress.Progress("view", "frame", len(plan.frames))
+    ok = False
+
+    def count(summary: Any) -> None:  # a FrameSummary
+        settings["predictions"] += summary.n_preds
+        for k in ("tp", "fp", "fn", "ignored"):
+            settings[k] += getattr(summary, k) or 0
+        bar.update(1)
+
     with opened_db(db_url) as engine:
-        with db_engine.session_scope(engine) as s:
-            plan = view_data.plan_view(s, run, frames, truth.value)
-        path = (out.resolve() if out is not None else view_data.default_out_path(db_url, plan.run_name))
-        written = _Written(plan, path, 0.0)
-        totals = written.totals
-        bar = progress.Progress("view", "frame", len(plan.frames))
-
-        def count(summary: Any) -> None:  # a FrameSummary
-            totals["predictions"] += summary.n_preds
-            for k in ("tp", "fp", "fn", "ignored"):
-                totals[k] += getattr(summary, k) or 0
-            bar.update(1)
-
         try:
-            written.path = rerun_view.write_recording(view_data.iter_frame_views(engine, plan, db_url), path,
-                                                      iou_threshold=iou, on_frame=count,
-                                                      application_id=f"radarlabel view {plan.run_name}")
+            path = rerun_view.write_recording(view_data.iter_frame_views(engine, plan, db_url), path,
+                                              iou_threshold=iou, on_frame=count, settings=settings,
+                                              application_id=f"radarlabel view {plan.run_name}")
+            ok = True
         finally:
-            bar.close()
-    written.seconds = time.monotonic() - t0
-    return written
+            bar.close(final_line=ok)
+    return _Written(settings, path, time.monotonic() - t0)
 
 
-def _report(w: _Written, db_url: str, frames: str | None, truth: Truth, iou: float) -> tuple[dict, str]:
+def _open_commands(path: Path, db_url: str, run: str | None, frames: str | None, reference: str | None,
+                   iou: float | None) -> dict[str, str]:
+    """How to open a recording: the native viewer, and the `view --serve` line that serves this very
+    file again (the reference pinned, so it reproduces the file after --overwrite too)."""
+    cmd = ["radarlabel", "view", "--db", db_url] + (["--run", run] if run else []) + \
+        (["--frames", frames] if frames else []) + \
+        (["--truth", reference] if reference in ("labels", "sim") else []) + \
+        (["--iou", f"{iou:g}"] if iou is not None and iou != 0.5 else []) + ["--out", str(path), "--serve"]
+    return {"native": f"{_rerun_command()} {shlex.quote(str(path))}",
+            "web": " ".join(shlex.quote(a) for a in cmd)}
+
+
+def _report(w: _Written, db_url: str) -> tuple[dict, str]:
     """The JSON report and the one-line summary of a written recording."""
-    plan, path, totals = w.plan, w.path, w.totals
+    st, path = w.settings, w.path
     size = path.stat().st_size
-    serve_cmd = ["radarlabel", "view", "--db", db_url, "--run", plan.run_name] + \
-        (["--frames", frames] if frames else []) + (["--truth", truth.value] if truth != Truth.auto else []) + \
-        (["--iou", f"{iou:g}"] if iou != 0.5 else []) + ["--out", str(path), "--serve"]
-    report = {"out": str(path), "bytes": size, "seconds": w.seconds,
-              "run": {"id": plan.run_id, "name": plan.run_name, "kind": plan.run_kind,
-                      "data_format": plan.data_format, "frames_covered": plan.n_covered},
-              "frames": len(plan.frames), "positions": [f.position for f in plan.frames],
-              "frame_ids": [f.frame_id for f in plan.frames],
-              "reference": plan.reference, "scored_frames": plan.n_scored, "iou": iou, **totals,
-              "open": {"native": f"{_rerun_command()} {shlex.quote(str(path))}",
-                       "web": " ".join(shlex.quote(a) for a in serve_cmd)}}
-    scored = (f"{plan.n_scored} scored against {plan.reference_name}: TP {totals['tp']}, FP {totals['fp']}, "
-              f"FN {totals['fn']} at IoU {iou:g}" if plan.n_scored else "no reference to score against")
-    summary = (f"wrote {path}: {len(plan.frames)} of the {plan.n_covered} frames of model run {plan.run_name}, "
-               f"{totals['predictions']} predictions, {scored}; {size / 2**20:.1f} MiB in {w.seconds:.1f} s")
+    report = {**st, "out": str(path), "bytes": size, "seconds": w.seconds, "served_as_is": False,
+              "open": _open_commands(path, db_url, st["run"]["name"], st["frames_spec"], st["reference"], st["iou"])}
+    scored = (f"{st['scored_frames']} scored against {st['reference_name']}: TP {st['tp']}, FP {st['fp']}, "
+              f"FN {st['fn']} at IoU {st['iou']:g}" if st["scored_frames"] else "no reference to score against")
+    summary = (f"wrote {path}: {st['frames']} of the {st['run']['frames_covered']} frames of model run "
+               f"{st['run']['name']}, {st['predictions']} predictions, {scored}; {size / 2**20:.1f} MiB in "
+               f"{w.seconds:.1f} s; reference: {st['reference_name']} ({st['reason']})")
     return report, summary
 
 
