@@ -183,8 +183,9 @@ def _reason(truth: str, rows: Sequence[tuple[int, Any]], truth_drives: set[int])
     n_verified = sum(r.verification == "verified" for _, r in rows)
     if n_verified:
         hint = "; --truth sim scores them against the simulator's truth instead" if truth_drives else ""
+        rest = ", and the other frames are unscored" if n_verified < n else ""
         return (f"--truth auto: {n_verified} of the {n} selected frames are verified, so their labels are the "
-                f"reference and the other frames are unscored{hint}")
+                f"reference{rest}{hint}")
     n_truth = sum(r.drive_id in truth_drives for _, r in rows)
     if n_truth:
         return f"--truth auto: none of the {n} selected frames is verified, and {n_truth} have simulator truth"
