@@ -7,7 +7,8 @@ such as `build: 12/40 frames (30 %), 2.1 frame/s, 5.7 s` at most every `interval
 command's bar goes through this one class (docs/cli.md, "Progress output").
 
 The total may be unknown at first and grow as work is planned (`add_total`), as in `build`,
-where each drive's frame count is known only once its plan comes back.
+where each drive's frame count is known only once its plan comes back. A command that fails
+gets no last progress line: its error message stays the last line of the log.
 """
 from __future__ import annotations
 
@@ -98,12 +99,15 @@ class Progress:
         self.file.write(f"{self.desc}: {done} {units}{pct}{rate}, {dt:.1f} s\n")
         self.file.flush()
 
-    def close(self, final_line: bool = True) -> None:
-        """End the display: close the bar, or write the last plain line (not after a failure,
-        final_line=False, where the error message is the last line)."""
+    def close(self, final_line: bool | None = None) -> None:
+        """End the display: close the bar, or write the last plain line. Not after a failure, where
+        the error is the command's last line: final_line=None means "unless an exception is on
+        its way", as in the `finally:` of a failing command."""
         if self._closed:
             return
         self._closed = True
+        if final_line is None:
+            final_line = sys.exc_info()[0] is None
         if self._bar is not None:
             self._bar.close()
         elif self.enabled and final_line:

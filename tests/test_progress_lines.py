@@ -78,3 +78,17 @@ def test_set_done_from_absolute_counts_and_disabled_is_silent() -> None:
     q.update(3)
     q.close()
     assert quiet.getvalue() == ""
+
+
+def test_no_last_line_when_the_command_fails() -> None:
+    out = io.StringIO()
+    try:
+        p = Progress("lidar", "sweep", total=5, interval_s=3600.0, file=out)
+        try:
+            p.update(2)
+            raise ValueError("the bag has no such topic")
+        finally:
+            p.close()
+    except ValueError:
+        pass
+    assert out.getvalue() == ""     # the error message stays the last line
