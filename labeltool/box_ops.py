@@ -72,6 +72,9 @@ class DBOps:
             v = self.written.boxes.get(bid, self.own.boxes.get(bid, v))
         return {"annotator": self.who, "expected_version": v, "now": self.now}
 
+    def _frame_v(self, fid: int, v: int) -> int:
+        return self.written.frames.get(fid, self.own.frames.get(fid, v)) if self.own is not None else v
+
     def _id(self, bid: int) -> int:
         return self.own.current(bid) if self.own is not None else bid
 
@@ -126,16 +129,16 @@ class DBOps:
 
     def mark(self, state: str, note: str | None, v: int | None) -> int:
         state = "unverified" if state == "in_progress" else state
-        if self.own is not None and v is not None:
-            v = self.own.frames.get(self.frame_id, v)
+        if v is not None:
+            v = self._frame_v(self.frame_id, v)
         out = q.mark_frame(self.s, self.frame_id, state, annotator=self.who, note=note, expected_version=v,
                            now=self.now).version
         self.written.frames[self.frame_id] = out
         return out
 
     def set_scene(self, frame_ids: Sequence[int], scene: str | None, versions: dict[int, int] | None) -> dict[int, int]:
-        if self.own is not None and versions is not None:
-            versions = {i: self.own.frames.get(i, v) for i, v in versions.items()}
+        if versions is not None:
+            versions = {i: self._frame_v(i, v) for i, v in versions.items()}
         q.set_scene(self.s, frame_ids, scene, annotator=self.who, expected_versions=versions, now=self.now)
         out = {f.id: f.version for f in self.s.scalars(select(Frame).where(Frame.id.in_(list(frame_ids))))}
         self.written.frames.update(out)

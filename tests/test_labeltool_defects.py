@@ -8,6 +8,7 @@ import math
 
 import pytest
 from labeltool_fixtures import *  # noqa: F403 - the fixtures
+from labeltool_fixtures import make_controller
 from sqlalchemy import select, update
 from test_labeltool_controller import ctl, live, opened  # noqa: F401 - ctl is a fixture
 
@@ -40,6 +41,17 @@ def test_undo_and_redo_of_ones_own_consecutive_edits_of_a_box(ctl):
     [now] = [b for b in s.boxes if b.source == "human"]
     assert now.width == pytest.approx(2.1)
     assert math.isclose(abs(math.cos(now.yaw - human.yaw)), 0.0, abs_tol=1e-6)   # turned by 90 deg again
+
+
+def test_undo_of_a_scene_tag_and_a_mark_of_the_same_frame(project):
+    """Both bump the frame's version: undoing the mark, then the tag, goes through."""
+    c = make_controller(project, advance_after_finish=False)
+    s = opened(c)
+    assert s.set_scene("highway").ok and s.mark("skipped").ok
+    r1, r2 = s.undo(), s.undo()
+    assert r1.ok and r2.ok, (r1.message, r2.message)
+    assert (s.frame.scene, s.frame.verification) == (None, "unverified")
+    c.engine.dispose()
 
 
 def test_a_refused_undo_stays_on_its_stack_and_names_who_changed_the_box(ctl):
