@@ -11,9 +11,10 @@ import sys
 import time
 from pathlib import Path
 
+from wsclient import HeadlessClient
+
 from db.engine import open_db
 from labeltool.synthetic import write_fixture
-from tests.wsclient import HeadlessClient
 
 REVIEW_BUTTONS = ("Accept all", "Mark verified", "Apply scene", "Copy boxes of previous frame")
 REVIEW_GROUPS = ("Verdict", "Go to", "History", "Finish")   # viser cannot disable a group: they are hidden
