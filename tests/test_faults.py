@@ -240,12 +240,13 @@ def test_autolabel_killed_mid_run_loses_no_review_and_resumes_without_duplicates
         eng.dispose()
     audit0 = _count(db, "SELECT count(*) FROM audit_log")
 
-    p = subprocess.Popen([RL, "autolabel", "--db", str(db), "--batch", "1"], env=ENV, stdout=subprocess.DEVNULL,
-                         stderr=subprocess.PIPE)
+    # stderr is a pipe, so progress comes as plain lines; RADARLABEL_PROGRESS_S=0 writes one per frame.
+    p = subprocess.Popen([RL, "autolabel", "--db", str(db), "--batch", "1"], env={**ENV, "RADARLABEL_PROGRESS_S": "0"},
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     err = _Pipe(p.stderr)
 
     def done() -> int:
-        m = re.findall(r"(\d+)/5 \[", err.text())
+        m = re.findall(r"(\d+)/5 frames", err.text())
         return int(m[-1]) if m else 0
 
     _wait_then_kill(p, lambda: 2 <= done() < 5, "two of five frames labelled")

@@ -12,6 +12,10 @@ from test_labeltool_browser import browser, first_frame, frame_boxes, open_page,
 from db.engine import open_db, run_write
 from db.models import Box
 
+# What the browser shows does not depend on the backend (tests/test_labeltool_defects.py runs the
+# same actions on SQLite and PostgreSQL): the browser tests run on SQLite only, to keep the suite short.
+pytestmark = pytest.mark.parametrize("project_template", ["sqlite"], indirect=True)
+
 
 def saved(page, n: int) -> None:
     page.get_by_text(f"saved actions: {n}").wait_for(timeout=15_000)   # acknowledged on screen
