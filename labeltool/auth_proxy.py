@@ -1,8 +1,15 @@
-"""A token-checking reverse proxy for `radarlabel serve --public` (docs/security.md).
+"""The checking reverse proxy in front of viser for `radarlabel serve` (docs/security.md).
 
-viser has no login: whoever reaches its port can edit labels. With --public the viser server
-listens on 127.0.0.1 on an internal port, and this proxy listens on the public host:port. Every
-HTTP request and websocket upgrade must carry the access token, either
+viser has no login and checks no Origin: whoever reaches its port, a web page in the annotator's
+browser included, can edit labels. So viser listens on 127.0.0.1 on an internal port and this
+proxy on the host:port that `serve` prints, in one of two modes:
+
+- loopback (the default, no token): every request must name this server in its Host header
+  (127.0.0.1, localhost or [::1] with the port), against DNS rebinding, and a websocket upgrade
+  with an Origin must come from that same host:port, so a page on another site (or another local
+  port, or `Origin: null`) cannot drive the tool; clients that send no Origin (headless ones,
+  never browsers) pass;
+- --public (a token): every HTTP request and websocket upgrade must carry the access token, either
 
 - in the query string (`?token=...`, the URL `radarlabel serve` prints): a page request is then
   answered with a redirect to the same URL without the token, which sets an HttpOnly,
@@ -10,10 +17,10 @@ HTTP request and websocket upgrade must carry the access token, either
   is passed on directly (headless clients);
 - or in that cookie (what the browser sends from then on, on the page and on its websocket).
 
-A request without a token gets 401, one with a wrong token 403, and each refusal is reported
+With a token, a request without one gets 401, one with a wrong token 403, and each refusal is reported
 (client address, method, path, reason) through `on_refused`. Tokens are compared with
 hmac.compare_digest. A websocket upgrade whose Origin header names another host than the one
-it was sent to (Host, or X-Forwarded-Host from a reverse proxy) is refused too (a page on another
+it was sent to (Host, or X-Forwarded-Host from a reverse proxy under --public) is refused too (a page on another
 site cannot ride on the cookie). Only GET is accepted, and a path with a `..` segment (also
 percent-encoded or with backslashes) is answered 404 here, before viser (which refuses it as well) sees it.
 
@@ -38,6 +45,7 @@ TOKEN_RE = re.compile(r"[A-Za-z0-9._~-]{16,256}")
 MAX_HEAD_BYTES = 16 * 1024
 HEAD_TIMEOUT_S = 10.0
 PIPE_CHUNK = 256 * 1024
+LOOPBACK_NAMES = frozenset({"127.0.0.1", "localhost", "[::1]"})
 
 
 def check_token(token: str) -> str:
@@ -67,13 +75,16 @@ _STATUS_TEXT = {303: "See Other", 400: "Bad Request", 401: "Unauthorized", 403: 
 
 
 class AuthProxy:
-    """Listen on host:port, let requests that carry `token` through to 127.0.0.1:backend_port."""
+    """Listen on host:port, let requests that pass the checks through to 127.0.0.1:backend_port.
 
-    def __init__(self, *, host: str, port: int, backend_port: int, token: str,
+    With `token` every request must carry it; without one (loopback only) every request must name
+    one of `LOOPBACK_NAMES` (or `host`) and this port in its Host header instead."""
+
+    def __init__(self, *, host: str, port: int, backend_port: int, token: str | None,
                  backend_host: str = "127.0.0.1", on_refused: Callable[[str], None] | None = None) -> None:
         self.host, self._port = host, int(port)
         self.backend = (backend_host, int(backend_port))
-        self._token = check_token(token).encode()
+        self._token = check_token(token).encode() if token is not None else None
         self._on_refused = on_refused or (lambda msg: log.warning(msg))
         self._loop: asyncio.AbstractEventLoop | None = None
         self._server: asyncio.base_events.Server | None = None
@@ -184,7 +195,7 @@ class AuthProxy:
         except _Refused as r:
             self.refused += 1
             # no log injection
-            shown = "".join(c if c.isprintable() else "?" for c in f"{method[:16]} {url.path[:200]}")
+            shown = _printable(f"{method[:16]} {url.path[:200]}")
             self._on_refused(f"auth: refused {shown} from {client}: {r.reason} ({r.status})")
             await _respond(writer, r.status, r.body)
             return
@@ -196,7 +207,7 @@ class AuthProxy:
             await _respond(writer, 404, "not found\n")
             return
         is_ws = headers.get("upgrade", "").lower() == "websocket"
-        if via_query and not is_ws:
+        if via_query and not is_ws and self._token is not None:
             # Trade the token in the URL for a cookie; the page is then loaded without it.
             rest = urlencode([(k, v) for k, v in parse_qsl(url.query, keep_blank_values=True) if k != "token"])
             secure = "; Secure" if headers.get("x-forwarded-proto", "").lower() == "https" else ""
@@ -208,7 +219,34 @@ class AuthProxy:
         await self._pipe(head, reader, writer)
 
     def _authorise(self, method: str, url, headers: dict[str, str]) -> bool:  # noqa: ANN001
+        """Raise _Refused unless the request passes this mode's checks; True when the token came in the query."""
+        if self._token is None:
+            host = headers.get("host", "").lower()
+            if host not in self._local_hosts():
+                raise _Refused(403, "Host header names another server (" + _printable(host[:100]) + ")",
+                               f"radarlabel: this label tool only answers to http://127.0.0.1:{self._port}/\n")
+            via_query = False
+        else:
+            via_query = self._check_token(url, headers)
+        origin = headers.get("origin")
+        if headers.get("upgrade", "").lower() == "websocket" and origin is not None:  # browsers always send it
+            hosts = {headers.get("host", "").lower()}
+            if self._token is not None:  # behind an HTTPS reverse proxy the browser's host is X-Forwarded-Host
+                hosts.add(headers.get("x-forwarded-host", "").split(",")[0].strip().lower())
+            if urlsplit(origin).netloc.lower() not in hosts - {""}:
+                raise _Refused(403, "websocket from another origin (" + _printable(origin[:100]) + ")",
+                               "radarlabel: cross-origin websocket refused\n")
+        return via_query
+
+    def _local_hosts(self) -> set[str]:
+        """The Host headers a browser sends for this loopback server (the port is left out for 80)."""
+        names = LOOPBACK_NAMES | {f"[{self.host}]" if ":" in self.host else self.host.lower()}
+        hosts = {f"{name}:{self._port}" for name in names}
+        return hosts | names if self._port == 80 else hosts
+
+    def _check_token(self, url, headers: dict[str, str]) -> bool:  # noqa: ANN001
         """Raise _Refused unless a valid token came with the request; True when it came in the query."""
+        assert self._token is not None
         query = [v for k, v in parse_qsl(url.query, keep_blank_values=True) if k == "token"]
         cookie_val = None
         if "cookie" in headers:
@@ -226,14 +264,6 @@ class AuthProxy:
         assert given is not None   # refused above when neither came
         if not hmac.compare_digest(given.encode("utf-8", "replace"), self._token):
             raise _Refused(403, "wrong access token", "radarlabel: wrong access token\n")
-        origin = headers.get("origin")
-        if headers.get("upgrade", "").lower() == "websocket" and origin is not None:  # browsers always send it
-            # behind an HTTPS reverse proxy the browser's host arrives as X-Forwarded-Host
-            hosts = {headers.get("host", "").lower(), headers.get("x-forwarded-host", "").split(",")[0].strip().lower()}
-            if urlsplit(origin).netloc.lower() not in hosts - {""}:
-                raise _Refused(403, "websocket from another origin (" +
-                               "".join(c if c.isprintable() else "?" for c in origin[:100]) + ")",
-                               "radarlabel: cross-origin websocket refused\n")
         return bool(query)
 
     async def _pipe(self, head: bytes, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
@@ -280,3 +310,8 @@ async def _respond(writer: asyncio.StreamWriter, status: int, body: str, extra: 
         await writer.drain()
     except ConnectionError:
         pass
+
+
+def _printable(text: str) -> str:
+    """`text` with anything unprintable replaced, for the log (no log injection)."""
+    return "".join(c if c.isprintable() else "?" for c in text)

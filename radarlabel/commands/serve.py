@@ -1,8 +1,10 @@
 """`radarlabel serve`: the label tool, a viser web app, on one port of this machine.
 
-By default it binds loopback and viser answers directly. `--public` (needed for any other
-interface) puts a token-checking proxy (labeltool/auth_proxy.py) on the requested host:port and
-keeps viser on 127.0.0.1 on an internal port; docs/security.md has the threat model.
+viser checks neither a login nor the Origin of a websocket, so it always listens on 127.0.0.1 on an
+internal port, behind the checking proxy of labeltool/auth_proxy.py on the requested host:port. By
+default that is loopback, where the proxy refuses a Host other than this server's and a websocket
+from another origin (a web page in the annotator's browser); `--public` (needed for any other
+interface) makes it check an access token too. docs/security.md has the threat model.
 """
 from __future__ import annotations
 
@@ -124,26 +126,23 @@ def _check_options(host: str, public: bool, token: str | None, lease_s: float, g
 
 def _start(servers: ExitStack, engine: Any, host: str, port: int, name: str, verbose: bool, config: Any,
            token: str | None) -> None:
-    """Start the label app and, with a token, the proxy that checks it; `servers` stops them (proxy
-    first) when the command ends or a start fails."""
-    if token is None:
-        label_app = labeltool_app.LabelApp(engine, host=host, port=port, annotator=name, verbose=verbose,
-                                           config=config)
-        servers.callback(label_app.stop)
-        if label_app.port != port:  # lost a race for the port after our check
-            raise OSError(f"port {port} on {host} was taken while the server started; pick another with --port")
-        return
-    # viser on an internal loopback port, the token check on host:port
+    """Start the label app on an internal loopback port and the proxy that checks every request
+    on host:port (the token with one, Host and Origin always); `servers` stops them (proxy first)
+    when the command ends or a start fails."""
     label_app = labeltool_app.LabelApp(engine, host="127.0.0.1", port=0, annotator=name, verbose=verbose,
                                        config=config)
     servers.callback(label_app.stop)
     proxy = auth_proxy.AuthProxy(host=host, port=port, backend_port=label_app.port, token=token,
                                  on_refused=output.log)
     servers.callback(proxy.stop)
-    proxy.start()
-    output.log(f"serving on {host} port {port} behind an access token (viser itself on 127.0.0.1:{label_app.port}); "
-               "the traffic is not encrypted: on an untrusted network put an HTTPS reverse proxy in front "
-               "(docs/security.md)")
+    try:
+        proxy.start()
+    except OSError:   # lost a race for the port after our check
+        raise OSError(f"port {port} on {host} was taken while the server started; pick another with --port") from None
+    if token is not None:
+        output.log(f"serving on {host} port {port} behind an access token (viser itself on 127.0.0.1:"
+                   f"{label_app.port}); the traffic is not encrypted: on an untrusted network put an HTTPS "
+                   "reverse proxy in front (docs/security.md)")
 
 
 def _url(host: str, port: int, token: str | None) -> str:
