@@ -10,6 +10,7 @@ import typer
 from radarlabel.app import app
 from radarlabel.database import in_session
 from radarlabel.lazy import lazy_import
+from radarlabel.new_outputs import db_paths, new_outputs
 from radarlabel.options import DB_OPTION, JSON_OPTION
 
 if TYPE_CHECKING:
@@ -73,16 +74,18 @@ def build(drives: List[Path] = typer.Argument(..., help="Drive folders (docs/dri
     options = buildup.BuildOptions(rate_hz=rate_hz, resolution_m=resolution,
                                    sync=sync.SyncConfig(window_s=sync_window_s))
     n = workers if workers is not None else max(1, min(len(drives), os.cpu_count() or 1))
-    report = runner.run_build([str(d) for d in drives], db_url, data, options, workers=n, import_truth=truth,
-                              progress=True, log=output.log)
-    for r in report["drives"]:   # an offset at the window's edge is said even under --json (on stderr)
-        note = buildup.window_edge_note(r.get("sync") or {})
-        if note:
-            output.log(f"{r['drive']}: {note}")
-    if as_json:
-        output.emit_json(report)
-    else:
-        typer.echo(f"{report['built']} drive(s) built, {report['failed']} failed; {report['frames']} frames "
-                   f"({report['frames_built']} written) in {report['wall_s']:.1f} s; data in {report['data']}")
-    if report["failed"]:
-        raise typer.Exit(1)
+    with new_outputs(*db_paths(db_url), data, keep_filled=True):   # all failed: no empty DB or data folder
+        report = runner.run_build([str(d) for d in drives], db_url, data, options, workers=n,
+                                  import_truth=truth, progress=True, log=output.log)
+        for r in report["drives"]:   # an offset at the window's edge is said even under --json (on stderr)
+            note = buildup.window_edge_note(r.get("sync") or {})
+            if note:
+                output.log(f"{r['drive']}: {note}")
+        if as_json:
+            output.emit_json(report)
+        else:
+            typer.echo(f"{report['built']} drive(s) built, {report['failed']} failed; {report['frames']} "
+                       f"frames ({report['frames_built']} written) in {report['wall_s']:.1f} s; data in "
+                       f"{report['data']}")
+        if report["failed"]:
+            raise typer.Exit(1)

@@ -11,6 +11,7 @@ import typer
 from radarlabel.app import app
 from radarlabel.database import with_engine
 from radarlabel.lazy import lazy_import
+from radarlabel.new_outputs import new_outputs
 from radarlabel.options import DB_OPTION, JSON_OPTION, ConfigName, Format, Labels, Split
 
 dataset = lazy_import("detector.dataset")
@@ -112,12 +113,13 @@ def train_cmd(db_url: str = DB_OPTION,
     stderr; checkpoints in OUT; multi-GPU with `torchrun --nproc_per_node=N -m radarlabel train ...`."""
     if iterations is not None and iterations < 1:
         raise ValueError(f"--iterations must be positive, got {iterations}")
-    res = training.train(training.TrainOptions(
-        db=db_url, out=out, config=config.value, labels=labels.value, data_format=fmt.value if fmt else None,
-        use_variance=not no_variance, augment=not no_augment, phase_augment=phase_augment, iterations=iterations,
-        resume=resume, overrides=training.parse_overrides(override), workers=workers,
-        checkpoint_every=checkpoint_every, threads=threads, device=device, soft_negatives=soft_negatives,
-        ignore_iou=ignore_iou, max_seconds=None if max_minutes is None else 60.0 * max_minutes))
+    with new_outputs(out, keep_filled=True):   # failed before a checkpoint: no empty --out stays
+        res = training.train(training.TrainOptions(
+            db=db_url, out=out, config=config.value, labels=labels.value, data_format=fmt.value if fmt else None,
+            use_variance=not no_variance, augment=not no_augment, phase_augment=phase_augment,
+            iterations=iterations, resume=resume, overrides=training.parse_overrides(override), workers=workers,
+            checkpoint_every=checkpoint_every, threads=threads, device=device, soft_negatives=soft_negatives,
+            ignore_iou=ignore_iou, max_seconds=None if max_minutes is None else 60.0 * max_minutes))
     if int(os.environ.get("RANK", "0")) != 0:  # torchrun: rank 0 reports
         return
     if as_json:

@@ -9,6 +9,7 @@ import typer
 from radarlabel.app import app
 from radarlabel.database import with_engine
 from radarlabel.lazy import lazy_import
+from radarlabel.new_outputs import new_outputs
 from radarlabel.options import DB_OPTION, JSON_OPTION, ExportFormat
 
 review_export = lazy_import("review.export")
@@ -25,7 +26,9 @@ def export(db_url: str = DB_OPTION,
     """Export the labels of verified frames: their final boxes (accepted, corrected, added)."""
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} exists and is not a folder")
-    manifest = with_engine(db_url, lambda engine: review_export.export_labels(engine, fmt.value, out, drive=drive))
+    with new_outputs(out):   # a failed export leaves no new (empty or half-written) folder
+        manifest = with_engine(db_url, lambda engine: review_export.export_labels(engine, fmt.value, out,
+                                                                                  drive=drive))
     if as_json:
         output.emit_json({**manifest, "out": str(out)})
         return

@@ -9,6 +9,7 @@ import typer
 
 from radarlabel.app import app
 from radarlabel.lazy import lazy_import
+from radarlabel.new_outputs import new_outputs
 from radarlabel.options import JSON_OPTION
 
 drive_parts = lazy_import("store.drive_parts")
@@ -38,10 +39,12 @@ class _Bar:
         self.bar.close()
 
 
-def _with_bar(desc: str, unit: str, run: Callable[[Callable[[int, int], None]], Any]) -> Any:
+def _with_bar(drive: Path, desc: str, unit: str, run: Callable[[Callable[[int, int], None]], Any]) -> Any:
+    """run(bar) into drive; a drive folder that this failed import created does not stay."""
     bar = _Bar(desc, unit)
     try:
-        return run(bar)
+        with new_outputs(drive):
+            return run(bar)
     finally:
         bar.close()
 
@@ -86,7 +89,7 @@ def radar_dca1000(drive: Path = DRIVE_ARG,
                          "(docs/import.md says where to find it)")
     if lanes not in (2, 4):
         raise ValueError(f"--lanes must be 2 or 4, got {lanes}")
-    rep = _with_bar("radar", "frame", lambda bar: drive_parts.import_radar_dca1000(
+    rep = _with_bar(drive, "radar", "frame", lambda bar: drive_parts.import_radar_dca1000(
         drive, bins, config, board, start_time, lanes=lanes, overwrite=overwrite, progress=bar))
     summary = drive_parts.radar_summary(rep.meta)
     out = {**_parts(drive, rep.meta), "part": "radar", "frames": rep.frames, "chunks": rep.chunks,
@@ -122,7 +125,7 @@ def lidar_bag(drive: Path = DRIVE_ARG,
               as_json: bool = JSON_OPTION) -> None:
     """PointCloud2 messages from a ROS bag as the drive's LiDAR part, one sweep per message: per-point
     times from the driver's field (or the azimuth), rings 0 = highest, NaN and zero points dropped."""
-    rep = _with_bar("lidar", "sweep", lambda bar: drive_parts.import_lidar_bag(
+    rep = _with_bar(drive, "lidar", "sweep", lambda bar: drive_parts.import_lidar_bag(
         drive, bag, topic, model=model, rate_hz=rate_hz, overwrite=overwrite, progress=bar))
     _lidar_report(drive, rep, as_json, f"{bag} {topic}")
 
@@ -139,7 +142,7 @@ def lidar_files(drive: Path = DRIVE_ARG,
                 as_json: bool = JSON_OPTION) -> None:
     """A folder of PCD or KITTI .bin clouds as the drive's LiDAR part (KITTI has no per-point time:
     it is derived from the azimuth, and the report says so)."""
-    rep = _with_bar("lidar", "sweep", lambda bar: drive_parts.import_lidar_files(
+    rep = _with_bar(drive, "lidar", "sweep", lambda bar: drive_parts.import_lidar_files(
         drive, folder, fmt, timestamps, model=model, overwrite=overwrite, progress=bar))
     _lidar_report(drive, rep, as_json, f"{folder} ({fmt})")
 
@@ -151,7 +154,8 @@ def rig(drive: Path = DRIVE_ARG,
         overwrite: bool = OVERWRITE,
         as_json: bool = JSON_OPTION) -> None:
     """The rig file as the drive's rig part: its id and the sensors' nominal (CAD) mounts."""
-    meta, warnings = drive_parts.import_rig(drive, rig_file, overwrite=overwrite)
+    with new_outputs(drive):
+        meta, warnings = drive_parts.import_rig(drive, rig_file, overwrite=overwrite)
     out = {**_parts(drive, meta), "part": "rig", "rig_id": meta["rig_id"], "radar_board": meta["rig"]["radar"]["board"],
            "lidar_model": meta["rig"]["lidar"]["model"]}
     _finish(out, as_json, f"{drive}: rig part {meta['rig_id']} (radar {out['radar_board']}, LiDAR "

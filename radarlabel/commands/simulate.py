@@ -9,6 +9,7 @@ import typer
 
 from radarlabel.app import app
 from radarlabel.lazy import lazy_import
+from radarlabel.new_outputs import new_outputs
 from radarlabel.options import JSON_OPTION, Scene
 
 sim_simulate = lazy_import("sim.simulate")
@@ -43,7 +44,8 @@ def simulate(out: Path = typer.Option(..., "--out", help="Drive folder to write 
                                       lidar_start_azimuth=math.radians(lidar_start_deg),
                                       calib_seconds=calib_seconds, overwrite=overwrite, progress=True,
                                       radar_profile=radar_profile)
-    res = sim_simulate.simulate_drive(out, options)
+    with new_outputs(out):   # a drive that could not be finished is no drive: nothing new stays
+        res = sim_simulate.simulate_drive(out, options)
     if as_json:
         output.emit_json(res)
         return
