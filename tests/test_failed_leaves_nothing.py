@@ -2,8 +2,9 @@
 and never removes one that existed before it.
 
 Each command runs through radarlabel.cli.main with an input that fails after the command began
-writing (drives that all fail, a garbage cloud file, a drive the DB lacks, frames whose arrays are
-missing), into paths under a folder that does not exist yet: afterwards the folder is still absent.
+writing (drives that all fail, a drive too short for one sweep, a garbage cloud file, a drive the DB
+lacks, frames whose arrays are missing), into paths under a folder that does not exist yet:
+afterwards the folder is still absent.
 The counterparts run the same failures into a database or folder that was there before, and check
 that it is kept, byte for byte where the command had nothing to write.
 """
@@ -89,9 +90,8 @@ def test_build_that_fails_in_part_keeps_the_new_db_with_the_drive_it_built(tmp_p
 
 
 def test_simulate_that_fails_leaves_no_drive_folder(tmp_path: Path) -> None:
-    rc = run("simulate", "--out", tmp_path / "new" / "drive", "--seconds", "0.2", "--calib-seconds", "0.2",
-             "--lidar-start-deg", "nan")   # fails only when drive.json is written, after the arrays
-    assert rc == 1
+    rc = run("simulate", "--out", tmp_path / "new" / "drive", "--seconds", "0.05")   # refused: < 1 LiDAR sweep,
+    assert rc == 1                                                                    # once the folder was made
     assert not (tmp_path / "new").exists(), sorted((tmp_path / "new").rglob("*"))
 
 

@@ -44,7 +44,9 @@ def simulate(out: Path = typer.Option(..., "--out", help="Drive folder to write 
                                       lidar_start_azimuth=math.radians(lidar_start_deg),
                                       calib_seconds=calib_seconds, overwrite=overwrite, progress=True,
                                       radar_profile=radar_profile)
-    with new_outputs(out):   # a drive that could not be finished is no drive: nothing new stays
+    # A failed simulate leaves no new empty folder; a partial drive (no drive.json: never marked
+    # complete) stays, as tests/test_faults.py's full-disk test expects.
+    with new_outputs(out, keep_filled=True):
         res = sim_simulate.simulate_drive(out, options)
     if as_json:
         output.emit_json(res)
