@@ -20,7 +20,6 @@ frames the run covers (frames without a prediction included).
 from __future__ import annotations
 
 import math
-import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -30,7 +29,6 @@ import numpy as np
 import torch
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
-from tqdm import tqdm
 
 from db.engine import open_db, run_write, session_scope
 from db.ingest import replace_predictions, upsert_model_run
@@ -46,6 +44,7 @@ from radar.profile import RadarProfile, paper_profile
 from radar.validate import load_adc
 from store.checksum import sha256_file
 from store.drive import open_drive
+from store.progress import Progress
 
 __all__ = ["detection_rows", "predict", "detect", "run_network"]
 
@@ -137,7 +136,7 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
                   f"NMS IoU {cfg.nms_iou}").id)
         t0 = time.monotonic()
         n_pred = 0
-        bar = tqdm(total=len(records), desc="predict", file=sys.stderr, unit="frame", disable=not progress)
+        bar = Progress("predict", "frame", len(records), enabled=progress)
         for start in range(0, len(records), batch_size):
             chunk = records[start:start + batch_size]
             x = np.stack([load_input(r, cfg) for r in chunk])

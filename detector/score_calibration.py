@@ -24,7 +24,6 @@ from typing import Any
 
 import numpy as np
 from sqlalchemy import select
-from tqdm import tqdm
 
 from db.engine import open_db, session_scope
 from db.models import SPLITS, Frame
@@ -35,6 +34,7 @@ from detector.metrics import match_frame
 from detector.platt import apply_calibration, fit_platt
 from detector.predict import load_model, run_network
 from detector.radar_match import check_drives, drive_radars
+from store.progress import Progress
 
 __all__ = ["calibrate_checkpoint", "FLOOR_SCORE"]
 
@@ -65,7 +65,7 @@ def calibrate_checkpoint(db: str, model: str, *, split: str = "val", truth: bool
         keep = {f.id for f in used}
         records = [r for r in records if r.frame_id in keep]
         scores, tps = [], []
-        bar = tqdm(total=len(records), desc="calibrate", unit="frame", disable=not progress)
+        bar = Progress("calibrate", "frame", len(records), enabled=progress)
         for start in range(0, len(records), batch_size):
             chunk = records[start:start + batch_size]
             x = np.stack([load_input(r, cfg) for r in chunk])

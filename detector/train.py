@@ -38,7 +38,6 @@ import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
 from torch.utils.data.distributed import DistributedSampler
-from tqdm import tqdm
 
 from db.engine import open_db, session_scope
 from detector.anchors import AnchorSet, Targets, build_targets, compute_anchors, default_anchors, overlapping_anchors
@@ -50,6 +49,7 @@ from detector.net import build_network
 from detector.radar_match import DriveRadar, check_radar, common_radar, drive_radars
 from radar.grid import BEVGrid
 from store.atomic import atomic_replace
+from store.progress import Progress
 
 __all__ = ["TrainOptions", "train", "MIN_ANCHOR_BOXES", "anchors_for", "parse_overrides", "make_config",
            "mean_loss", "soften_negatives"]
@@ -392,7 +392,7 @@ def _step(run: _Run, x: torch.Tensor, boxes: list[np.ndarray], head_grid: BEVGri
     return parts
 
 
-def _log_row(run: _Run, sums: dict[str, float], n_sum: int, bar: tqdm) -> None:
+def _log_row(run: _Run, sums: dict[str, float], n_sum: int, bar: Progress) -> None:
     """One history row of the mean losses since the last one (and a line of train_log.jsonl)."""
     row = {"iteration": run.it, **{k: v / n_sum for k, v in sums.items()},
            "lr": float(run.opt.param_groups[0]["lr"]), "seconds": run.seconds()}
@@ -403,7 +403,7 @@ def _log_row(run: _Run, sums: dict[str, float], n_sum: int, bar: tqdm) -> None:
             f.write(json.dumps(row) + "\n")
 
 
-def _train_loop(run: _Run, dataset: RadarFrameDataset, n_batches: int, bar: tqdm) -> tuple[str, int]:
+def _train_loop(run: _Run, dataset: RadarFrameDataset, n_batches: int, bar: Progress) -> tuple[str, int]:
     """Iterate to cfg.iterations (or the time limit), logging and saving on schedule; returns
     (how it stopped, the iteration last saved)."""
     cfg, opts = run.cfg, run.opts
@@ -485,8 +485,7 @@ def train(opts: TrainOptions) -> dict[str, Any]:
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
     run.t0 = time.monotonic()
-    bar = tqdm(total=cfg.iterations, initial=run.it, desc="train", file=sys.stderr, dynamic_ncols=True,
-               disable=not opts.progress or rank != 0, unit="it")
+    bar = Progress("train", "it", cfg.iterations, initial=run.it, enabled=opts.progress and rank == 0)
     run.model.train()
     try:
         stopped, last_saved = _train_loop(run, dataset, n_batches, bar)

@@ -22,7 +22,6 @@ this is one.
 """
 from __future__ import annotations
 
-import sys
 from dataclasses import asdict, dataclass, field
 from typing import Any, Callable
 
@@ -31,7 +30,6 @@ from scipy.optimize import linear_sum_assignment
 from sqlalchemy import func, select
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
-from tqdm import tqdm
 
 from db import actions
 from db.engine import open_db, run_write, session_scope
@@ -41,6 +39,7 @@ from db.models import Box, Frame, TruthBox
 from detector.evaluate import frame_scene_lookup
 from geometry.boxes import rotated_iou
 from review.sampling import sample_subset
+from store.progress import Progress
 
 __all__ = ["OracleReport", "oracle_review", "ensure_subset", "plan_frame"]
 
@@ -185,8 +184,8 @@ def _review_subset(engine: Engine, todo: list[Any], scene_of: SceneOf | None, re
     """Each unverified subset frame under its lease, up to `limit` reviewed; a frame another
     reviewer holds is skipped."""
     annotator = rep.annotator
-    bar = tqdm(total=len(todo) if limit is None else min(limit, len(todo)), desc="oracle-review",
-               file=sys.stderr, unit="frame", disable=not progress)
+    bar = Progress("oracle-review", "frame", len(todo) if limit is None else min(limit, len(todo)),
+                   enabled=progress)
     for row in todo:
         if limit is not None and rep.reviewed >= limit:
             break

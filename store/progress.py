@@ -51,6 +51,8 @@ class Progress:
         self._t0 = time.monotonic()
         self._last = self._t0
         self._closed = False
+        self._postfix = ""
+        self._printed: int | None = None   # the count of the last plain line
         isatty = getattr(self.file, "isatty", None)
         self._bar: Any = None
         if enabled and isatty is not None and isatty():
@@ -90,14 +92,22 @@ class Progress:
         if n != self.n:
             self.update(n - self.n)
 
+    def set_postfix(self, **values: object) -> None:
+        """Extra figures shown beside the count (a loss, say): on the bar, or in the next line."""
+        if self._bar is not None:
+            self._bar.set_postfix(**values)
+        self._postfix = ", ".join(f"{k}={v}" for k, v in values.items())
+
     def _line(self, now: float) -> None:
         dt = now - self._t0
         units = self.unit if self.unit.endswith("s") else self.unit + "s"
         done = f"{self.n}/{self._total}" if self._total is not None else f"{self.n}"
         pct = f" ({100.0 * self.n / self._total:.0f} %)" if self._total else ""
         rate = f", {self.n / dt:.1f} {self.unit}/s" if dt > 0 and self.n else ""
-        self.file.write(f"{self.desc}: {done} {units}{pct}{rate}, {dt:.1f} s\n")
+        extra = f", {self._postfix}" if self._postfix else ""
+        self.file.write(f"{self.desc}: {done} {units}{pct}{rate}, {dt:.1f} s{extra}\n")
         self.file.flush()
+        self._printed = self.n
 
     def close(self, final_line: bool | None = None) -> None:
         """End the display: close the bar, or write the last plain line. Not after a failure, where
@@ -110,7 +120,7 @@ class Progress:
             final_line = sys.exc_info()[0] is None
         if self._bar is not None:
             self._bar.close()
-        elif self.enabled and final_line:
+        elif self.enabled and final_line and self._printed != self.n:   # not the same line twice
             self._line(time.monotonic())
 
     def __enter__(self) -> "Progress":
