@@ -52,7 +52,7 @@ def _highest_missing(path: Path) -> Path | None:
 def _sqlite_holds_rows(path: Path) -> bool:
     """True when a SQLite file holds a row beyond its schema; also when it cannot be read (keep it)."""
     try:
-        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        con = sqlite3.connect(f"{path.absolute().as_uri()}?mode=ro", uri=True)
     except sqlite3.Error:
         return True
     try:
@@ -115,6 +115,14 @@ def _remove_new(new: list[tuple[Path, Path]], keep_filled: bool) -> None:
             p = p.parent
 
 
+def _remove_quietly(new: list[tuple[Path, Path]], keep_filled: bool) -> None:
+    """_remove_new, best effort: a path that cannot be removed must not hide the command's own error."""
+    try:
+        _remove_new(new, keep_filled)
+    except OSError:
+        pass
+
+
 def _failed(exc: BaseException) -> bool:
     if isinstance(exc, (typer.Exit, SystemExit)):
         code = exc.exit_code if isinstance(exc, typer.Exit) else exc.code
@@ -138,5 +146,5 @@ def new_outputs(*paths: Path | str | None, keep_filled: bool = False) -> Iterato
         yield
     except BaseException as exc:
         if _failed(exc):
-            _remove_new(new, keep_filled)
+            _remove_quietly(new, keep_filled)
         raise
