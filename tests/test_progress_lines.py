@@ -56,13 +56,13 @@ def test_plain_lines_every_interval_and_a_growing_total() -> None:
     p.add_total(2)
     p.update(3)
     p.close()
-    p.close()                    # idempotent: one last line only
+    p.close()                    # idempotent, and no second line for the same count
     lines = out.getvalue().splitlines()
     assert "\r" not in out.getvalue()
     assert lines[0].startswith("build: 0 frames")            # total not known yet
     assert lines[1].startswith("build: 2/3 frames (67 %)")
     assert lines[-1].startswith("build: 5/5 frames (100 %)")
-    assert len(lines) == 4
+    assert len(lines) == 3       # the update to 5/5 printed it; close does not repeat it
 
 
 def test_set_done_from_absolute_counts_and_disabled_is_silent() -> None:
