@@ -185,3 +185,6 @@ def test_cli_simulate_and_validate(tmp_path, capsys):
     assert "--overwrite" in capsys.readouterr().err
     assert main(["simulate", "--out", str(tmp_path / "e"), "--seconds", "-1"]) == 1
     assert "--seconds" in capsys.readouterr().err
+    assert main(["simulate", "--out", str(tmp_path / "f"), "--seconds", "0.2", "--lidar-start-deg", "nan"]) == 1
+    assert "--lidar-start-deg must be a finite angle" in capsys.readouterr().err
+    assert not (tmp_path / "f").exists()

@@ -40,6 +40,8 @@ def simulate(out: Path = typer.Option(..., "--out", help="Drive folder to write 
     calibration sequence with corner reflectors, and the truth (docs/sim.md, docs/drive-format.md)."""
     if not (calib_seconds >= 0.2 and math.isfinite(calib_seconds)):
         raise ValueError(f"--calib-seconds must be at least 0.2, got {calib_seconds}")
+    if not math.isfinite(lidar_start_deg):
+        raise ValueError(f"--lidar-start-deg must be a finite angle in degrees, got {lidar_start_deg}")
     options = sim_simulate.SimOptions(seconds=seconds, scene=scene.value, seed=seed, rig_id=rig,
                                       lidar_start_azimuth=math.radians(lidar_start_deg),
                                       calib_seconds=calib_seconds, overwrite=overwrite, progress=True,
