@@ -59,7 +59,7 @@ from sim.radar_scatterers import (
     trihedral_peak_rcs,
     vehicle_visibility,
 )
-from sim.radar_synthesis import counts_to_complex, naive_synthesize, quantize, synthesize_adc, synthesize_cube
+from sim.radar_synthesis import naive_synthesize, quantize, synthesize_adc, synthesize_cube
 from sim.world import (
     BARRIER,
     CAR,
@@ -587,5 +587,5 @@ class RadarModel:
 
 
 __all__ = ["RadarConfig", "RadarModel", "RadarFrame", "Scatterers", "Visibility", "quantize",
-           "counts_to_complex", "naive_synthesize", "trihedral_peak_rcs", "DIRECT", "GHOST_DOUBLE",
+           "naive_synthesize", "trihedral_peak_rcs", "DIRECT", "GHOST_DOUBLE",
            "GHOST_SINGLE", "CARRIER_HZ"]

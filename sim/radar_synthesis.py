@@ -18,8 +18,7 @@ import numpy as np
 from radar.params import N_CHANNELS, N_SAMPLES, RANGE_RESOLUTION
 from radar.profile import RadarProfile
 
-__all__ = ["synthesize_adc", "synthesize_cube", "element_grid", "quantize", "counts_to_complex",
-           "naive_synthesize"]
+__all__ = ["synthesize_adc", "synthesize_cube", "element_grid", "quantize", "naive_synthesize"]
 
 
 def _range_phasors(w: np.ndarray, n: int, dtype: type[np.complexfloating]) -> np.ndarray:
@@ -140,13 +139,6 @@ def quantize(adc: np.ndarray, volts_per_lsb: float) -> tuple[np.ndarray, int]:
     clipped = int(np.count_nonzero((x > 32767) | (x < -32768)))
     np.clip(x, -32768, 32767, out=x)
     return x.astype(np.int16), clipped
-
-
-def counts_to_complex(counts: np.ndarray, volts_per_lsb: float) -> np.ndarray:
-    """int16 I/Q (..., 2) -> complex64 volts."""
-    c = np.asarray(counts)
-    out = c[..., 0].astype(np.float32) + 1j * c[..., 1].astype(np.float32)
-    return (out * np.float32(volts_per_lsb)).astype(np.complex64)
 
 
 def naive_synthesize(rng_m: np.ndarray, u: np.ndarray, a: np.ndarray) -> np.ndarray:

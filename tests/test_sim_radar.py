@@ -15,13 +15,13 @@ from sim.radar_model import (
     GHOST_SINGLE,
     RadarConfig,
     RadarModel,
-    counts_to_complex,
     naive_synthesize,
     quantize,
     trihedral_peak_rcs,
 )
 from sim.rig import Rig
 from sim.world import BARRIER, CAR, CONCRETE, METAL_POLE, POLE, REFLECTOR, TRIHEDRAL, TRUCK, VEHICLE, WorldSnapshot
+from store.radar_chunks import counts_to_volts
 
 QUIET = RadarConfig(fluctuation="none", prune_snr_db=-300.0)
 
@@ -51,7 +51,7 @@ def car(x, y, yaw=0.0, cls=CAR, size=(4.6, 1.85, 1.45)):
 def paper_adc(counts, volts_per_lsb):
     """The paper radar's (1024, 32) complex snapshot of a frame in the drive format's layout
     (loops, slots, rx, samples, 2)."""
-    return counts_to_complex(counts[0, 0].transpose(1, 0, 2), volts_per_lsb)
+    return counts_to_volts(counts[0, 0].transpose(1, 0, 2), volts_per_lsb)
 
 
 def spectrum(adc):
