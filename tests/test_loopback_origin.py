@@ -12,37 +12,26 @@ rebinding (issue 14, item 15; docs/security.md), on a real server in a subproces
 from __future__ import annotations
 
 import http.server
-import os
-import re
-import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
 from contextlib import contextmanager
-from pathlib import Path
 
 import pytest
 import viser
 from playwright.sync_api import sync_playwright
+from serve_fixtures import served
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 from wsclient import HeadlessClient
 
+from detector.rerun_serve import free_port
 from labeltool.synthetic import write_fixture
 
-RADARLABEL = str(Path(sys.executable).with_name("radarlabel"))
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
         "--disable-sync", "--no-first-run"]
 PROTO = [f"viser-v{viser.__version__}"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def raw(port: int, head_lines: list[str]) -> int:
@@ -68,25 +57,10 @@ def loopback_server(tmp_path_factory):
     """One default `radarlabel serve` (loopback, no token); (printed url, port, stderr file)."""
     root = tmp_path_factory.mktemp("loopback")
     db = write_fixture(root / "r.db", root / "data", n_frames=3, n_points=800).db_url
-    port, err = free_port(), root / "serve.err"
-    with open(err, "w") as errf:
-        proc = subprocess.Popen([RADARLABEL, "serve", "--db", db, "--annotator", "ana", "--port", str(port)],
-                                stdout=subprocess.PIPE, stderr=errf, text=True,
-                                env=dict(os.environ, OMP_NUM_THREADS="1"))
-    try:
-        line = proc.stdout.readline()
-        m = re.search(r"(http://\S+)", line)
-        assert m, (line, err.read_text())
-        yield m.group(1), port, err
-        assert proc.poll() is None, "the server died during the tests"
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
+    port = free_port()
+    with served(db, root, "--port", str(port)) as srv:
+        yield srv.url, port, srv.err
+        assert srv.proc.poll() is None, "the server died during the tests"
 
 
 def test_the_printed_url_is_the_plain_loopback_address(loopback_server):

@@ -12,19 +12,13 @@ websocket and browser clients:
 """
 from __future__ import annotations
 
-import os
 import re
-import signal
 import socket
-import subprocess
-import sys
-import time
-from contextlib import contextmanager
-from pathlib import Path
 
 import pytest
 import viser
 from playwright.sync_api import sync_playwright
+from serve_fixtures import served
 from sqlalchemy import select
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
@@ -32,22 +26,16 @@ from wsclient import HeadlessClient
 
 from db.engine import open_db, session_scope
 from db.models import Annotator, AuditLog
+from detector.rerun_serve import free_port
 from labeltool.synthetic import write_fixture
 from radarlabel.cli import main
 
-RADARLABEL = str(Path(sys.executable).with_name("radarlabel"))
 CHROMIUM = "/usr/bin/chromium"
 TOKEN = "test-token-" + "k3Yq9_x-Lm2.w~Zr"
 TRAVERSALS = ["/../../etc/passwd", "/%2e%2e/%2e%2e/etc/passwd", "/..%2f..%2f..%2fetc%2fpasswd",
               "/%2E%2E%5C%2E%2E%5Cetc%5Cpasswd", "/..\\..\\etc\\passwd", "//etc/passwd",
               "/index.html/../../../../etc/passwd", "/%252e%252e/%252e%252e/etc/passwd", "/etc/passwd",
               "/../../../../../../proc/self/environ", "/./.././../etc/passwd"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def raw_get(port: int, target: str, headers: dict[str, str] | None = None, method: str = "GET"):
@@ -74,39 +62,16 @@ def review_db(tmp_path_factory):
     return write_fixture(root / "r.db", root / "data", n_frames=3, n_points=800).db_url
 
 
-@contextmanager
-def served(db: str, tmp: Path, *args: str, env: dict[str, str] | None = None):
-    """`radarlabel serve` in a subprocess; yields (proc, printed url, stderr file)."""
-    err = tmp / f"serve-{time.monotonic_ns()}.err"
-    with open(err, "w") as errf:
-        proc = subprocess.Popen([RADARLABEL, "serve", "--db", db, "--annotator", "ana", *args],
-                                stdout=subprocess.PIPE, stderr=errf, text=True,
-                                env=dict(os.environ, OMP_NUM_THREADS="1", **(env or {})))
-    try:
-        line = proc.stdout.readline()
-        m = re.search(r"(http://\S+)", line)
-        assert m, (line, err.read_text())
-        yield proc, m.group(1), err
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
-
-
 @pytest.fixture(scope="module")
 def public_server(review_db, tmp_path_factory):
     """One --public server for the module (token from $RADARLABEL_TOKEN); (url, port, internal port, stderr)."""
     port = free_port()
     with served(review_db, tmp_path_factory.mktemp("public"), "--public", "--host", "127.0.0.1", "--port",
-                str(port), env={"RADARLABEL_TOKEN": TOKEN}) as (proc, url, err):
-        m = re.search(r"viser itself on 127\.0\.0\.1:(\d+)", err.read_text())
-        assert m, err.read_text()
-        yield url, port, int(m.group(1)), err
-        assert proc.poll() is None, "the server died during the tests"
+                str(port), env={"RADARLABEL_TOKEN": TOKEN}) as srv:
+        m = re.search(r"viser itself on 127\.0\.0\.1:(\d+)", srv.stderr())
+        assert m, srv.stderr()
+        yield srv.url, port, int(m.group(1)), srv.err
+        assert srv.proc.poll() is None, "the server died during the tests"
 
 
 def test_bad_serve_options_are_one_clear_line(review_db, capsys, monkeypatch):

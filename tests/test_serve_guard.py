@@ -3,27 +3,21 @@ what is missing and which command comes next, and the review buttons are disable
 `radarlabel serve` process and a headless viser client (tests/wsclient.py)."""
 from __future__ import annotations
 
-import os
 import signal
-import socket
-import subprocess
-import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
+from serve_fixtures import served
 from wsclient import HeadlessClient
 
 from db.engine import open_db
+from detector.rerun_serve import free_port
 from labeltool.synthetic import write_fixture
 
 REVIEW_BUTTONS = ("Accept all", "Mark verified", "Apply scene", "Copy boxes of previous frame")
 REVIEW_GROUPS = ("Verdict", "Go to", "History", "Finish")   # viser cannot disable a group: they are hidden
-
-
-def _port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def _state(client: HeadlessClient, label: str, prop: str) -> bool:
@@ -46,56 +40,45 @@ def _review_locked(client: HeadlessClient) -> list[bool]:
             + [not _state(client, g, "visible") for g in REVIEW_GROUPS])
 
 
-def _serve_and_look(db: Path, tmp_path: Path, marker: str) -> tuple[str, HeadlessClient, subprocess.Popen]:
-    port = _port()
-    err = open(tmp_path / "serve.err", "w")
-    proc = subprocess.Popen([sys.executable, "-m", "radarlabel", "serve", "--db", str(db), "--port", str(port),
-                             "--annotator", "guard"], stdout=subprocess.PIPE, stderr=err, text=True,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"})
-    line = proc.stdout.readline() if proc.stdout else ""
-    assert line.startswith("label tool:"), (line, (tmp_path / "serve.err").read_text())
-    client = HeadlessClient(f"http://127.0.0.1:{port}/")
-    client.wait_for_text(marker, after=0.0, timeout=30)
-    time.sleep(1.0)   # the disabling updates follow the controls' creation
-    return (tmp_path / "serve.err").read_text(), client, proc
-
-
-def _stop(client: HeadlessClient, proc: subprocess.Popen) -> None:
-    client.close()
-    proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=30) == 0
+@contextmanager
+def _serve_and_look(db: Path, tmp_path: Path, marker: str) -> Iterator[tuple[str, HeadlessClient]]:
+    """A real `serve` on DB and a headless client that has seen MARKER; (serve's stderr, client).
+    Leaving the block stops the server with SIGTERM and checks it exits cleanly."""
+    port = free_port()
+    with served(db, tmp_path, "--port", str(port), annotator="guard") as srv:
+        assert srv.line.startswith("label tool:"), (srv.line, srv.stderr())
+        client = HeadlessClient(f"http://127.0.0.1:{port}/")
+        try:
+            client.wait_for_text(marker, after=0.0, timeout=30)
+            time.sleep(1.0)   # the disabling updates follow the controls' creation
+            yield srv.stderr(), client
+        finally:
+            client.close()
+        srv.proc.send_signal(signal.SIGTERM)
+        assert srv.proc.wait(timeout=30) == 0
 
 
 def test_serve_on_a_database_without_frames(tmp_path: Path) -> None:
     db = tmp_path / "empty.db"
     open_db(db, create=True).dispose()
-    err, client, proc = _serve_and_look(db, tmp_path, "Nothing to review")
-    try:
+    with _serve_and_look(db, tmp_path, "Nothing to review") as (err, client):
         assert "nothing to review: the database holds no frames" in err
         assert f"radarlabel build DRIVE --db {db}" in err
         assert client.wait_for_text("radarlabel sample", after=0.0)
         assert all(_review_locked(client)), _review_locked(client)
-    finally:
-        _stop(client, proc)
 
 
 def test_serve_on_a_database_without_a_subset(tmp_path: Path) -> None:
     fx = write_fixture(tmp_path / "r.db", tmp_path / "data", n_frames=3, n_points=500, subset_every=0)
-    err, client, proc = _serve_and_look(Path(fx.db_url), tmp_path, "Nothing to review")
-    try:
+    with _serve_and_look(Path(fx.db_url), tmp_path, "Nothing to review") as (err, client):
         assert "none of the 3 frames is in the verification subset" in err
         assert f"radarlabel sample --db {fx.db_url}" in err
         assert all(_review_locked(client)), _review_locked(client)
-    finally:
-        _stop(client, proc)
 
 
 def test_serve_with_a_subset_has_no_notice_and_live_buttons(tmp_path: Path) -> None:
     fx = write_fixture(tmp_path / "r.db", tmp_path / "data", n_frames=3, n_points=500)
-    err, client, proc = _serve_and_look(Path(fx.db_url), tmp_path, "saved actions: 0")
-    try:
+    with _serve_and_look(Path(fx.db_url), tmp_path, "saved actions: 0") as (err, client):
         assert "nothing to review" not in err
         assert not any(b"Nothing to review" in b.payload for b in client.batches)
         assert not any(_review_locked(client)), _review_locked(client)
-    finally:
-        _stop(client, proc)
