@@ -20,8 +20,11 @@ lint: install
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 
+# One pytest worker per core (at most 4), each test file on one worker so its module fixtures are
+# built once. TEST_WORKERS=0 runs everything in this process, in file order.
+TEST_WORKERS ?= auto
 test: lint
-	$(BIN)/python -m pytest -q -p no:cacheprovider
+	$(BIN)/python -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --maxprocesses 4 --dist loadfile
 
 bench: install
 	$(BIN)/python -m benchmarks.run --out BENCHMARKS.md

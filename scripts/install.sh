@@ -29,4 +29,7 @@ fi
 .venv/bin/python -m pip install -q --disable-pip-version-check -e ".[test]"
 .venv/bin/python -c "import open3d, torch, viser, rerun, cv2, shapely, sqlalchemy" \
   || { echo "install: an installed package failed to import" >&2; exit 1; }
+# numba compiles the MUSIC kernels on first use (tens of seconds) and caches them beside the source:
+# do it here, once, rather than in the first `build` or test that runs MUSIC.
+.venv/bin/python -m radar.warm_up
 echo "install: ok (.venv)" >&2
