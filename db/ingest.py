@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
-from sqlalchemy import and_, bindparam, delete, exists, func, or_, select, update
+from sqlalchemy import Float, Integer, and_, bindparam, cast, column, delete, exists, func, or_, select, update, values
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session, aliased
@@ -247,12 +247,25 @@ def add_to_subset(session: Session, frame_ids: Sequence[int], priorities: Sequen
         seen.add(fid)
         p = prio.get(fid)
         rows.append({"b_id": int(fid), "b_order": start + len(rows), "b_prio": None if p is None else float(p)})
-    if rows:
+    if rows and session.get_bind().dialect.name == "postgresql":
+        _subset_from_values(session, rows)
+    elif rows:
         t = table(Frame)
         session.execute(t.update().where(t.c.id == bindparam("b_id"))
                         .values(in_subset=True, subset_order=bindparam("b_order"),
                                 subset_priority=bindparam("b_prio")), rows)
     return len(rows)
+
+
+def _subset_from_values(session: Session, rows: list[dict[str, Any]]) -> None:
+    """PostgreSQL: one UPDATE ... FROM (VALUES ...) per chunk, not one statement per frame, so
+    the statement-level counter triggers (migration 0004) run once per chunk."""
+    t = table(Frame)
+    for chunk in _chunks(rows, 5000):
+        v = values(column("b_id", Integer), column("b_order", Integer), column("b_prio", Float),
+                   name="v").data([(r["b_id"], r["b_order"], r["b_prio"]) for r in chunk])
+        session.execute(t.update().where(t.c.id == v.c.b_id)
+                        .values(in_subset=True, subset_order=v.c.b_order, subset_priority=cast(v.c.b_prio, Float)))
 
 
 def set_split(session: Session, frame_ids: Sequence[int], split: str | None) -> int:
