@@ -202,6 +202,22 @@ def prev_frame(session: Session, frame_id: int, *, subset_only: bool = False,
     return _neighbour(session, frame_id, -1, subset_only, drive_id)
 
 
+def frame_place(session: Session, frame_id: int, *, subset_only: bool = False) -> tuple[int, int] | None:
+    """(place, count), 1-based, of a frame in the order next_frame walks: among the subset by subset
+    order, or among its drive's frames by index (time); None for a frame outside the subset with
+    subset_only. Two indexed counts, so the panel can say "12 of 48 in the subset"."""
+    cur = get_frame(session, frame_id)
+    if subset_only:
+        if not cur.in_subset or cur.subset_order is None:
+            return None
+        among = select(func.count()).select_from(Frame).where(Frame.in_subset == true())
+        upto = among.where(Frame.subset_order <= cur.subset_order)
+    else:
+        among = select(func.count()).select_from(Frame).where(Frame.drive_id == cur.drive_id)
+        upto = among.where(Frame.index <= cur.index)
+    return int(session.scalar(upto) or 0), int(session.scalar(among) or 0)
+
+
 def next_frames_of_drive(session: Session, frame_id: int, n: int) -> list[Frame]:
     """The n frames after frame_id in its drive (for "apply scene to the next N frames")."""
     cur = get_frame(session, frame_id)

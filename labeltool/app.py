@@ -29,6 +29,8 @@ from db.models import SCENES
 from labeltool import panels
 from labeltool.controller import Controller, ControllerConfig, ReviewSession
 from labeltool.guard import ReviewControls, setup_notice
+from labeltool.navigation import FRAME_ORDERS
+from labeltool.page_script import page_html
 from labeltool.prediction_panel import PredictionPanel
 from labeltool.view import SceneView, lut, top_down_camera
 from labeltool.views import UNTAGGED, Result, scene_label
@@ -62,7 +64,9 @@ class ClientUI:
         self.view = SceneView(client.scene, on_drag_end=self._drag_end)
         self.view.build()
         self._build_gui()
-        top_down_camera(client.camera)
+        self._canvas: tuple[int, int] | None = None   # the browser's canvas size, once reported
+        self._reset_camera()
+        client.camera.on_update(self._camera_update)
         self.render(self.session.open_first())
 
     # ------------------------------------------------------------------ GUI
@@ -72,6 +76,7 @@ class ClientUI:
         notice = setup_notice(self.app.controller.engine)   # nothing to review: say why, disable the buttons
         if notice is not None:
             g.add_markdown(f"**Nothing to review.** {notice}.")
+        g.add_html(page_html(panels.hotkey_rows()))   # "?" overlay, Enter / Esc leave a field, folder state
         review = ReviewControls(g)
         self._build_status(review)
         self._build_box_folder(review)
@@ -119,6 +124,11 @@ class ClientUI:
             grp.on_click(lambda e: self._do({"Previous": lambda: self.session.step_frame(-1),
                                              "Next": lambda: self.session.step_frame(1),
                                              "Next unverified": self.session.next_unverified}[e.target.value]))
+            self.order_pick = g.add_dropdown("N / P order", FRAME_ORDERS, initial_value=self.session.order,
+                                             hint="subset: the review order of the subset; time: the drive's "
+                                                  "frames one after another (Shift+N switches)")
+            self.order_pick.on_update(lambda e: self._do(lambda: self.session.set_order(self.order_pick.value))
+                                      if e.client else None)
             grp = g.add_button_group("History", ("Undo", "Redo", "Reload"))
             grp.on_click(lambda e: self._do({"Undo": self.session.undo, "Redo": self.session.redo,
                                              "Reload": self.session.reload}[e.target.value]))
@@ -142,7 +152,7 @@ class ClientUI:
             self.t_3d = self._layer_checkbox(g, "LiDAR at true height", False, "points_3d")
             self.t_rings = self._layer_checkbox(g, "Range rings / azimuth lines", True, "rings")
             self.t_region = self._layer_checkbox(g, "Effective region (30 m, +-60 deg)", True, "region")
-            g.add_button("Reset top-down camera").on_click(lambda e: top_down_camera(self.client.camera))
+            g.add_button("Reset top-down camera").on_click(lambda e: self._reset_camera())
 
     def _layer_checkbox(self, g: Any, label: str, initial: bool, layer: str) -> Any:
         """A checkbox that shows or hides one layer of the scene."""
@@ -167,6 +177,7 @@ class ClientUI:
         actions: dict[str, Callable[[], Any]] = {
             "next_frame": lambda: self._do(lambda: s.step_frame(1)),
             "prev_frame": lambda: self._do(lambda: s.step_frame(-1)),
+            "frame_order": lambda: self._do(s.toggle_order),
             "next_unverified": lambda: self._do(s.next_unverified),
             "next_box": lambda: self._do(lambda: s.select_step(1)),
             "prev_box": lambda: self._do(lambda: s.select_step(-1)),
@@ -186,7 +197,7 @@ class ClientUI:
             "reload": lambda: self._do(s.reload),
             "format": lambda: self._set_format("img-fft" if self.fmt == "img-music" else "img-music"),
             "lidar": lambda: self._toggle_checkbox(self.t_lidar, "lidar"),
-            "camera": lambda: top_down_camera(self.client.camera),
+            "camera": self._reset_camera,
             **self.predictions.actions(),
         }
         for scene in SCENES:
@@ -312,6 +323,16 @@ class ClientUI:
         return r
 
     # ------------------------------------------------------------------ view state
+    def _reset_camera(self) -> None:
+        top_down_camera(self.client.camera, self._canvas)
+
+    def _camera_update(self, camera: Any) -> None:
+        """Fit the view to the canvas when the browser first reports its size, and after a resize."""
+        size = (int(camera.image_width), int(camera.image_height))
+        if size != self._canvas:
+            self._canvas = size
+            self._guard(self._reset_camera)
+
     def _set_format(self, fmt: str) -> None:
         with self.session.lock:
             self.fmt = fmt
@@ -448,6 +469,8 @@ class ClientUI:
             self.error_panel.visible = False
         if s.frame is not None and self.scene_pick.value != scene_label(s.frame.scene):
             self.scene_pick.value = scene_label(s.frame.scene)   # the frame's real state, untagged too
+        if self.order_pick.value != s.order:
+            self.order_pick.value = s.order
         self.status.content = panels.frame_text(s)
 
     def _notify(self, r: Result) -> None:

@@ -20,9 +20,31 @@ from labeltool.views import BoxView, Result, name_frames
 from review import queries as lq
 
 GOLD_MESSAGE = "gold frame: review it blind; your boxes are compared with the verified labels"
+FRAME_ORDERS = ("subset", "time")   # what N / P walk: the subset's review order, or the drive's frames in time
 
 
 class Navigation(SessionBase):
+    order = "subset"                                  # the order this client chose for N / P
+    places: dict[str, tuple[int, int] | None] = {}    # the open frame's (place, count) in each order
+
+    @property
+    def active_order(self) -> str:
+        """The order N / P follow now: the chosen one, except that a frame outside the subset has
+        no place in the subset order, so there they walk time."""
+        subset = self.c.config.subset_navigation and self.frame is not None and self.frame.in_subset
+        return "subset" if self.order == "subset" and subset else "time"
+
+    def set_order(self, order: str) -> Result:
+        """Choose the order of N / P (FRAME_ORDERS); the panel says which one is active."""
+        with self.lock:
+            if order not in FRAME_ORDERS:
+                return self.record(Result(False, f"unknown frame order {order!r}", "warning"))
+            self.order = order
+            return self.record(Result(True, f"N / P now follow the {order} order"))
+
+    def toggle_order(self) -> Result:
+        return self.set_order("time" if self.order == "subset" else "subset")
+
     def open_frame(self, frame_id: int, *, gold_review_id: int | None = None, message: str = "") -> Result:
         """Open a frame: release the lease on the previous one and take this one's, in one
         transaction. A frame leased to someone else opens read-only."""
@@ -48,6 +70,7 @@ class Navigation(SessionBase):
                     view = self.frame_view(s, fb.frame)
                     lease_note = name_frames(s, lease_note) if lease_note else None
                     boxes = [BoxView.of(b) for b in fb.boxes]
+                    places = {o: q.frame_place(s, frame_id, subset_only=o == "subset") for o in FRAME_ORDERS}
                     mode: ReviewMode = LabelMode() if gold_review_id is None \
                         else GoldMode(GoldState.read(s, gold_review_id, frame_id))
                     run_id, preds = (frame_predictions(s, frame_id, self.run_id) if mode.refusal("predictions") is None
@@ -56,7 +79,7 @@ class Navigation(SessionBase):
                 return self.record(Result(False, f"cannot open frame (database id {frame_id}): {exc}", "error"))
             self.frame, self.boxes, self.mode = view, boxes, mode
             self.run_id, self.predictions, self.selected_prediction = run_id, preds, None
-            self.lease_note = lease_note
+            self.lease_note, self.places = lease_note, places
             self.selected = None
             self.history.clear()
             self._ground_cache = None
@@ -78,18 +101,18 @@ class Navigation(SessionBase):
         return self.open_frame(fid, message=f"{r.message}; showing the first frame")
 
     def step_frame(self, step: int) -> Result:
-        """Next (+1) or previous (-1) frame: in the subset when the open frame is in it and subset
-        navigation is on, else in the drive."""
+        """Next (+1) or previous (-1) frame in the active order: the subset's, or the drive's
+        frames in time."""
         with self.lock:
             if self.frame is None:
                 return self.open_first()
-            subset = self.c.config.subset_navigation and self.frame.in_subset
+            subset = self.active_order == "subset"
             with session_scope(self.c.engine) as s:
                 f = (q.next_frame if step > 0 else q.prev_frame)(s, self.frame.id, subset_only=subset)
                 fid = f.id if f is not None else None
             if fid is None:
                 return self.record(Result(False, "no " + ("next" if step > 0 else "previous") + " frame"
-                                          + (" in the subset" if subset else ""), "warning"))
+                                          + (" in the subset" if subset else " in time"), "warning"))
             return self.open_frame(fid)
 
     def next_unverified(self, *, from_start: bool = False) -> Result:

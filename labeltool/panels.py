@@ -30,6 +30,7 @@ class Hotkey:
 HOTKEYS: tuple[Hotkey, ...] = (
     Hotkey("next_frame", "Next frame", "N"),
     Hotkey("prev_frame", "Previous frame", "P"),
+    Hotkey("frame_order", "Switch N / P between subset and time order", "N", "shift"),
     Hotkey("next_unverified", "Next unverified frame", "U"),
     Hotkey("next_box", "Select next box", "J"),
     Hotkey("prev_box", "Select previous box", "K"),
@@ -58,11 +59,16 @@ HOTKEYS: tuple[Hotkey, ...] = (
 HOTKEY = {h.action: h for h in HOTKEYS}
 
 
+def hotkey_rows() -> list[tuple[str, str]]:
+    """(key, action) of every hotkey, for the Hotkeys folder and the "?" overlay."""
+    return [(h.shown, h.label) for h in HOTKEYS] + [
+        ("Shift+click", "add a box where you click"), ("W A S D Q E, arrows", "camera"),
+        ("Enter / Esc", "leave a field (the hotkeys work again)"), ("?", "show / hide this table")]
+
+
 def hotkey_table() -> str:
     rows = ["| key | action |", "|---|---|"]
-    rows += [f"| {h.shown} | {h.label} |" for h in HOTKEYS]
-    rows.append("| Shift+click | add a box where you click |")
-    rows.append("| W A S D Q E, arrows | camera |")
+    rows += [f"| {k} | {a} |" for k, a in hotkey_rows()]
     return "\n".join(rows)
 
 
@@ -91,6 +97,18 @@ def box_text(b: Any | None, lidar_points: int | None = None) -> str:
     ])
 
 
+def order_text(session: Any) -> str:
+    """Which order N / P follow and the open frame's place in it: "12 of 48 in the subset"."""
+    f = session.frame
+    active = session.active_order
+    place = session.places.get(active)
+    where = "in the subset" if active == "subset" else f"in {f.drive_name} by time"
+    at = f"{place[0]} of {place[1]} {where}" if place else where
+    other = "time" if active == "subset" else "subset"
+    why = " (this frame is not in the subset)" if session.order == "subset" and not f.in_subset else ""
+    return f"N / P: **{active} order**{why} · {at} · {HOTKEY['frame_order'].shown}: {other} order"
+
+
 def frame_text(session: Any) -> str:
     f = session.frame
     if f is None:
@@ -103,6 +121,7 @@ def frame_text(session: Any) -> str:
              f"state **{state}** · scene **{scene_label(f.scene)}** · "
              f"{'subset #' + str(f.subset_order) if f.in_subset else 'not in the subset'}",
              f"boxes: {boxes}",
+             order_text(session),
              f"annotator **{session.annotator}** · saved actions: {session.saved_actions}"]
     if session.read_only:
         lines.append(f"**Read-only:** {session.lease_note}")

@@ -22,6 +22,7 @@ import viser.transforms as tf
 
 from geometry.boxes import box_corners
 from geometry.uncertainty_shapes import covariance_ellipse
+from labeltool.views import RADAR_VIEW
 
 # Review state -> outline colour (RGB 0..255).
 STATE_COLORS = {
@@ -50,6 +51,9 @@ EFFECTIVE_RANGE_M = 30.0
 EFFECTIVE_AZIMUTH_DEG = 60.0
 POINT_Z_RANGE = (-0.7, 2.5)   # radar frame: ground (about -0.5) to roof height, for the colour scale
 CAMERA_FOV_RAD = math.radians(40.0)
+# viser's floating control panel at configure_theme(control_width="large"): 24 em of 16 px
+# (viser client ControlPanel/controlWidth.ts), 15 px from the canvas's right edge, and a gap
+PANEL_PX = 24 * 16 + 15 + 15
 
 
 def _lut(name: str) -> np.ndarray:
@@ -456,13 +460,21 @@ class SceneView:
             self.set_predictions(*pred_state)
 
 
-def top_down_camera(camera: Any, fov: float = CAMERA_FOV_RAD, look_at: tuple[float, float] = (20.0, -8.0),
-                    half_extent: tuple[float, float] = (24.0, 42.0), aspect: float = 1.6) -> None:
+def top_down_camera(camera: Any, canvas_px: tuple[int, int] | None = None, panel_px: int = PANEL_PX,
+                    fov: float = CAMERA_FOV_RAD, margin_m: float = 1.0) -> None:
     """Place a client's camera high above the radar's field of view, looking straight down, with
     forward (+x) up on the screen and left (+y) to the left, so the view reads like the BEV map.
-    The target sits 8 m right of boresight so the effective region stays clear of the side panel."""
-    half_h = max(half_extent[0], half_extent[1] / max(aspect, 0.5))
-    height = half_h / math.tan(fov / 2)
+    The BEV grid's area (plus margin_m) fills the part of the canvas left of the side panel, which
+    floats over the canvas's right panel_px pixels: the target moves right by half the panel so the
+    panel covers no part of the image. canvas_px is the browser's canvas (width, height) once it
+    has reported it (camera.on_update); until then a 1600 x 1000 canvas is assumed."""
+    w, h = canvas_px if canvas_px and min(canvas_px) > 0 else (1600, 1000)
+    free = w - panel_px if w - panel_px >= 0.4 * w else w   # a narrow window: no room beside the panel
+    x0, x1 = -margin_m, RADAR_VIEW.x_max + margin_m
+    y0, y1 = -RADAR_VIEW.y_half - margin_m, RADAR_VIEW.y_half + margin_m
+    m_per_px = max((x1 - x0) / h, (y1 - y0) / free)
+    height = m_per_px * h / 2 / math.tan(fov / 2)
+    look_at = ((x0 + x1) / 2, (y0 + y1) / 2 - (w - free) / 2 * m_per_px)   # screen right is -y
     camera.fov = fov
     camera.near = 1.0
     camera.far = 10.0 * height
