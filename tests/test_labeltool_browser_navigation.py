@@ -27,18 +27,18 @@ pytestmark = pytest.mark.parametrize("project_template", ["sqlite"], indirect=Tr
 
 
 @contextmanager
-def app_page(browser, db, width: int = 1280, height: int = 800):
+def app_page(browser, db, width: int = 960, height: int = 640):
     """(app, page, the page's ClientUI): the label tool in this process, one page open on it."""
     app = LabelApp(open_db(db), port=free_port(), annotator="ana")
+    page = browser.new_page(viewport={"width": width, "height": height})
     try:
-        page = browser.new_page(viewport={"width": width, "height": height})
         page.set_default_timeout(20_000)
         page.goto(f"http://127.0.0.1:{app.port}/")
         page.get_by_text("saved actions: 0").wait_for(timeout=30_000)
         [ui] = until(lambda: list(app.clients.values()))
         yield app, page, ui
-        page.close()
     finally:
+        page.close()
         app.stop()
 
 
@@ -54,31 +54,6 @@ def focused_tag(page) -> str:
     return page.evaluate("document.activeElement ? document.activeElement.tagName : ''")
 
 
-def test_enter_and_escape_leave_a_number_field_and_the_box_stays_selected(browser, project):
-    eng = open_db(project)
-    fid = first_frame(eng)
-    with app_page(browser, project) as (_app, page, ui):
-        first = ui.session.selected
-        page.get_by_label("Width (m)").fill("2.2")
-        page.keyboard.press("Enter")                  # commits the edit and leaves the field
-        until(lambda: focused_tag(page) != "INPUT", timeout=5)
-        saved(page, 1)
-        [human] = [b for b in frame_boxes(eng, fid) if b.source == "human"]
-        assert human.corrects_box_id == first and human.width == pytest.approx(2.2)
-        assert ui.session.selected == human.id       # the edited box is still the selection
-        page.keyboard.press("j")                      # a hotkey works at once: the next box
-        nxt = until(lambda: ui.session.selected if ui.session.selected != human.id else None)
-        page.get_by_label("Length (m)").fill("4.9")
-        page.keyboard.press("Escape")                 # leaves the field too
-        until(lambda: focused_tag(page) != "INPUT", timeout=5)
-        saved(page, 2)                                # the typed length is kept
-        [edited] = [b for b in frame_boxes(eng, fid) if b.corrects_box_id == nxt]
-        assert edited.length == pytest.approx(4.9) and ui.session.selected == edited.id
-        page.keyboard.press("j")                      # and the hotkeys work again
-        until(lambda: ui.session.selected not in (nxt, edited.id))
-    eng.dispose()
-
-
 def _pixel(ui, x: float, y: float) -> tuple[float, float]:
     """Where the ground point (x, y) lies on the canvas, from the camera the browser reported:
     straight down, forward (+x) up, left (+y) left."""
@@ -90,7 +65,7 @@ def _pixel(ui, x: float, y: float) -> tuple[float, float]:
 
 def test_the_view_clears_the_panel_folders_keep_their_state_and_question_mark_shows_the_hotkeys(
         browser, project, tmp_path):
-    with app_page(browser, project) as (_app, page, ui):
+    with app_page(browser, project, 1280, 800) as (_app, page, ui):
         panel = page.locator("[data-dock-group]").first.bounding_box()
         until(lambda: _pixel(ui, X_MAX, -Y_HALF)[0] <= panel["x"], timeout=10)   # the fit may follow the load
         (left, top), (right, bottom) = _pixel(ui, X_MAX, Y_HALF), _pixel(ui, 0.0, -Y_HALF)
@@ -117,8 +92,11 @@ def test_the_view_clears_the_panel_folders_keep_their_state_and_question_mark_sh
         table.wait_for(state="hidden", timeout=5_000)
 
 
-def test_n_follows_the_chosen_order_and_the_panel_says_which(browser, project):
+def test_leaving_a_field_with_enter_or_escape_and_n_in_subset_or_time_order(browser, project):
+    """Item 8: Enter and Escape leave a number field, the box stays selected, the hotkeys work
+    again. Item 12: N / P follow the chosen order, and the panel names it and the frame's place."""
     eng = open_db(project)
+    fid = first_frame(eng)
     with session_scope(eng) as s:
         d0 = s.scalar(select(Drive.id).where(Drive.name == "drive-00"))
         order = dict(s.execute(select(Frame.index, Frame.subset_order).where(Frame.drive_id == d0)).all())
@@ -132,8 +110,26 @@ def test_n_follows_the_chosen_order_and_the_panel_says_which(browser, project):
         for i, o in swap.items():
             s.execute(update(Frame).where(Frame.drive_id == d0, Frame.index == i).values(subset_order=o))
     run_write(eng, reorder)
-    with app_page(browser, project) as (_app, page, _ui):
-        shows(page, f"1 of {n_subset} in the subset")
+    with app_page(browser, project) as (_app, page, ui):
+        first = ui.session.selected
+        page.get_by_label("Width (m)").fill("2.2")
+        page.keyboard.press("Enter")                  # commits the edit and leaves the field
+        until(lambda: focused_tag(page) != "INPUT", timeout=5)
+        saved(page, 1)
+        [human] = [b for b in frame_boxes(eng, fid) if b.source == "human"]
+        assert human.corrects_box_id == first and human.width == pytest.approx(2.2)
+        assert ui.session.selected == human.id       # the edited box is still the selection
+        page.keyboard.press("j")                      # a hotkey works at once: the next box
+        nxt = until(lambda: ui.session.selected if ui.session.selected != human.id else None)
+        page.get_by_label("Length (m)").fill("4.9")
+        page.keyboard.press("Escape")                 # leaves the field too
+        until(lambda: focused_tag(page) != "INPUT", timeout=5)
+        saved(page, 2)                                # the typed length is kept
+        [edited] = [b for b in frame_boxes(eng, fid) if b.corrects_box_id == nxt]
+        assert edited.length == pytest.approx(4.9) and ui.session.selected == edited.id
+        page.keyboard.press("j")                      # and the hotkeys work again
+        until(lambda: ui.session.selected not in (nxt, edited.id))
+        shows(page, f"1 of {n_subset} in the subset")   # frame 0 of drive-00 is still open
         shows(page, "subset order", exact=True)
         page.keyboard.press("n")
         shows(page, "frame 5 of drive-00")
