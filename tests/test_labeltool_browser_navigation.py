@@ -18,8 +18,10 @@ from labeltool_fixtures import *  # noqa: F403 - the fixtures
 from sqlalchemy import select, update
 from test_labeltool_browser import browser, first_frame, frame_boxes, free_port, open_page, until  # noqa: F401
 
+from db import queries as q
 from db.engine import open_db, run_write, session_scope
 from db.models import Drive, Frame
+from labeltool import panels
 from labeltool.app import LabelApp
 from radar.grid import X_MAX, Y_HALF
 
@@ -144,4 +146,25 @@ def test_leaving_a_field_with_enter_or_escape_and_n_in_subset_or_time_order(brow
         page.keyboard.press("p")
         page.keyboard.press("p")
         shows(page, "frame 4 of drive-00")
+    eng.dispose()
+
+
+def test_a_frame_outside_the_subset_walks_time_and_says_why(project):
+    """No browser: the order text of a frame outside the subset, and frame_place's counts."""
+    eng = open_db(project)
+    with session_scope(eng) as s:
+        d0 = s.scalar(select(Drive.id).where(Drive.name == "drive-00"))
+        fid = s.scalar(select(Frame.id).where(Frame.drive_id == d0, Frame.index == 3))
+    run_write(eng, lambda s: s.execute(update(Frame).where(Frame.id == fid).values(in_subset=False,
+                                                                                   subset_order=None)))
+    with session_scope(eng) as s:
+        assert q.frame_place(s, fid, subset_only=True) is None
+        assert q.frame_place(s, fid) == (4, 8)
+    sess = make_controller(project).session("ana")  # noqa: F405 - from labeltool_fixtures
+    sess.open_frame(fid)
+    assert sess.active_order == "time"
+    assert panels.order_text(sess) == ("N / P: **time order** (this frame is not in the subset) · "
+                                       "4 of 8 in drive-00 by time · Shift+N: subset order")
+    assert sess.step_frame(1).ok and sess.frame.index == 4     # the next frame in time
+    assert panels.order_text(sess).startswith("N / P: **subset order** · ")
     eng.dispose()
