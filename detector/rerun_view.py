@@ -8,7 +8,8 @@ Array level: a caller (the `radarlabel view` command, tests, the demo) turns eac
 - `bev/...`: the radar image in pixel coordinates (uint8, `floor_db` .. 0 dB -> 0 .. 255), the
   ground-truth and predicted boxes as closed line strips coloured TP / FP / FN at the IoU
   threshold, the ignore boxes in grey, the 1- and 2-sigma position ellipses, the +-1-sigma yaw
-  wedge and the +-1-sigma size outlines (geometry/uncertainty_shapes.py);
+  wedge, the +-1-sigma size outlines and the translucent band between them (geometry/
+  uncertainty_shapes.py, with its visible minimums, which `info` states);
 - `world/...`: the LiDAR points coloured by height and the boxes as rotated Boxes3D;
 - `series/...`: per-frame TP / FP / FN counts and the mean predicted sigmas;
 - `info`: a short text of the frame (index, time, scene, where the truth comes from, the counts)
@@ -36,7 +37,7 @@ from rerun.chunk import RrdReader
 
 from detector.metrics import FrameMatch, match_frame
 from geometry.boxes import validate_boxes
-from geometry.uncertainty_shapes import closed_box_outlines, prediction_shapes, validate_uncertainty
+from geometry.uncertainty_shapes import MINIMUMS_TEXT, closed_box_outlines, prediction_shapes, validate_uncertainty
 from radar.grid import BEVGrid
 from store.atomic import atomic_replace
 
@@ -45,14 +46,14 @@ __all__ = [
     "default_blueprint", "read_entity_rows", "db_to_uint8", "metres_to_pixels", "pixels_to_metres", "height_colours",
     "CLASS_TP", "CLASS_FP", "CLASS_FN", "CLASS_TRUTH", "CLASS_PRED", "CLASS_IGNORED",
     "CLASS_ELLIPSE_1SIGMA", "CLASS_ELLIPSE_2SIGMA", "CLASS_YAW_WEDGE", "CLASS_SIZE_INNER",
-    "CLASS_SIZE_OUTER", "CLASSES", "ENTITY", "SETTINGS_ENTITY",
+    "CLASS_SIZE_OUTER", "CLASS_SIZE_BAND", "CLASSES", "ENTITY", "SETTINGS_ENTITY",
 ]
 
 # ----------------------------------------------------------------------------- classes, paths
 
 CLASS_TP, CLASS_FP, CLASS_FN, CLASS_TRUTH, CLASS_PRED, CLASS_IGNORED = 1, 2, 3, 4, 5, 6
 CLASS_ELLIPSE_1SIGMA, CLASS_ELLIPSE_2SIGMA, CLASS_YAW_WEDGE = 7, 8, 9
-CLASS_SIZE_INNER, CLASS_SIZE_OUTER = 10, 11
+CLASS_SIZE_INNER, CLASS_SIZE_OUTER, CLASS_SIZE_BAND = 10, 11, 12
 
 # class id -> (label, RGBA). TP / FP / FN: the traffic-light convention; truth that was matched
 # is blue; a prediction with no truth to score against is magenta.
@@ -68,7 +69,9 @@ CLASSES: dict[int, tuple[str, tuple[int, int, int, int]]] = {
     CLASS_YAW_WEDGE: ("yaw +-1-sigma", (0, 220, 230, 200)),
     CLASS_SIZE_INNER: ("size -1-sigma", (255, 255, 255, 150)),
     CLASS_SIZE_OUTER: ("size +1-sigma", (255, 255, 255, 150)),
+    CLASS_SIZE_BAND: ("size +-1-sigma band", (255, 255, 255, 60)),
 }
+WEDGE_REACH_M = 2.0   # the yaw wedge's arc lies this far past each end of its box, clear of the outline
 
 ENTITY = {
     "radar": "bev/radar",
@@ -80,6 +83,7 @@ ENTITY = {
     "yaw_wedge": "bev/pred/yaw_wedge",
     "size_inner": "bev/pred/size_inner",
     "size_outer": "bev/pred/size_outer",
+    "size_band": "bev/pred/size_band",
     "grid": "bev/grid",
     "world": "world",
     "lidar": "world/lidar",
@@ -409,15 +413,23 @@ def _log_bev_boxes(rec: rr.RecordingStream, frame: FrameView, preds: np.ndarray,
 
 def _log_uncertainty(rec: rr.RecordingStream, grid: BEVGrid, preds: np.ndarray, unc: np.ndarray | None,
                      sel: np.ndarray, opt: ViewOptions) -> None:
-    """The uncertainty shapes of the predictions `sel` that have one (every entity empty when none)."""
-    shapes = prediction_shapes(preds[sel], unc[sel], opt.ellipse_points, opt.wedge_points) \
-        if len(sel) and unc is not None else None
+    """The uncertainty shapes of the predictions `sel` that have one (every entity empty when none),
+    with the display minimums (MINIMUMS_TEXT). The size band is one stroke per box edge whose
+    radius is in image pixels (scene units), so its width is the band's width in metres."""
+    shapes = prediction_shapes(preds[sel], unc[sel], opt.ellipse_points, opt.wedge_points, visible=True,
+                               wedge_reach=WEDGE_REACH_M) if len(sel) and unc is not None else None
     for key, cls, width in (("ellipse_1sigma", CLASS_ELLIPSE_1SIGMA, 1.2),
                             ("ellipse_2sigma", CLASS_ELLIPSE_2SIGMA, 0.8),
-                            ("yaw_wedge", CLASS_YAW_WEDGE, 0.8), ("size_inner", CLASS_SIZE_INNER, 0.6),
+                            ("yaw_wedge", CLASS_YAW_WEDGE, 1.2), ("size_inner", CLASS_SIZE_INNER, 0.6),
                             ("size_outer", CLASS_SIZE_OUTER, 0.6)):
         lines = getattr(shapes, key) if shapes is not None else []
         rec.log(ENTITY[key], _strips(lines, grid, np.full(len(lines), cls), radius=width))
+    bands = shapes.size_band if shapes is not None else []
+    edges = [metres_to_pixels(grid, e) for edge4, _ in bands for e in edge4]
+    radii = [h / grid.resolution for _, half in bands for h in half]
+    rec.log(ENTITY["size_band"], rr.LineStrips2D(edges, radii=np.asarray(radii, dtype=np.float32),
+                                                 class_ids=np.full(len(edges), CLASS_SIZE_BAND, dtype=np.uint16),
+                                                 draw_order=10.0))
 
 
 def _lidar_points(frame: FrameView, opt: ViewOptions) -> np.ndarray:
@@ -479,6 +491,8 @@ def _frame_text(frame: FrameView, preds: np.ndarray, unc: np.ndarray | None, has
         parts.append(f"reference: {'simulator truth' if frame.gt_is_truth else 'labels'}; "
                      f"TP {int(m.tp.sum())}, FP {int(m.fp.sum())}, FN {int(m.fn_mask.sum())}{ignored} "
                      f"at IoU {iou_threshold:g}")
+    if has_unc.any():
+        parts.append(f"shapes drawn at least: {MINIMUMS_TEXT}")
     return "  \n".join(parts) + "\n" + "\n".join(_prediction_table(preds, c.pred_cls, unc, has_unc))
 
 

@@ -28,7 +28,9 @@ from db.engine import session_scope
 from db.models import SCENES
 from labeltool import panels
 from labeltool.controller import Controller, ControllerConfig, ReviewSession
+from labeltool.drive_scale import drive_scale_top_db
 from labeltool.guard import ReviewControls, setup_notice
+from labeltool.legend import Legend
 from labeltool.prediction_panel import PredictionPanel
 from labeltool.view import SceneView, lut, top_down_camera
 from labeltool.views import UNTAGGED, Result, scene_label
@@ -131,11 +133,14 @@ class ClientUI:
             g.add_button("Apply scene").on_click(lambda e: self._do(lambda: self._scene(self.scene_pick.value)))
 
     def _build_view_folder(self, g: Any) -> None:
+        self.legend = Legend(g.add_html(""), self.dynamic_range_db)   # fixed over the canvas (labeltool.legend)
+        self.view.on_scale = self.legend.update
         with g.add_folder("View"):
             self.fmt_pick = g.add_dropdown("Radar format", IMAGE_FORMATS, initial_value=self.fmt)
             self.fmt_pick.on_update(lambda e: self._set_format(self.fmt_pick.value) if e.client else None)
             self.contrast = g.add_slider("Dynamic range (dB)", 6.0, 80.0, 1.0, self.dynamic_range_db,
-                                         hint="Colour scale from the image's 99.9th percentile down by this much")
+                                         hint="Colour scale from the drive's level (the legend's colour bar) "
+                                              "down by this much")
             self.contrast.on_update(lambda e: self._set_contrast(self.contrast.value) if e.client else None)
             self.t_lidar = self._layer_checkbox(g, "LiDAR sweep", True, "lidar")
             self.t_ground = self._layer_checkbox(g, "LiDAR ground returns", False, "ground")
@@ -358,7 +363,10 @@ class ClientUI:
         if f is None:
             return None
         try:
-            return load_image(f.files, self.fmt)
+            img = load_image(f.files, self.fmt)
+            self.view.top_db = drive_scale_top_db(self.app.controller.engine, self.session.c.data_base_dir,
+                                                  f.drive_id, self.fmt)   # one colour scale per drive
+            return img
         except FrameDataError as exc:
             self._errors.append(f"image: {exc}")
             return None

@@ -21,15 +21,18 @@ import numpy as np
 import viser.transforms as tf
 
 from geometry.boxes import box_corners
-from geometry.uncertainty_shapes import covariance_ellipse
+from geometry.uncertainty_shapes import MIN_ELLIPSE_SEMI_AXIS_M, covariance_ellipse
 
-# Review state -> outline colour (RGB 0..255).
+# Colours (RGB 0..255). Boxes and predictions take Okabe-Ito's colour-blind-safe set (plus one
+# violet); the LiDAR is a grey ramp (LIDAR_GREY), so no box colour is a colour a point can have.
+# tests/test_legibility.py holds the distances: >= 20 CIELAB units from every LiDAR colour, and
+# pairwise apart under simulated protanopia, deuteranopia and tritanopia.
 STATE_COLORS = {
-    "pending": (255, 196, 0),     # amber: needs a verdict
-    "accepted": (40, 210, 80),    # green
-    "rejected": (130, 130, 130),  # grey (kept, not a label)
-    "edited": (0, 200, 255),      # cyan: corrected by a person
-    "added": (235, 80, 255),      # magenta: drawn by a person
+    "pending": (240, 228, 66),    # yellow: needs a verdict
+    "accepted": (0, 158, 115),    # bluish green
+    "rejected": (213, 94, 0),     # vermillion (kept, not a label)
+    "edited": (0, 114, 178),      # blue: corrected by a person
+    "added": (204, 121, 167),     # reddish purple: drawn by a person
 }
 SELECTED_COLOR = (255, 255, 255)
 RING_COLOR = (90, 90, 110)
@@ -37,10 +40,11 @@ REGION_COLOR = (255, 90, 60)
 # The predictions layer: dashed outlines (labels are solid) coloured by how each prediction fares
 # against the frame's labels; a missed label (FN) gets a dashed ring grown around it.
 PREDICTION_COLORS = {
-    "TP": (40, 130, 255),    # blue: matches a label at IoU >= 0.5
-    "FP": (255, 45, 45),     # red: no label there
-    "FN": (255, 130, 0),     # orange: a label no prediction matched
+    "TP": (86, 180, 233),    # sky blue: matches a label at IoU >= 0.5
+    "FP": (238, 51, 119),    # magenta-red: no label there
+    "FN": (153, 102, 255),   # violet: a label no prediction matched (far from pending yellow)
 }
+LIDAR_GREY = ((80, 80, 80), (190, 190, 190))   # LiDAR height colours: low -> high, a grey ramp
 PREDICTION_DASH_M = (0.6, 0.4)    # dash and gap along outlines and ellipses
 FN_MARGIN_M = 0.6                 # the FN ring lies this far outside the missed label
 Z_IMAGE, Z_POINTS, Z_RINGS, Z_PREDICTIONS, Z_BOXES, Z_SELECTED = 0.0, 0.05, 0.08, 0.10, 0.12, 0.16
@@ -67,7 +71,17 @@ def lut(name: str) -> np.ndarray:
     return _LUTS[name]
 
 
+def lidar_lut() -> np.ndarray:
+    """The 256 x 3 uint8 LiDAR height table: LIDAR_GREY's ramp (lightness only)."""
+    if "lidar" not in _LUTS:
+        lo, hi = (np.asarray(c, np.float64) for c in LIDAR_GREY)
+        t = np.linspace(0.0, 1.0, 256)[:, None]
+        _LUTS["lidar"] = np.rint(lo + t * (hi - lo)).astype(np.uint8)
+    return _LUTS["lidar"]
+
+
 TOP_PERCENTILE = 99.9
+IMAGE_COLORMAP = "inferno"
 
 
 def display_top_db(image_db: np.ndarray) -> float:
@@ -77,7 +91,16 @@ def display_top_db(image_db: np.ndarray) -> float:
     return float(np.percentile(np.asarray(image_db, dtype=np.float32), TOP_PERCENTILE))
 
 
-def bev_rgb(image_db: np.ndarray, dynamic_range_db: float = 30.0, colormap: str = "inferno",
+def drive_top_db(images: Sequence[np.ndarray]) -> float:
+    """One colour-scale top for a whole drive: the median of its images' display_top_db. Each
+    image's own percentile moves by several dB from frame to frame (the frame maximum is 0 dB),
+    which made the floor black on one frame and purple on the next at the same setting."""
+    if not len(images):
+        raise ValueError("a drive's colour scale needs at least one image")
+    return float(np.median([display_top_db(im) for im in images]))
+
+
+def bev_rgb(image_db: np.ndarray, dynamic_range_db: float = 30.0, colormap: str = IMAGE_COLORMAP,
             top_db: float | None = None) -> np.ndarray:
     """The dB image as RGB: top_db (default: display_top_db) is the top of the colour scale and
     top_db - dynamic_range_db its bottom (the contrast control)."""
@@ -88,10 +111,11 @@ def bev_rgb(image_db: np.ndarray, dynamic_range_db: float = 30.0, colormap: str 
     return lut(colormap)[v]
 
 
-def point_colors(z: np.ndarray, z_range: tuple[float, float] = POINT_Z_RANGE, colormap: str = "turbo") -> np.ndarray:
+def point_colors(z: np.ndarray, z_range: tuple[float, float] = POINT_Z_RANGE) -> np.ndarray:
+    """LiDAR colours by height: darker grey low, lighter grey high (lidar_lut)."""
     lo, hi = z_range
     v = np.clip((np.asarray(z, dtype=np.float32) - lo) * (255.0 / (hi - lo)), 0.0, 255.0).astype(np.uint8)
-    return lut(colormap)[v]
+    return lidar_lut()[v]
 
 
 @dataclass(frozen=True)
@@ -198,8 +222,9 @@ def _stack(parts: list[tuple[np.ndarray, tuple[int, int, int]]]) -> tuple[np.nda
 def prediction_drawing(layer: Any, selected_id: int | None = None, n_ellipse: int = 64) -> PredictionDrawing:
     """Segments of a labeltool.views.PredictionLayer: each prediction's dashed outline and its
     1-sigma (solid) and 2-sigma (dashed) position ellipses from the stored covariance
-    (geometry.uncertainty_shapes.covariance_ellipse), coloured TP / FP; a dashed ring around each
-    FN label. A prediction whose covariance is missing or invalid is drawn without ellipses."""
+    (geometry.uncertainty_shapes.covariance_ellipse, never smaller than MIN_ELLIPSE_SEMI_AXIS_M
+    per sigma), coloured TP / FP; a dashed ring around each FN label. A prediction whose
+    covariance is missing or invalid is drawn without ellipses."""
     outlines, ellipses, selected = [], [], []
     for it in layer.items:
         p = it.pred
@@ -209,8 +234,8 @@ def prediction_drawing(layer: Any, selected_id: int | None = None, n_ellipse: in
         cov = p.covariance
         if cov is not None:
             try:
-                rings = [(covariance_ellipse((p.cx, p.cy), cov, 1.0, n_ellipse), 0.0),
-                         (covariance_ellipse((p.cx, p.cy), cov, 2.0, n_ellipse), PREDICTION_DASH_M[1] * 0.5)]
+                rings = [(covariance_ellipse((p.cx, p.cy), cov, k, n_ellipse, MIN_ELLIPSE_SEMI_AXIS_M), gap)
+                         for k, gap in ((1.0, 0.0), (2.0, PREDICTION_DASH_M[1] * 0.5))]
             except ValueError:
                 rings = []
         if p.id == selected_id:
@@ -308,6 +333,8 @@ class SceneView:
         self._pred_nodes: dict[str, Any] = {}
         self._pred_state: tuple[Any, int | None] | None = None
         self._placement: ImagePlacement | None = None
+        self.top_db: float | None = None   # the drive's colour-scale top (None: each image's own)
+        self.on_scale: Callable[[float, float], None] | None = None   # (top dB, range dB) -> legend
         self._sel_key: tuple | None = None
         self._xyz: np.ndarray | None = None
 
@@ -367,8 +394,11 @@ class SceneView:
             self._image.position, self._image.wxyz = pl.position, pl.wxyz
             self._image.render_width, self._image.render_height = pl.width_m, pl.height_m
             self._placement = pl
-        self._image.image = bev_rgb(image_db, dynamic_range_db)
+        top = display_top_db(image_db) if self.top_db is None else self.top_db
+        self._image.image = bev_rgb(image_db, dynamic_range_db, top_db=top)
         self._image.visible = True
+        if self.on_scale is not None:
+            self.on_scale(top, max(float(dynamic_range_db), 1.0))
 
     def set_points(self, xyz: np.ndarray | None) -> None:
         self._xyz = xyz

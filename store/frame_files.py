@@ -233,12 +233,13 @@ def _load_sweep(path: Path) -> np.ndarray:
     return xyz
 
 
-def load_image(files: FrameFiles, fmt: str = "img-music") -> RadarImage:
-    """The frame's Cartesian BEV image in `fmt` (img-music or img-fft), checksum-verified."""
+def load_image(files: FrameFiles, fmt: str = "img-music", *, cache: bool = True) -> RadarImage:
+    """The frame's Cartesian BEV image in `fmt` (img-music or img-fft), checksum-verified.
+    cache=False reads past the LRU cache (a scan over many frames must not evict the open ones)."""
     if fmt not in IMAGE_FORMATS:
         raise ValueError(f"the label tool shows {', '.join(IMAGE_FORMATS)}, not {fmt!r}")
     return read_checked(files.paths.get(fmt), files.sha256.get(fmt), lambda p: _load_image(p, fmt, files.resolution),
-                        f"frame {files.frame_id}: {fmt}", cache_key=(fmt, files.resolution))
+                        f"frame {files.frame_id}: {fmt}", cache_key=(fmt, files.resolution) if cache else None)
 
 
 def load_sweep(files: FrameFiles) -> np.ndarray:

@@ -18,6 +18,7 @@ from db.engine import head_revision, make_engine, open_db, run_write, session_sc
 from db.errors import InvalidEditError
 from db.models import Annotator, AuditLog, Box
 from detector.metrics import match_frame
+from geometry.uncertainty_shapes import MIN_ELLIPSE_SEMI_AXIS_M
 from labeltool import panels
 from labeltool.view import PREDICTION_COLORS, prediction_drawing
 from review import queries as lq
@@ -109,8 +110,10 @@ def test_drawn_ellipses_are_the_1_and_2_sigma_contours_of_the_covariance(scene):
     seg, col = d.ellipses
     assert len(seg) > 64 and (col == np.array(PREDICTION_COLORS["FP"], np.uint8)).all()
     cov = np.array([[COV["var_x"], COV["cov_xy"]], [COV["cov_xy"], COV["var_y"]]])
+    lam, vec = np.linalg.eigh(cov)   # the minor axis (0.26 m) is drawn at the display minimum
+    shown = vec @ np.diag(np.maximum(np.sqrt(lam), MIN_ELLIPSE_SEMI_AXIS_M) ** 2) @ vec.T
     rel = seg[:, :, :2].reshape(-1, 2).astype(np.float64) - [P[3].cx, P[3].cy]
-    d2 = np.einsum("ni,ij,nj->n", rel, np.linalg.inv(cov), rel)
+    d2 = np.einsum("ni,ij,nj->n", rel, np.linalg.inv(shown), rel)
     near1, near4 = np.abs(d2 - 1.0) < 0.01, np.abs(d2 - 4.0) < 0.04
     assert (near1 | near4).all() and near1.sum() > 50 and near4.sum() > 50
     # the 2-sigma contour reaches 2 sqrt(largest eigenvalue) along the major axis

@@ -30,6 +30,7 @@ from detector.rerun_view import (
     write_recording,
 )
 from geometry.uncertainty_shapes import (
+    MIN_ELLIPSE_SEMI_AXIS_M,
     MIN_SIZE_M,
     covariance_ellipse,
     covariance_matrix,
@@ -275,7 +276,14 @@ def test_recording_strips_and_classes_per_frame(recording):
     assert {CLASS_TP, CLASS_FP, CLASS_FN, CLASS_TRUTH} <= seen       # the data exercises every colour
 
 
+def _displayed(cov: np.ndarray) -> np.ndarray:
+    """The covariance a displayed ellipse has: each semi-axis at least MIN_ELLIPSE_SEMI_AXIS_M."""
+    lam, vec = np.linalg.eigh(cov)
+    return vec @ np.diag(np.maximum(np.sqrt(np.maximum(lam, 0.0)), MIN_ELLIPSE_SEMI_AXIS_M) ** 2) @ vec.T
+
+
 def test_logged_ellipses_match_covariance(recording):
+    """The logged ellipses are the covariance's, with axes below the display minimum raised to it."""
     path, frames = recording
     grid = frames[0].grid
     for k, key in ((1.0, "ellipse_1sigma"), (2.0, "ellipse_2sigma")):
@@ -283,7 +291,7 @@ def test_logged_ellipses_match_covariance(recording):
         for i, f in enumerate(frames):
             for j, strip in enumerate(rows[i]["LineStrips2D:strips"]):
                 xy = pixels_to_metres(grid, np.array(strip))[:-1]   # logged in pixels, float32
-                cov = covariance_matrix(*f.pred_unc[j, :3])
+                cov = _displayed(covariance_matrix(*f.pred_unc[j, :3]))
                 np.testing.assert_allclose(xy.mean(axis=0), f.preds[j, :2], atol=2e-3)
                 np.testing.assert_allclose(np.cov(xy.T, bias=True), 0.5 * k * k * cov,
                                            rtol=2e-3, atol=2e-5)

@@ -44,6 +44,7 @@ from detector.rerun_view import (
 )
 from detector.view_data import parse_frame_spec
 from geometry.boxes import box_corners, rotated_iou
+from geometry.uncertainty_shapes import MIN_ELLIPSE_SEMI_AXIS_M, MIN_WEDGE_HALF_ANGLE_RAD
 from radar.grid import BEVGrid
 from radarlabel.cli import main
 
@@ -298,7 +299,8 @@ def test_view_ellipses_match_the_stored_covariance(labelled, labelled_rrd):
                 xy = _to_metres(grid, strip)[:-1] - [p["cx"], p["cy"]]
                 r = np.linalg.norm(xy, axis=1)
                 assert r.max() == pytest.approx(k * math.sqrt(lam[1]), rel=1e-4)     # major semi-axis
-                assert r.min() == pytest.approx(k * math.sqrt(lam[0]), rel=1e-4)     # minor semi-axis
+                minor = max(math.sqrt(lam[0]), MIN_ELLIPSE_SEMI_AXIS_M)              # the display minimum
+                assert r.min() == pytest.approx(k * minor, rel=1e-4)                 # minor semi-axis
                 far = xy[np.argmax(r)] / r.max()
                 assert abs(far @ vec[:, 1]) == pytest.approx(1.0, abs=1e-6)        # along the major eigenvector
                 # ... which is the rotation the covariance was made with (0.6 m along theta).
@@ -309,8 +311,9 @@ def test_view_ellipses_match_the_stored_covariance(labelled, labelled_rrd):
             arc = _to_metres(grid, w)[1:17] - [p["cx"], p["cy"]]
             ang = np.arctan2(arc[:, 1], arc[:, 0]) - p["yaw"]
             ang = (ang + math.pi / 2) % math.pi - math.pi / 2
-            assert ang.min() == pytest.approx(-p["sigma_yaw"], abs=1e-4)
-            assert ang.max() == pytest.approx(p["sigma_yaw"], abs=1e-4)
+            half = max(p["sigma_yaw"], MIN_WEDGE_HALF_ANGLE_RAD)
+            assert ang.min() == pytest.approx(-half, abs=1e-4)
+            assert ang.max() == pytest.approx(half, abs=1e-4)
     sig = _timed(labelled_rrd, ENTITY["sigma_position"])
     assert [r["frame"] for r in sig] == [0, 1, 2, 3, 4]                   # frame 5 has no prediction
     assert sig[0]["Scalars:scalars"][0] == pytest.approx(math.sqrt(0.5 * (0.6 ** 2 + 0.25 ** 2)))
