@@ -70,15 +70,14 @@ def legend_html(top_db: float | None, range_db: float) -> str:
                  f'background:{_gradient(lidar_lut(), 3)}"></span>')
     rows = [f"<div><b>Boxes</b>{states}</div>",
             f"<div><b>Predictions</b>{preds}</div>",
-            f"<div>Position ellipses: 1-sigma solid, 2-sigma dashed, drawn at least {m:g} / {2 * m:g} m "
-            f"across</div>",
+            f"<div>Ellipses: 1-sigma solid, 2-sigma dashed, drawn at least {m:g} / {2 * m:g} m across</div>",
             f"<div><b>LiDAR</b> height{lidar_bar}low (grey {LIDAR_GREY[0][0]}) to high "
             f"(grey {LIDAR_GREY[1][0]})</div>"]
     if top_db is not None:
         rows.append(colour_bar_html(top_db, range_db))
     return (f'<div id="{LEGEND_ID}" style="position:fixed;left:10px;bottom:10px;z-index:5;pointer-events:none;'
             f'background:rgba(16,16,20,0.85);color:#eee;font:11px/1.45 sans-serif;padding:5px 8px;'
-            f'border-radius:4px;max-width:430px">' + "".join(rows) + "</div>")
+            f'border-radius:4px;max-width:520px">' + "".join(rows) + "</div>")
 
 
 class Legend:

@@ -71,6 +71,15 @@ def lut(name: str) -> np.ndarray:
     return _LUTS[name]
 
 
+def vertex_colors(rgb: np.ndarray) -> np.ndarray:
+    """uint8 per-vertex line colours that show as the sRGB colours `rgb`: viser's line material
+    takes per-vertex colours as linear values (a uniform colour it converts from sRGB itself),
+    which showed bluish green (0, 158, 115) as mint (98, 208, 192) and amber as yellow-green."""
+    c = np.asarray(rgb, dtype=np.float64) / 255.0
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return np.rint(lin * 255.0).astype(np.uint8)
+
+
 def lidar_lut() -> np.ndarray:
     """The 256 x 3 uint8 LiDAR height table: LIDAR_GREY's ramp (lightness only)."""
     if "lidar" not in _LUTS:
@@ -426,7 +435,7 @@ class SceneView:
             seg, col = box_segments(np.array([b.params for b in others]),
                                     [STATE_COLORS.get(b.review, (255, 255, 255)) for b in others])
             self._boxes.points = seg
-            self._boxes.colors = col
+            self._boxes.colors = vertex_colors(col)
             self._boxes.visible = True
         else:
             self._boxes.visible = False
@@ -443,7 +452,7 @@ class SceneView:
             self._controls.wxyz = yaw_wxyz(float(b.yaw))
             seg = _outline_local(float(b.length), float(b.width))
             self._outline.points = seg
-            self._outline.colors = np.broadcast_to(np.array(SELECTED_COLOR, np.uint8), seg.shape).copy()
+            self._outline.colors = vertex_colors(np.broadcast_to(np.array(SELECTED_COLOR, np.uint8), seg.shape))
             self._sel_key = key
         self._controls.visible = True
 
@@ -457,7 +466,7 @@ class SceneView:
                 node.visible = False
                 continue
             node.points = seg
-            node.colors = col
+            node.colors = vertex_colors(np.asarray(col))
             node.visible = True
 
     def set_layers(self, **kw: bool) -> None:
