@@ -68,10 +68,10 @@ def legend_html(top_db: float | None, range_db: float) -> str:
     m = 2.0 * MIN_ELLIPSE_SEMI_AXIS_M
     lidar_bar = (f'<span style="display:inline-block;width:60px;height:8px;margin:0 4px 0 8px;'
                  f'background:{_gradient(lidar_lut(), 3)}"></span>')
-    rows = [f"<div><b>Boxes</b>{states}</div>",
-            f"<div><b>Predictions</b>{preds}</div>",
+    rows = [f"<div><b>Boxes by state</b>{states}</div>",
+            f"<div><b>Predictions (dashed)</b>{preds}</div>",
             f"<div>Ellipses: 1-sigma solid, 2-sigma dashed, drawn at least {m:g} / {2 * m:g} m across</div>",
-            f"<div><b>LiDAR</b> height{lidar_bar}low (grey {LIDAR_GREY[0][0]}) to high "
+            f"<div><b>LiDAR by height</b>{lidar_bar}low (grey {LIDAR_GREY[0][0]}) to high "
             f"(grey {LIDAR_GREY[1][0]})</div>"]
     if top_db is not None:
         rows.append(colour_bar_html(top_db, range_db))
