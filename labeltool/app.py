@@ -508,8 +508,7 @@ class LabelApp:
         self.annotator = annotator
         self.controller = Controller(engine, config)
         self.notice = setup_notice(engine)   # `serve` prints it; each page shows its own
-        for name in ("inferno", "turbo"):  # build the colour tables before the first client waits
-            lut(name)
+        lut("inferno")   # build the radar colour table before the first client waits
         self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="labeltool-bg")
         self.clients: dict[int, ClientUI] = {}
         self._lock = threading.Lock()
