@@ -478,11 +478,11 @@ def _measure(quick: bool, path: Path, fill: dict, backends: dict, pg_error: str 
     pg_part = (f"PostgreSQL: a new database on {where}, loaded with the same rows by COPY in {pg_load_s:.0f} s; "
                "summaries, training set, export and subset size agree between the backends. "
                if pg_error is None else f"PostgreSQL part NOT run: {pg_error}. ")
-    pg_sample = ("On PostgreSQL most of the subset draw is db.ingest.add_to_subset's one UPDATE of "
-                 f"{children[(names[-1], 'sample')][0]['frames']:,} frames: the per-row counter trigger "
-                 "(radarlabel_count_frames, migration 0001) updates the same few counter rows once per frame inside "
-                 "one transaction, and on PostgreSQL each such update gets slower with every earlier one in the same "
-                 "transaction. " if len(names) == 2 else "")
+    pg_sample = ("On PostgreSQL the subset draw adds its "
+                 f"{children[(names[-1], 'sample')][0]['frames']:,} frames with one UPDATE ... FROM (VALUES ...) per "
+                 "5,000 frames (db.ingest.add_to_subset), and the counters follow by statement-level triggers "
+                 "(migration 0004: one net delta per counter row per statement; before it, a row trigger updated the "
+                 "same few counter rows once per frame, 44.8 s for this draw). " if len(names) == 2 else "")
     notes = (f"SQLite file in WAL mode (synchronous=FULL), {path.stat().st_size / 2**20:.0f} MiB: {stats['frames']:,} "
              f"frames in {stats['drives']} drives, {stats['boxes']:,} box rows (auto, human corrections/additions, "
              f"predictions on the test split), {stats['subset']:,} frames in the subset, {stats['verified']:,} "
