@@ -20,11 +20,12 @@ lint: install
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 
-# One pytest worker per core (at most 4), each test file on one worker so its module fixtures are
-# built once. TEST_WORKERS=0 runs everything in this process, in file order.
+# One pytest worker per core (at most 4). Each test file runs on one worker, so its module fixtures
+# are built once, and the files that drive Chromium share one worker (tests/conftest.py).
+# TEST_WORKERS=0 runs everything in this process, in file order.
 TEST_WORKERS ?= auto
 test: lint
-	$(BIN)/python -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --maxprocesses 4 --dist loadfile
+	$(BIN)/python -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --maxprocesses 4 --dist loadgroup
 
 bench: install
 	$(BIN)/python -m benchmarks.run --out BENCHMARKS.md

@@ -1,10 +1,16 @@
-"""Test-run setup: the throwaway PostgreSQL cluster (tests/pg_server.py).
+"""Test-run setup: the throwaway PostgreSQL cluster (tests/pg_server.py), and which tests share
+a pytest-xdist worker.
 
 The DB and label-tool tests run on SQLite and on PostgreSQL. Unless RADARLABEL_TEST_PG_URL names a
 server (used as is) or RADARLABEL_TEST_PG=0 opts out, a cluster is started on 127.0.0.1 the first
 time a test needs it, its URL is exported as RADARLABEL_TEST_PG_URL, and it is stopped and deleted
 when pytest exits. Missing PostgreSQL binaries stop the run here with a message; they are never a
 silent skip.
+
+Under `make test` (pytest-xdist, `--dist loadgroup`) every test file is one group, so its module
+fixtures are built once, on one worker. The files that drive Chromium form a single group: two
+software-rendered browsers at once on a small machine starve each other past the tests' page
+timeouts, so they run one after another while the other workers take the rest.
 """
 from __future__ import annotations
 
@@ -35,3 +41,15 @@ def pytest_report_header(config: pytest.Config) -> str:
 
 def pytest_unconfigure(config: pytest.Config) -> None:
     pg_server.stop()
+
+
+BROWSER_MARKERS = ("sync_playwright", "capture_screenshot")   # files that start a Chromium of their own
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    chromium = {item.path for item in items if "browser" in getattr(item, "fixturenames", ())}
+    for path in {item.path for item in items} - chromium:
+        if any(m in path.read_text(encoding="utf-8") for m in BROWSER_MARKERS):
+            chromium.add(path)
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group("chromium" if item.path in chromium else item.path.name))
