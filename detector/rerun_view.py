@@ -429,7 +429,7 @@ def _log_uncertainty(rec: rr.RecordingStream, grid: BEVGrid, preds: np.ndarray, 
     radii = [h / grid.resolution for _, half in bands for h in half]
     rec.log(ENTITY["size_band"], rr.LineStrips2D(edges, radii=np.asarray(radii, dtype=np.float32),
                                                  class_ids=np.full(len(edges), CLASS_SIZE_BAND, dtype=np.uint16),
-                                                 draw_order=10.0))
+                                                 show_labels=False, draw_order=10.0))
 
 
 def _lidar_points(frame: FrameView, opt: ViewOptions) -> np.ndarray:
