@@ -16,6 +16,7 @@ import logging
 import math
 import sys
 import threading
+import time
 import traceback
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Callable
@@ -57,7 +58,8 @@ class ClientUI:
         self._points: np.ndarray | None = None
         self._errors: list[str] = []
         self.frames_drawn = 0
-        self.naive_redraw = False   # benchmark baseline switch
+        self.naive_redraw = False   # benchmark baseline switches
+        self.batched = True
         self.closed = False
         self.view = SceneView(client.scene, on_drag_end=self._drag_end)
         self.view.build()
@@ -332,19 +334,54 @@ class ClientUI:
     # ------------------------------------------------------------------ drawing
     def render(self, r: Result, advance: bool = False) -> None:
         """Redraw after an action: everything on a frame switch, else the boxes and panels.
-        advance: a verdict was given, so select the next pending box."""
+        advance: a verdict was given, so select the next pending box.
+
+        The panel goes out first, in a batch of its own: the browser applies a batch of GUI
+        messages at once, but holds any batch with a scene message until its next 3D frame,
+        which takes hundreds of ms with software WebGL. The scene follows in one batch (one
+        browser frame applies all of it)."""
         with self.session.lock:
             if self.closed:      # the browser is gone (a typed edit was still committed)
                 return
+            img = None
             if r.frame_changed:
-                self._draw_frame()
-            else:
-                if r.ok and advance:
-                    self._auto_select()
-                self.view.set_boxes(self.session.boxes, self.session.selected_box)
-            self.predictions.redraw()
-            self._panels()
-            self._notify(r)
+                img = self._load_frame()
+            elif r.ok and advance:
+                self._auto_select()
+            if not self.batched:   # the benchmark's baseline: scene first, panel after, as they come
+                self._draw_scene(r.frame_changed, img)
+                self.predictions.redraw()
+                self._panels()
+                self._notify(r)
+                return
+            with self.client.atomic():
+                self._panels()
+                self._notify(r)
+            self._wait_sent()
+            with self.client.atomic():
+                self._draw_scene(r.frame_changed, img)
+                self.predictions.redraw()
+
+    def _draw_scene(self, frame_changed: bool, img: RadarImage | None) -> None:
+        if frame_changed:
+            self._draw_frame(img)
+        else:
+            self.view.set_boxes(self.session.boxes, self.session.selected_box)
+
+    def _wait_sent(self, timeout_s: float = 0.1) -> None:
+        """Wait until viser has taken the messages queued so far off this client's buffer (into
+        a websocket batch), so the next ones travel in a batch of their own. Reads viser's
+        per-client buffer (AsyncMessageBuffer, viser 1.x); without it, nothing waits."""
+        conn = getattr(self.client, "_websock_connection", None)
+        buf = conn.get_message_buffer() if conn is not None else None
+        pending = getattr(buf, "message_from_id", None)
+        if buf is None or pending is None:
+            return
+        last = buf.message_counter - 1
+        self.client.flush()
+        deadline = time.monotonic() + timeout_s
+        while last in pending and time.monotonic() < deadline:
+            time.sleep(0.001)
 
     def _auto_select(self) -> None:
         """After a verdict, move on to the nearest pending box (keyboard-only review)."""
@@ -370,7 +407,8 @@ class ClientUI:
         else:
             self.view.set_image(img.image, img.x_m, img.y_m, self.dynamic_range_db)
 
-    def _draw_frame(self) -> None:
+    def _load_frame(self) -> RadarImage | None:
+        """Read the new frame's image and sweep (errors go to the panel) and select its first box."""
         s = self.session
         self._errors = []
         self._points = None
@@ -382,6 +420,10 @@ class ClientUI:
                 self._errors.append(f"sweep: {exc}")
         if s.selected is None:
             s.select_first_pending()
+        return img
+
+    def _draw_frame(self, img: RadarImage | None) -> None:
+        s = self.session
         if self.naive_redraw:   # the benchmark's baseline: rebuild every node
             self.view.redraw_naive(None if img is None else img.image, None if img is None else img.x_m,
                                    None if img is None else img.y_m, self._points, s.boxes, s.selected_box,
