@@ -1,20 +1,23 @@
-"""Label tool: frame-switch latency on the server and hotkey-to-image latency in headless Chromium,
-for frames with a 100k-point LiDAR sweep, against a naive redraw measured in the same run.
+"""Label tool: frame-switch latency on the server, and in headless Chromium the time from a hotkey
+to its acknowledgement and to the new frame drawn, for frames with a 100k-point LiDAR sweep.
 
 - Server side: a headless websocket client (tests/wsclient.py, viser's wire protocol) fires the
-  "Next frame" command; the time is taken from sending it until the batch holding the new
-  frame's status line arrives. The status line is the last message of a frame switch and the
-  client's messages are sent in order, so by then every scene update (image, 100k points,
-  boxes, selection) has been sent and received on loopback. Warm: the frame's files were read
-  before (the app prefetches the next frames in the background); cold: file cache cleared and
-  prefetching off, so the files are read and their sha256 checked in the measured path.
-- Browser: Debian's chromium (software WebGL) shows the app; a script samples the WebGL canvas
-  (64 x 48, the map left of the panel) every animation frame and records the time from the
-  keydown of N to the first paint that is nearer a capture of the new frame (taken earlier, when
-  the view had settled) than the view before the key, and at least half the frames' difference
-  away from that view.
-- Baseline: the same switch with a naive redraw that removes every scene node and adds it again
+  "Next frame" command; the time is taken from sending it until both the batch holding the new
+  frame's status line and the scene's batch (the one with the point cloud) have arrived. Warm:
+  the frame's files were read before (the app prefetches the next frames in the background);
+  cold: file cache cleared and prefetching off, so the files are read and their sha256 checked in
+  the measured path. Baseline: a naive redraw that removes every scene node and adds it again
   (ClientUI.naive_redraw), instead of assigning new data to the existing nodes.
+- Browser: Debian's chromium (software WebGL) shows the app. Acknowledgement: from the keydown of
+  Y (accept) until the status line's new "saved actions" count is in the DOM and then painted
+  (the next animation frame has run); Z (undo) between accepts keeps boxes pending. New frame: a
+  script samples the WebGL canvas (64 x 48, the map left of the panel) every animation frame and
+  records the time from the keydown of N or P to the first paint that is nearer a capture of the
+  new frame (taken earlier, when the view had settled) than the view before the key, and at
+  least half the frames' difference away from that view. Baseline ("before"): the same app with
+  ClientUI.batched off, which sends an action's updates as the code before issue 14 did (the
+  scene first, the panel after it, in whatever batches viser cuts); the two take turns sample by
+  sample, so a change of machine load hits both alike. The load average is sampled beside them.
 
 Run alone: .venv/bin/python -m benchmarks.run --only bench_labeltool --out /tmp/bench_labeltool.md
 """
@@ -41,6 +44,10 @@ from store import frame_files
 
 N_POINTS = 100_000
 TARGET_MS = 100.0
+ACK_GOAL_MS = 300.0      # issue 14's goals for headless Chromium
+SWITCH_GOAL_MS = 600.0
+BROWSER_NOTE = ("The browser renders in software here (SwiftShader), so its figures are far slower than on "
+                "a user's GPU, and they grow with the machine's load.")
 
 SAMPLER_JS = """
 () => {
@@ -73,6 +80,34 @@ SAMPLER_JS = """
       requestAnimationFrame(step);
     };
     requestAnimationFrame(step);
+  });
+  // Resolves (true) once the canvas has not changed for quietMs, sampled every 200 ms: the view
+  // has settled (under load a frame switch can take seconds to draw); false after timeoutMs.
+  window.__rlSettle = (quietMs, timeoutMs) => new Promise(resolve => {
+    let last = window.__rlSample().slice(), since = performance.now();
+    const t0 = performance.now();
+    const tick = () => {
+      const s = window.__rlSample().slice(), now = performance.now();
+      if (diff(s, last) > 0.2) { since = now; last = s; }
+      if (now - since >= quietMs) { resolve(true); return; }
+      if (now - t0 > timeoutMs) { resolve(false); return; }
+      setTimeout(tick, 200);
+    };
+    setTimeout(tick, 200);
+  });
+  // Resolves with the ms from the next keydown to the page's text saying "saved actions: n": in
+  // the DOM (dom), and painted (painted: after the next animation frame, once it has been drawn).
+  window.__rlAck = (n, timeoutMs) => new Promise(resolve => {
+    const rx = new RegExp('saved actions: ' + n + '(?!\\d)');
+    let tKey = null, done = false;
+    window.addEventListener('keydown', (e) => { tKey = e.timeStamp; }, {capture: true, once: true});
+    const finish = () => {
+      if (done) return; done = true; obs.disconnect(); const tDom = performance.now();
+      requestAnimationFrame(() => setTimeout(() => resolve({dom: tDom - tKey, painted: performance.now() - tKey}), 0));
+    };
+    const obs = new MutationObserver(() => { if (tKey !== null && rx.test(document.body.textContent)) finish(); });
+    obs.observe(document.body, {subtree: true, childList: true, characterData: true});
+    setTimeout(() => { if (!done) { done = true; obs.disconnect(); resolve({dom: null, painted: null}); } }, timeoutMs);
   });
 }
 """
@@ -115,10 +150,12 @@ def _server_side(app, engine, url: str, n_frames: int, rounds: int) -> dict:
         if mode == "cold":
             frame_files.clear_cache()        # after any prefetch: the files are read in the measured path
         t0 = client.trigger("Next frame" if step > 0 else "Previous frame")
-        b = client.wait_for_text(markers[target], after=t0, timeout=30)
-        out[mode].append(1e3 * (b.t - t0))
+        panel = client.wait_for_text(markers[target], after=t0, timeout=30)
+        points = client.wait_for_text("/lidar", after=t0, timeout=30)   # the scene's batch
+        t1 = max(panel.t, points.t)
+        out[mode].append(1e3 * (t1 - t0))
         if mode == "warm":
-            nbytes.append(client.bytes_between(t0, b.t))
+            nbytes.append(client.bytes_between(t0, t1))
         pos = target
 
     modes = ("warm", "cold", "naive")   # interleaved, so a change of machine load hits all three alike
@@ -138,9 +175,25 @@ def _server_side(app, engine, url: str, n_frames: int, rounds: int) -> dict:
         "mbytes": statistics.median(nbytes) / 2**20}
 
 
-def _browser(app, url: str, n_frames: int) -> dict:
-    """Median ms from the N keydown to the canvas showing the next frame, incremental and naive."""
-    res: dict[str, list[float]] = {"incremental": [], "naive": []}
+def _set_mode(app, batched: bool) -> None:
+    for u in app.clients.values():
+        u.batched = batched
+
+
+def _p(v: list[float], q: float) -> float | None:
+    """The q-quantile (nearest rank) of v, None when empty."""
+    return sorted(v)[round(q * (len(v) - 1))] if v else None
+
+
+def _browser(app, url: str, n_frames: int, rounds: int) -> dict:
+    """Browser figures, batched (ClientUI.batched) and as before, alternating sample by sample:
+    Y (accept) keydown -> the status line's new "saved actions" count painted, and N / P keydown
+    -> the canvas showing the other frame. Z (undo) between accepts keeps boxes pending."""
+    modes = ("batched", "before")
+    ack: dict[str, list[float]] = {m: [] for m in modes}
+    ack_dom: dict[str, list[float]] = {m: [] for m in modes}
+    switch: dict[str, list[float]] = {m: [] for m in modes}
+    loads: list[float] = []
     skipped = 0
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
@@ -149,37 +202,52 @@ def _browser(app, url: str, n_frames: int) -> dict:
         page.get_by_text("saved actions: 0").wait_for(timeout=60_000)
         page.evaluate(SAMPLER_JS)
         time.sleep(2.0)
-        uis = [u for u in app.clients.values()]
-        for u in uis:
+        for u in app.clients.values():
             u.t_ground.value = True   # every return drawn, as on the server side
         time.sleep(2.0)
-        # pass 1: capture each frame's settled view
-        shots = [page.evaluate("Array.from(window.__rlSample())")]
-        for _ in range(n_frames - 1):
+        settle = lambda: page.evaluate("window.__rlSettle(2000, 60000)")   # noqa: E731
+        settle()
+        shots = [page.evaluate("Array.from(window.__rlSample())")]   # each frame's settled view
+        for i in range(1, n_frames):
             page.keyboard.press("n")
-            time.sleep(2.5)
+            page.get_by_text(_marker(app.controller.engine, i)).wait_for(timeout=60_000)
+            settle()
             shots.append(page.evaluate("Array.from(window.__rlSample())"))
-        for mode in ("incremental", "naive"):
-            for u in uis:
-                u.naive_redraw = mode == "naive"
-            for _ in range(n_frames - 1):        # back to the first frame
-                page.keyboard.press("p")
-                time.sleep(1.5)
-            time.sleep(1.0)
-            for i in range(1, n_frames):
-                page.evaluate("(t) => { window.__rlP = window.__rlMeasure(t, 20000); }", shots[i])
-                page.keyboard.press("n")
+        saved, pos, k = 0, n_frames - 1, 0
+        for _ in range(rounds):
+            for step in [-1] * (n_frames - 1) + [+1] * (n_frames - 1):
+                mode = modes[k % 2]
+                k += 1
+                _set_mode(app, mode == "batched")
+                loads.append(os.getloadavg()[0])
+                for key in ("y", "z"):          # accept (measured), then undo it
+                    saved += 1
+                    page.evaluate("(n) => { window.__rlA = window.__rlAck(n, 30000); }", saved)
+                    page.keyboard.press(key)
+                    r = page.evaluate("window.__rlA")
+                    if key == "y" and r["painted"] is not None:
+                        ack[mode].append(float(r["painted"]))
+                        ack_dom[mode].append(float(r["dom"]))
+                    settle()
+                pos += step
+                page.evaluate("(t) => { window.__rlP = window.__rlMeasure(t, 40000); }", shots[pos])
+                page.keyboard.press("n" if step > 0 else "p")
                 r = page.evaluate("window.__rlP")
                 if r["ms"] is not None and r["dpn"] >= 4.0:   # frames that look alike prove nothing
-                    res[mode].append(float(r["ms"]))
+                    switch[mode].append(float(r["ms"]))
                 else:
                     skipped += 1
-                time.sleep(1.5)
-        for u in uis:
-            u.naive_redraw = False
+                settle()
+        _set_mode(app, True)
         browser.close()
-    return {k: (statistics.median(v) if v else None) for k, v in res.items()} | {
-        "n": {k: len(v) for k, v in res.items()}, "skipped": skipped}
+    stats = {}
+    for name, d in (("ack", ack), ("ack_dom", ack_dom), ("switch", switch)):
+        for m in modes:
+            stats[f"{name}_{m}_p50"] = statistics.median(d[m]) if d[m] else None
+            stats[f"{name}_{m}_p95"] = _p(d[m], 0.95)
+    return stats | {"n_ack": {m: len(ack[m]) for m in modes}, "n_switch": {m: len(switch[m]) for m in modes},
+                    "skipped": skipped, "load": statistics.median(loads) if loads else None,
+                    "load_max": max(loads) if loads else None}
 
 
 def run(quick: bool = False) -> dict:
@@ -191,10 +259,10 @@ def run(quick: bool = False) -> dict:
     try:
         srv = _server_side(app, engine, url, n_frames, rounds)
         try:
-            web = _browser(app, url, n_frames)
+            web = _browser(app, url, n_frames, rounds)
         except Exception as exc:  # noqa: BLE001 - report the server figures even without a browser
             print(f"bench_labeltool: browser part failed: {exc}", file=sys.stderr)
-            web = {"incremental": None, "naive": None, "n": {}, "error": str(exc)}
+            web = {"error": str(exc)}
     finally:
         app.stop()
         engine.dispose()
@@ -206,20 +274,35 @@ def run(quick: bool = False) -> dict:
             srv["naive"], "naive redraw"),
         row("server: data sent per frame switch", srv["mbytes"], "MiB"),
     ]
-    if web.get("incremental") is not None:
-        rows.append(row("browser (headless Chromium, software WebGL): hotkey N -> new frame drawn",
-                        web["incremental"], "ms", web["naive"], "naive redraw"))
+    before = "before: scene first, panel after, unbatched"
+    load = f" (load {web['load']:.1f})" if web.get("load") is not None else ""
+    for key, what in (("ack", "hotkey Y (accept) -> 'saved actions' painted"),
+                      ("switch", "hotkey N / P -> new frame drawn")):
+        for q in ("p50", "p95"):
+            v = web.get(f"{key}_batched_{q}")
+            if v is not None:
+                rows.append(row(f"browser: {what}, {q}{load}", v, "ms", web.get(f"{key}_before_{q}"), before))
+    goals = ""
+    if web.get("ack_batched_p50") is not None and web.get("switch_batched_p50") is not None:
+        goals = (f"Goals in this benchmark: acknowledgement p50 <= {ACK_GOAL_MS:.0f} ms "
+                 f"({'met' if web['ack_batched_p50'] <= ACK_GOAL_MS else 'NOT met'}), frame switch p50 <= "
+                 f"{SWITCH_GOAL_MS:.0f} ms ({'met' if web['switch_batched_p50'] <= SWITCH_GOAL_MS else 'NOT met'}), "
+                 f"at a median load average of {web['load']:.1f} (max {web['load_max']:.1f}) during the browser part. "
+                 f"The acknowledgement reaches the DOM after p50 {web['ack_dom_batched_p50']:.0f} ms "
+                 f"(before: {web['ack_dom_before_p50']:.0f} ms); painting it waits for the next frame. ")
+    n_ack, n_sw = web.get("n_ack", {}), web.get("n_switch", {})
     notes = (f"Frames with a {N_POINTS:,}-point sweep (float32, all drawn: ground returns shown), a 160 x 320 "
              "img-music image (JPEG) and 5 boxes; "
              f"{srv['n']['warm']} warm, {srv['n']['cold']} cold and {srv['n']['naive']} naive switches over "
-             f"{n_frames} frames, {web.get('n', {}).get('incremental', 0)} + {web.get('n', {}).get('naive', 0)} "
-             f"browser switches ({web.get('skipped', 0)} not detected). "
+             f"{n_frames} frames on the server; in the browser {n_ack.get('batched', 0)} + {n_ack.get('before', 0)} "
+             f"accepts and {n_sw.get('batched', 0)} + {n_sw.get('before', 0)} frame switches "
+             f"({web.get('skipped', 0)} not detected), batched and before taking turns sample by sample. "
              f"Target: at most {TARGET_MS:.0f} ms on the server "
              f"({'met' if srv['warm'] <= TARGET_MS else 'NOT met'} warm, "
              f"{'met' if srv['cold'] <= TARGET_MS else 'not met'} cold). Server figures are loopback "
              "websocket round trips (command sent -> last update received) from a headless viser client. "
-             "The browser renders in software here, so its figure is far slower than on a user's GPU. "
-             f"Load average at start / end: {load0:.1f} / {os.getloadavg()[0]:.1f} "
+             + goals + BROWSER_NOTE +
+             f" Load average at start / end: {load0:.1f} / {os.getloadavg()[0]:.1f} "
              f"on {os.cpu_count()} cores (other jobs running raise every figure)."
              + (f" Browser part failed: {web['error']}" if web.get("error") else ""))
     return {"title": "Label tool: frame switch latency", "command":
