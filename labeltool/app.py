@@ -30,6 +30,7 @@ from db.models import SCENES
 from labeltool import panels
 from labeltool.controller import Controller, ControllerConfig, ReviewSession
 from labeltool.drive_scale import drive_scale_top_db
+from labeltool.field_edits import FIELD_KEYS, FieldEdits
 from labeltool.guard import ReviewControls, setup_notice
 from labeltool.legend import Legend
 from labeltool.navigation import FRAME_ORDERS
@@ -42,8 +43,6 @@ from review.fit import points_in_box
 from store.frame_files import IMAGE_FORMATS, FrameDataError, load_image, load_sweep
 
 log = logging.getLogger(__name__)
-EDIT_DEBOUNCE_S = 0.4   # number fields send every keystroke; an edit is committed after a pause
-FIELD_KEYS = ("cx", "cy", "length", "width", "yaw_deg")
 
 
 class ClientUI:
@@ -56,9 +55,7 @@ class ClientUI:
         self.fmt = "img-music"
         self.dynamic_range_db = 30.0
         self.add_mode = False
-        self._pending: dict[str, float] = {}
-        self._pending_box: int | None = None
-        self._timer: threading.Timer | None = None
+        self.fields = FieldEdits(self.session, self.render, self._guard)   # typed number-field edits
         self._points: np.ndarray | None = None
         self._errors: list[str] = []
         self.frames_drawn = 0
@@ -112,7 +109,7 @@ class ClientUI:
             self.f_yaw = g.add_number("Yaw (deg)", 0.0, step=0.5)
             for key, h in zip(FIELD_KEYS, (self.f_cx, self.f_cy, self.f_length, self.f_width, self.f_yaw),
                               strict=True):
-                h.on_update(self._field_cb(key, h))
+                h.on_update(self.fields.callback(key, h))
             grp = g.add_button_group("Verdict", ("Accept", "Reject", "Delete"))
             grp.on_click(lambda e: self._do({"Accept": self.session.accept, "Reject": self.session.reject,
                                              "Delete": self.session.delete}[e.target.value], advance=True))
@@ -237,7 +234,7 @@ class ClientUI:
         """Run one action for this browser and redraw (buttons, hotkeys, drags all come here)."""
         def run() -> None:
             with self.session.lock:
-                self._flush_fields()
+                self.fields.flush()
                 r = fn()
                 self.render(r, advance)
         self._guard(run)
@@ -277,7 +274,7 @@ class ClientUI:
             return
         x, y = float(o[0] + t * d[0]), float(o[1] + t * d[1])
         with self.session.lock:
-            self._flush_fields()
+            self.fields.flush()
             r = self.session.click(x, y, add=add)
             if add and r.ok and self.add_mode:
                 self.add_mode = False
@@ -286,48 +283,6 @@ class ClientUI:
 
     def _drag_end(self, x: float, y: float, yaw: float) -> None:
         self._do(lambda: self.session.move_to(x, y, yaw))
-
-    # number fields: commit after a pause in typing
-    def _field_cb(self, key: str, handle: Any) -> Callable[[Any], None]:
-        def cb(event: Any) -> None:
-            if event.client is None:   # set by the server (a new selection), not typed
-                return
-            with self.session.lock:
-                b = self.session.selected_box
-                if b is None:
-                    return
-                if self._pending_box not in (None, b.id):
-                    self._flush_fields()
-                self._pending_box = b.id
-                self._pending[key] = float(handle.value)
-                if self._timer is not None:
-                    self._timer.cancel()
-                self._timer = threading.Timer(EDIT_DEBOUNCE_S, lambda: self._guard(self._commit_fields))
-                self._timer.daemon = True
-                self._timer.start()
-        return cb
-
-    def _commit_fields(self) -> None:
-        with self.session.lock:
-            self._flush_fields()   # renders the result itself
-
-    def _flush_fields(self) -> Result | None:
-        """Commit typed number-field values as one edit (before any other action runs)."""
-        if self._timer is not None:
-            self._timer.cancel()
-            self._timer = None
-        if not self._pending:
-            return None
-        vals, bid = dict(self._pending), self._pending_box
-        self._pending.clear()
-        self._pending_box = None
-        if bid is None or self.session.selected != bid:
-            return None
-        if "yaw_deg" in vals:
-            vals["yaw"] = math.radians(vals.pop("yaw_deg"))
-        r = self.session.edit(**vals)
-        self.render(r)
-        return r
 
     # ------------------------------------------------------------------ view state
     def _reset_camera(self) -> None:
@@ -532,11 +487,10 @@ class ClientUI:
 
     def close(self) -> None:
         self.closed = True
-        if self._timer is not None:
-            self._timer.cancel()
+        self.fields.cancel()
         with self.session.lock:
             try:
-                self._flush_fields()
+                self.fields.flush()
             except Exception:  # noqa: BLE001 - the browser is gone; the edit is lost like unsent typing
                 pass
             self.session.close()
