@@ -5,12 +5,12 @@ scene follows in one batch, an accept sends no point cloud or image, and a frame
 point cloud and the image once each."""
 from __future__ import annotations
 
-import socket
 import time
 
 from wsclient import Batch, HeadlessClient
 
 from db.engine import open_db
+from detector.rerun_serve import free_port
 from labeltool.app import LabelApp
 from labeltool.synthetic import write_fixture
 
@@ -53,9 +53,7 @@ def _check_ack_first(batches: list[Batch], status: str) -> Batch:
 def test_an_action_sends_its_acknowledgement_first_and_the_scene_in_one_batch(tmp_path):
     fx = write_fixture(tmp_path / "r.db", tmp_path / "data", n_frames=3, boxes_per_frame=3, n_points=800)
     engine = open_db(fx.db_url)
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
+    port = free_port()
     app = LabelApp(engine, port=port, annotator="ws")
     try:
         client = HeadlessClient(f"http://127.0.0.1:{port}/")

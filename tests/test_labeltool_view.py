@@ -4,7 +4,6 @@ server."""
 from __future__ import annotations
 
 import math
-import socket
 
 import numpy as np
 import pytest
@@ -12,6 +11,7 @@ import viser.transforms as tf
 from wsclient import HeadlessClient
 
 from db.engine import open_db
+from detector.rerun_serve import free_port
 from labeltool import panels
 from labeltool.app import LabelApp
 from labeltool.controller import Controller
@@ -100,9 +100,7 @@ def test_both_file_layouts_load(tmp_path):
 def test_headless_client_drives_the_app(tmp_path):
     fx = write_fixture(tmp_path / "r.db", tmp_path / "data", n_frames=3, n_points=800)
     engine = open_db(fx.db_url)
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
+    port = free_port()
     app = LabelApp(engine, port=port, annotator="ws")
     try:
         client = HeadlessClient(f"http://127.0.0.1:{port}/")
