@@ -26,6 +26,7 @@ from store.drive_layout import (
     SEQUENCES,
     SWEEP_RE,
 )
+from store.messages import exception_line
 from store.radar_chunks import counts_to_volts, drive_version, load_radar_chunk, radar_profile_of
 
 __all__ = ["open_drive", "Drive", "Recording", "LidarSweep", "LidarSweeps", "numbered_files"]
@@ -38,8 +39,7 @@ def _reading(path: Path) -> Iterator[None]:
     try:
         yield
     except Exception as exc:  # noqa: BLE001 - whatever a damaged file raises, the file is the problem
-        first = str(exc).splitlines()[0] if str(exc) else ""
-        raise ValueError(f"{path} cannot be read ({type(exc).__name__}: {first[:200]}); "
+        raise ValueError(f"{path} cannot be read ({exception_line(exc)}); "
                          "`radarlabel validate` lists the drive's problems") from None
 
 

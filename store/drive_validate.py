@@ -27,6 +27,7 @@ from store.drive_layout import (
     TMP_SUFFIX,
     V1_ADC_SHAPE,
 )
+from store.messages import exception_line
 from store.radar_chunks import drive_version, frame_shape, radar_profile_of, v1_to_v2
 
 __all__ = ["Problem", "validate_drive", "drive_parts"]
@@ -72,7 +73,7 @@ def _load_checked(f: Path, rel: str, seq: str, expected_bytes: int | None, probl
             or "truncat" in str(exc).lower()
         extra = f"; {size} of {expected_bytes} bytes" if expected_bytes is not None and size != expected_bytes else ""
         problems.append(Problem("truncated_file" if short else "corrupt_file", rel,
-                                f"cannot be read ({type(exc).__name__}: {exc}{extra})", seq,
+                                f"cannot be read ({exception_line(exc)}{extra})", seq,
                                 radar_frames=frames, lidar_sweeps=sweeps))
         return None
     if expected_bytes is not None and size != expected_bytes:

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from labeltool_fixtures import *  # noqa: F403
 from sqlalchemy import text
@@ -483,6 +483,8 @@ def test_damaged_drive_files_are_named_never_a_raw_traceback(tiny_drive):
     @given(st.sampled_from(files), st.sampled_from(["truncate", "flip", "flip_head", "flip_tail", "junk", "empty",
                                                     "zero_run"]),
            st.integers(0, 2**32 - 1))
+    # found by CI: a flipped .npy header length makes numpy raise a three-line ValueError
+    @example("calib/lidar/sweep_000000.npz", "flip_head", 91849283)
     def prop(rel, how, seed):
         rng = np.random.default_rng(seed)
         root = work / "copy"
