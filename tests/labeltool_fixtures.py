@@ -8,17 +8,22 @@ Import with `from labeltool_fixtures import *` (pytest puts tests/ on sys.path).
 from __future__ import annotations
 
 import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from datetime import datetime, timedelta, timezone
 
 import pytest
 from db_fixtures import BACKENDS, pg_create_database, pg_drop_database
 from sqlalchemy.engine import make_url
+from wsclient import HeadlessClient
 
 from db.engine import open_db
+from detector.rerun_serve import free_port
+from labeltool.app import LabelApp
 from labeltool.controller import Controller, ControllerConfig
 from labeltool.synthetic import write_fixture
 
-__all__ = ["project_template", "project", "engine_of", "Clock", "make_controller"]
+__all__ = ["project_template", "project", "engine_of", "Clock", "make_controller", "app_and_client"]
 
 
 @pytest.fixture(scope="session", params=BACKENDS)
@@ -68,3 +73,21 @@ def engine_of(db):
 def make_controller(db, clock=None, **cfg) -> Controller:
     cfg.setdefault("gold_share", 0.0)
     return Controller(open_db(db), ControllerConfig(**cfg), clock=clock or Clock())
+
+
+@contextmanager
+def app_and_client(tmp_path, **fixture) -> Iterator[tuple[LabelApp, HeadlessClient]]:
+    """A label-tool server in this process on a small synthetic project (write_fixture's keywords)
+    and a headless viser client that has seen the first frame; both are stopped afterwards."""
+    fx = write_fixture(tmp_path / "r.db", tmp_path / "data", n_frames=3, n_points=800, **fixture)
+    engine = open_db(fx.db_url)
+    port = free_port()
+    app = LabelApp(engine, port=port, annotator="ws")
+    try:
+        client = HeadlessClient(f"http://127.0.0.1:{port}/")
+        client.wait_for_text("saved actions: 0", after=0.0, timeout=20)
+        yield app, client
+        client.close()
+    finally:
+        app.stop()
+        engine.dispose()

@@ -7,12 +7,8 @@ from __future__ import annotations
 
 import time
 
+from labeltool_fixtures import app_and_client
 from wsclient import Batch, HeadlessClient
-
-from db.engine import open_db
-from detector.rerun_serve import free_port
-from labeltool.app import LabelApp
-from labeltool.synthetic import write_fixture
 
 
 def _quiet(client: HeadlessClient, after: float, quiet_s: float = 0.6, timeout: float = 20.0) -> list[Batch]:
@@ -51,13 +47,7 @@ def _check_ack_first(batches: list[Batch], status: str) -> Batch:
 
 
 def test_an_action_sends_its_acknowledgement_first_and_the_scene_in_one_batch(tmp_path):
-    fx = write_fixture(tmp_path / "r.db", tmp_path / "data", n_frames=3, boxes_per_frame=3, n_points=800)
-    engine = open_db(fx.db_url)
-    port = free_port()
-    app = LabelApp(engine, port=port, annotator="ws")
-    try:
-        client = HeadlessClient(f"http://127.0.0.1:{port}/")
-        client.wait_for_text("saved actions: 0", after=0.0, timeout=20)
+    with app_and_client(tmp_path, boxes_per_frame=3) as (_app, client):
         _quiet(client, 0.0)                      # the first frame's background updates are out
         t0 = client.trigger("Accept box")
         client.wait_for_text("saved actions: 1", after=t0, timeout=10)
@@ -73,7 +63,3 @@ def test_an_action_sends_its_acknowledgement_first_and_the_scene_in_one_batch(tm
         scene = _check_ack_first(switch, "t = 100.50 s")
         assert _updates_of([scene], "/lidar", "points") == 1 and _updates_of(switch, "/lidar", "points") == 1
         assert _updates_of([scene], "/bev", "_data") == 1 and _updates_of(switch, "/bev", "_data") == 1
-        client.close()
-    finally:
-        app.stop()
-        engine.dispose()

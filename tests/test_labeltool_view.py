@@ -8,12 +8,10 @@ import math
 import numpy as np
 import pytest
 import viser.transforms as tf
-from wsclient import HeadlessClient
+from labeltool_fixtures import app_and_client
 
 from db.engine import open_db
-from detector.rerun_serve import free_port
 from labeltool import panels
-from labeltool.app import LabelApp
 from labeltool.controller import Controller
 from labeltool.synthetic import write_fixture
 from labeltool.view import above_ground, bev_rgb, box_segments, image_placement, wxyz_yaw, yaw_wxyz
@@ -98,20 +96,10 @@ def test_both_file_layouts_load(tmp_path):
 
 
 def test_headless_client_drives_the_app(tmp_path):
-    fx = write_fixture(tmp_path / "r.db", tmp_path / "data", n_frames=3, n_points=800)
-    engine = open_db(fx.db_url)
-    port = free_port()
-    app = LabelApp(engine, port=port, annotator="ws")
-    try:
-        client = HeadlessClient(f"http://127.0.0.1:{port}/")
-        client.wait_for_text("saved actions: 0", after=0.0, timeout=20)
+    with app_and_client(tmp_path) as (app, client):
         t0 = client.trigger("Accept all")
         client.wait_for_text("accepted 3 box(es)", after=t0, timeout=10)
         t1 = client.click("Mark verified")
         client.wait_for_text("t = 100.50 s", after=t1, timeout=10)     # the next frame is shown
         ui = next(iter(app.clients.values()))
         assert ui.session.frame.index == 1 and ui.session.saved_actions == 2
-        client.close()
-    finally:
-        app.stop()
-        engine.dispose()
