@@ -1,21 +1,24 @@
 """Dataset buildup of one drive (paper Sec. 3.2 and 3.4): from a drive folder to DB frames.
 
-Stages (docs/buildup.md):
-1. `plan_drive` (serial per drive): validate the drive (store.drive.validate_drive) and leave
-   out what is damaged (autolabel.inputs); spatial calibration from the calibration sequence
+This module computes and writes array files only; it never opens the DB, so any worker (a Dask
+worker on another machine included) runs it. Every DB write is the client's, in
+autolabel.build_commit. Stages (docs/buildup.md):
+1. `compute_plan` (per drive): validate the drive (store.drive.validate_drive) and leave out what
+   is damaged (autolabel.inputs); spatial calibration from the calibration sequence
    (autolabel.calibration) unless a manual one is stored; the scan geometry and the re-packing
    cut (autolabel.repack); the clock offset (autolabel.sync) unless a manual one is stored;
-   pairing and 2 Hz downsampling (autolabel.pairing). The drive row is upserted (state
-   'building') and the frames that are already stored with valid checksums and the same
-   derivation are left out of the work list.
-2. `build_frames` (parallel, any process): per kept pair, the four radar formats
+   pairing and 2 Hz downsampling (autolabel.pairing). What the DB knew of the drive comes in as a
+   `StoredDrive`; a drive that cannot be built raises `PlanFailure`. The client then upserts the
+   drive row (state 'building') and leaves out the frames that are already stored with valid
+   checksums and the same derivation (build_commit.commit_plan).
+2. `build_frames` (per batch of frames): per kept pair, the four radar formats
    (radar.formats.compute_all) and the re-packed sweep in the radar frame, written atomically to
-   the data folder (store.data_folder); returns the frame rows. Nothing touches the DB here.
-3. `commit_frames`: one transaction per batch of rows, so a frame row only ever appears with all
-   its arrays on disk. A frame that existed and whose geometry moved (new calibration, or another
-   radar frame after a new offset) loses its pending auto boxes (the auto-labeller redoes them)
-   and, if a human worked on it, is flagged for a second look.
-4. `finish_drive`: state 'built' (or 'failed' with the reason), notes about skipped frames.
+   the data folder (store.data_folder); returns the frame rows.
+3. build_commit.commit_frames: one transaction per batch of rows, so a frame row only ever
+   appears with all its arrays on disk. A frame that existed and whose geometry moved (new
+   calibration, or another radar frame after a new offset) loses its pending auto boxes (the
+   auto-labeller redoes them) and, if a human worked on it, is flagged for a second look.
+4. build_commit.finish_drive: state 'built' (or 'failed' with the reason).
 
 The pipeline never reads simulator truth (autolabel/truth_import.py is separate evaluation
 support, called by the CLI after a drive is built).
@@ -27,26 +30,20 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, NoReturn, Sequence
+from typing import Any, Callable, NoReturn
 
 import numpy as np
-from sqlalchemy import select
-from sqlalchemy.engine import Engine
-from sqlalchemy.orm import Session
 
 from autolabel.calibration import CalibrationConfig, calibrate, manual_transform, nominal_mounts, nominal_radar_lidar
 from autolabel.inputs import DriveInputs, open_inputs
 from autolabel.pairing import Pair, downsample_step, pair_frames, repacked_times
 from autolabel.repack import RawSweep, ScanGeometry, cut_and_reference, repack_pair, scan_geometry
 from autolabel.sync import CONFIDENT, SyncConfig, sync_drive
-from db.engine import run_write, session_scope
-from db.ingest import flag_geometry_changed, replace_pending_auto_boxes, upsert_drive, upsert_frames
-from db.models import Drive, Frame
 from geometry.frames import apply, invert
 from radar.formats import compute_all
 from radar.grid import BEVGrid
 from radar.profile import RadarProfile
-from store.checksum import sha256_file, sha256_file_or_none
+from store.checksum import sha256_file
 from store.data_folder import (
     FORMAT_OF_KIND,
     RADAR_KINDS,
@@ -153,7 +150,6 @@ def _problem_summary(problems: list) -> list[str]:
 
 
 # ----------------------------------------------------------------------------- stage 1
-_KINDS = ("data_fft", "data_music", "img_fft", "img_music", "sweep")
 _NOT_CONFIDENT = ("clock offset not confident (confidence {:.2f} < " + str(CONFIDENT) + "): "
                   "check it, or set one with `radarlabel drive set-offset`; if the clocks may differ by "
                   "more than the +-{:g} s searched, widen --sync-window-s")
@@ -169,6 +165,53 @@ def window_edge_note(sync_info: dict) -> str | None:
             "(or set one with `radarlabel drive set-offset`)")
 
 
+class PlanFailure(ValueError):
+    """A drive that cannot be built, raised where it is planned (maybe a worker, which has no DB):
+    the caller records the 'failed' state on the drive's row when `keep_row` or the row exists."""
+
+    def __init__(self, name: str, msg: str, path: str, rig_id: str | None, keep_row: bool) -> None:
+        super().__init__(f"{name}: {msg}")
+        self.name, self.msg, self.path, self.rig_id, self.keep_row = name, msg, path, rig_id, keep_row
+
+    def __reduce__(self) -> tuple:   # travels back from a Dask worker intact
+        return (PlanFailure, (self.name, self.msg, self.path, self.rig_id, self.keep_row))
+
+
+@dataclass
+class StoredDrive:
+    """What the DB knows about a drive before it is planned: the row's overrides and estimates
+    (None for a new drive) and its id. Read by the DB writer and handed to the planner."""
+
+    name: str
+    stored: dict | None
+    drive_id: int | None
+
+
+@dataclass
+class PlannedDrive:
+    """Stage 1's computed result, before any DB write (small and picklable)."""
+
+    name: str
+    path: str
+    rig_id: str | None
+    data_dir: str
+    meta_out: dict
+    fields: dict[str, Any]
+    problems: list
+    T: np.ndarray
+    geometry: ScanGeometry
+    cut: float
+    ref: float
+    offset: float
+    derivation: str
+    derivation_changed: bool
+    pairs: list[Pair]
+    notes: list[str]
+    calib_info: dict
+    sync_info: dict
+    options: BuildOptions
+
+
 @dataclass
 class _Planning:
     """What stage 1 knows about a drive while it plans it: the recording, the stored row's
@@ -176,7 +219,6 @@ class _Planning:
 
     path: Path
     name: str
-    engine: Engine
     options: BuildOptions
     say: Callable[[str], None]
     problems: list
@@ -203,22 +245,20 @@ class _Planning:
             and old.get("estimators") == self.options.estimators()
 
     def fail(self, msg: str, keep_row: bool) -> NoReturn:
-        """Give up on the drive: a 'failed' state on its row (when it has one or `keep_row`)."""
-        if keep_row or self.drive_id_known is not None:
-            run_write(self.engine, upsert_drive, self.name, rig_id=self.inputs.rig_id, source_path=str(self.path),
-                      build_state="failed", build_error=msg)
-        raise ValueError(f"{self.name}: {msg}")
+        """Give up on the drive; the DB writer records it (record_plan_failure)."""
+        raise PlanFailure(self.name, msg, str(self.path), self.inputs.rig_id,
+                          keep_row or self.drive_id_known is not None)
 
 
-def plan_drive(path: str | Path, engine: Engine, data_root: str | Path, options: BuildOptions = BuildOptions(),
-               log: Callable[[str], None] | None = None) -> DrivePlan:
-    """Validate, calibrate, sync and pair a drive; upsert its row; list the frames to build.
-
-    Raises ValueError / FileNotFoundError with a one-line message when the drive cannot be built
-    (then nothing of it is written, except a 'failed' state on a drive row that already existed
-    or whose calibration failed, so a manual calibration can be stored for it).
-    """
-    pl = _start_planning(Path(path).resolve(), engine, options, log or (lambda m: None))
+def compute_plan(path: str | Path, known: StoredDrive, data_root: str | Path, options: BuildOptions = BuildOptions(),
+                 log: Callable[[str], None] | None = None) -> PlannedDrive:
+    """Stage 1 without the DB (it runs on a worker): validate, calibrate, sync, pair. Raises
+    PlanFailure (or FileNotFoundError for a drive that cannot be opened at all)."""
+    path = Path(path).resolve()
+    problems = validate_drive(path)
+    inputs = open_inputs(path, problems)   # raises for an unreadable drive as a whole
+    pl = _Planning(path, known.name, options, log or (lambda m: None), problems, inputs, known.stored,
+                   known.drive_id, [str(p) for p in problems if not p.fatal])
     step = downsample_step(float(pl.meta.get("lidar", {}).get("rate_hz", 10.0)), options.rate_hz)
     T, calib_info, calib_fields = _calibration(pl)
     geometry, cut, ref, clearance = _scan_cut(pl, T)
@@ -240,36 +280,9 @@ def plan_drive(path: str | Path, engine: Engine, data_root: str | Path, options:
                 "T_radar_lidar_estimate": (np.asarray(T).tolist() if calib_info.get("source") == "estimate"
                                            else pl.old.get("T_radar_lidar_estimate")),
                 "frames_planned": len(pairs), "notes": pl.notes[:50]}
-    drive_id, rows = run_write(engine, _upsert_building, pl, data_dir, meta_out, {**calib_fields, **sync_fields})
-    existing = {int(r[1]): {"id": int(r[0]), "radar_t": r[2]} for r in rows}
-    todo = _frames_to_build(pairs, {int(r[1]): r for r in rows}, Path(data_dir), derivation_changed)
-    summary = {"drive": pl.name, "path": str(pl.path), "drive_id": drive_id, "frames_planned": len(pairs),
-               "frames_to_build": len(todo), "calibration": calib_info, "sync": sync_info,
-               "problems": len(pl.problems), "derivation_changed": derivation_changed}
-    return DrivePlan(pl.name, str(pl.path), str(data_dir), drive_id, pl.problems, np.asarray(T), geometry, cut, ref,
-                     offset, derivation, derivation_changed, pairs, todo, existing, pl.notes, summary, options)
-
-
-def _start_planning(path: Path, engine: Engine, options: BuildOptions, say: Callable[[str], None]) -> _Planning:
-    """Validate the drive folder, open what is usable, and read the stored drive row."""
-    problems = validate_drive(path)
-    inputs = open_inputs(path, problems)   # raises for an unreadable drive as a whole
-    name = drive_name_of(path)
-    with session_scope(engine) as s:
-        row = s.scalar(select(Drive).where(Drive.name == name))
-        stored = None
-        drive_id_known = None
-        if row is not None:
-            if row.source_path and Path(row.source_path).resolve() != path:
-                raise ValueError(f"drive name {name!r} is already used by {row.source_path}; "
-                                 "rename the drive folder or remove the other drive first")
-            stored = {"calibration": row.effective_calibration if row.override_calib_x is not None else None,
-                      "offset": row.override_clock_offset_s, "meta": dict(row.meta or {}),
-                      "estimate_offset": row.clock_offset_s, "estimate_conf": row.clock_offset_confidence,
-                      "estimate_calib": row.calib_x is not None}
-            drive_id_known = row.id
-    notes = [str(p) for p in problems if not p.fatal]
-    return _Planning(path, name, engine, options, say, problems, inputs, stored, drive_id_known, notes)
+    return PlannedDrive(pl.name, str(pl.path), pl.inputs.rig_id, str(data_dir), meta_out,
+                        {**calib_fields, **sync_fields}, pl.problems, np.asarray(T), geometry, cut, ref, offset,
+                        derivation, derivation_changed, pairs, pl.notes, calib_info, sync_info, options)
 
 
 def _calibration(pl: _Planning) -> tuple[np.ndarray, dict, dict[str, Any]]:
@@ -392,35 +405,6 @@ def _pairs(pl: _Planning, ref_times: dict[int, float], offset: float, step: int)
     return pairs
 
 
-def _upsert_building(session: Session, pl: _Planning, data_dir: Path, meta_out: dict,
-                     fields: dict[str, Any]) -> tuple[int, Sequence[Any]]:
-    """Upsert the drive row (state 'building'); returns its id and its stored frames' paths and
-    checksums."""
-    d = upsert_drive(session, pl.name, rig_id=pl.inputs.rig_id, source_path=str(pl.path), data_dir=str(data_dir),
-                     build_state="building", build_error=None, meta=meta_out, **fields)
-    rows = session.execute(select(Frame.id, Frame.index, Frame.radar_t, Frame.lidar_t,
-                                  *[getattr(Frame, f"{k}_path") for k in _KINDS],
-                                  *[getattr(Frame, f"{k}_sha256") for k in _KINDS])
-                           .where(Frame.drive_id == d.id)).all()
-    return d.id, rows
-
-
-def _frames_to_build(pairs: list[Pair], stored: dict[int, Any], data_dir: Path,
-                     derivation_changed: bool) -> list[Pair]:
-    """The pairs whose frame is not stored as it would be built now (same times, same derivation,
-    every array on disk with its checksum)."""
-    n = len(_KINDS)
-    todo = []
-    for p in pairs:
-        r = stored.get(p.index)
-        if r is not None and not derivation_changed and r[2] == p.radar_t and r[3] == p.lidar_t \
-                and all(r[4 + i] and r[4 + n + i] and sha256_file_or_none(data_dir / r[4 + i]) == r[4 + n + i]
-                        for i in range(n)):
-            continue
-        todo.append(p)
-    return todo
-
-
 # ----------------------------------------------------------------------------- stage 2
 _INPUTS: dict[str, DriveInputs] = {}
 
@@ -473,65 +457,5 @@ def build_frames(plan: DrivePlan, pairs: list[Pair]) -> list[dict]:
     return rows
 
 
-# ----------------------------------------------------------------------------- stage 3, 4
-def commit_frames(engine: Engine, plan: DrivePlan, rows: list[dict]) -> int:
-    """Upsert frame rows in one transaction; re-derived frames lose pending auto boxes and, where
-    a human worked, get flagged for a second look."""
-    if not rows:
-        return 0
-    moved = [plan.existing[r["index"]]["id"] for r in rows if r["index"] in plan.existing
-             and (plan.derivation_changed or plan.existing[r["index"]]["radar_t"] != r["radar_t"])]
-
-    def write(session: Session) -> int:
-        n = upsert_frames(session, plan.drive_id, rows)
-        for fid in moved:
-            replace_pending_auto_boxes(session, fid, [])
-        if moved:
-            flag_geometry_changed(session, plan.drive_id, moved)
-        return n
-
-    return run_write(engine, write)
-
-
-def finish_drive(engine: Engine, plan: DrivePlan, built: int, errors: list[str]) -> dict:
-    """Mark the drive built (or failed when frames could not be built) and return its report."""
-    state = "built" if not errors else "failed"
-    msg = None if not errors else f"{len(errors)} batch(es) failed: {errors[0]}"
-
-    def write(session: Session) -> int:
-        d = upsert_drive(session, plan.name, build_state=state, build_error=msg)
-        m = dict(d.meta or {})
-        m["frames_built_last_run"] = built
-        d.meta = m
-        return d.id
-
-    run_write(engine, write)
-    rep = dict(plan.summary)
-    rep.update({"state": state, "frames_built": built, "frames_unchanged": len(plan.pairs) - len(plan.todo),
-                "frames": len(plan.pairs), "offset_s": plan.offset_s, "notes": plan.notes[:20]})
-    if msg:
-        rep["error"] = msg
-    return rep
-
-
-def build_drive(path: str | Path, engine: Engine, data_root: str | Path, options: BuildOptions = BuildOptions(),
-                batch: int = 4, progress: Callable[[int], None] | None = None,
-                log: Callable[[str], None] | None = None) -> dict:
-    """All stages of one drive in this process (the serial path of `radarlabel build`)."""
-    plan = plan_drive(path, engine, data_root, options, log)
-    if progress:
-        progress(-len(plan.todo))   # announce the amount of work
-    built, errors = 0, []
-    for i in range(0, len(plan.todo), batch):
-        chunk = plan.todo[i:i + batch]
-        try:
-            built += commit_frames(engine, plan, build_frames(plan, chunk))
-        except Exception as exc:  # noqa: BLE001 - a failed batch is reported, the rest goes on
-            errors.append(f"frames {chunk[0].index}..{chunk[-1].index}: {type(exc).__name__}: {exc}")
-        if progress:
-            progress(len(chunk))
-    return finish_drive(engine, plan, built, errors)
-
-
-__all__ = ["BuildOptions", "DrivePlan", "plan_drive", "build_frames", "frame_arrays", "commit_frames",
-           "finish_drive", "build_drive", "drive_name_of", "window_edge_note", "pair_tolerance", "DERIVED_VERSION"]
+__all__ = ["BuildOptions", "DrivePlan", "PlannedDrive", "PlanFailure", "StoredDrive", "compute_plan", "build_frames",
+           "frame_arrays", "drive_name_of", "window_edge_note", "pair_tolerance", "DERIVED_VERSION"]

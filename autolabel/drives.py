@@ -6,7 +6,7 @@ drive at once: the frames are paired again and their arrays recomputed where any
 A frame whose geometry moved (any frame after a new calibration; after a new offset, the frames
 now paired with another radar frame) loses its pending auto boxes, so the auto-labeller redoes
 them, and, where a human verified it or reviewed a box on it, is flagged for a second look;
-human boxes are never changed (autolabel.buildup.commit_frames).
+human boxes are never changed (autolabel.build_commit.commit_frames).
 """
 from __future__ import annotations
 
@@ -18,7 +18,8 @@ from sqlalchemy import func, select
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
-from autolabel.buildup import BuildOptions, build_drive
+from autolabel.build_commit import build_drive
+from autolabel.buildup import BuildOptions
 from autolabel.sync import SyncConfig
 from db.engine import run_write, session_scope
 from db.ingest import count_human_labels, delete_drive, get_drive, set_drive_override

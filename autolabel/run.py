@@ -22,53 +22,38 @@ A stage file per frame (`<data_dir>/autolabel/<index>.npz`) keeps the intermedia
 the quality report (autolabel/quality.py): the geometric set, the BEV detector's 8
 sets, the fused boxes with their AUC and whether the filter kept them.
 
-Parallel runs: batches of frames go to worker processes (spawn; each dies with its parent,
-autolabel.runner.set_parent_death_signal), each with its own detectors and DB engine; every
-batch's DB writes are one short transaction.
+Many frames, on one machine or a Dask cluster: autolabel.label_runner (`radarlabel autolabel`).
+This module opens no DB.
 
 This module never reads truth (neither sim.truth nor db.eval_truth).
 """
 from __future__ import annotations
 
-import errno
 import hashlib
 import json
 import logging
-import math
-import multiprocessing as mp
 import os
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
-from sqlalchemy import and_, or_, select
-from sqlalchemy.engine import Engine
-from sqlalchemy.orm import Session
 
-from autolabel.config import AutolabelConfig, load_autolabel_config
+from autolabel.config import AutolabelConfig
 from autolabel.fusion import FusedDetections, fuse_detections
 from autolabel.lidar_bev import LidarBEVDetector
 from autolabel.lidar_geometric import GeometricDetector
 from autolabel.radar_response import radar_response_auc
 from autolabel.tta import run_tta
-from autolabel.workers import init_worker_process
-from db.engine import normalize_url, open_db, run_write, session_scope, sqlite_path
-from db.ingest import replace_pending_auto_boxes, upsert_model_run
-from db.models import Box, Drive, Frame
-from geometry.boxes import points_in_boxes, rotated_iou, transform_boxes
+from geometry.boxes import points_in_boxes, transform_boxes
 from geometry.frames import Pose2D, apply, invert
 from radar.grid import DEFAULT_RESOLUTION, BEVGrid
-from store.checksum import sha256_file
 from store.data_folder import array_kind, npz_bytes, write_atomic
-from store.frame_files import frame_array_path, read_radar_array, read_sweep_arrays, resolve_data_dir
-from store.progress import Progress
+from store.frame_files import frame_array_path, read_radar_array, read_sweep_arrays
 
 __all__ = ["Detectors", "FrameLabels", "load_detectors", "sweep_problem", "label_sweep", "label_frame",
-           "run_autolabel", "stage_path", "STAGE_DIR", "DETECTOR_NAMES", "config_key"]
+           "stage_path", "STAGE_DIR", "DETECTOR_NAMES", "config_key"]
 
 log = logging.getLogger(__name__)
 
@@ -273,222 +258,3 @@ def label_frame(frame: dict, detectors: Detectors, cfg: AutolabelConfig, run_id:
                 "warning": res.warning}
         _write_stages(stage_path(data_dir, frame["index"]), res.stages, meta)
     return res
-
-
-# ----------------------------------------------------------------------------- many frames
-
-_WORKER: dict = {}
-# A stage file that cannot be written fails the run (these errors hit every frame alike), while a
-# frame whose arrays cannot be read is skipped and reported.
-_WRITE_FAILURES = {errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT}
-REVIEWED_IOU = 0.3   # a new auto box this close to a reviewed box is that box again (vehicles do not overlap)
-
-
-def _init_worker(parent_pid: int, cfg_path: str | None, quiet: bool) -> None:
-    init_worker_process(parent_pid)
-    if quiet:  # the parent logs the warnings the worker returns
-        logging.getLogger("autolabel").setLevel(logging.ERROR)
-    _WORKER.clear()
-    _WORKER["cfg_path"] = cfg_path
-
-
-def _worker_state(cfg_path: str | None, url: str):
-    key = (cfg_path, url)
-    if _WORKER.get("key") != key:
-        cfg = load_autolabel_config(cfg_path)
-        _WORKER.update(key=key, cfg=cfg, detectors=load_detectors(cfg), engine=open_db(url))
-    return _WORKER["cfg"], _WORKER["detectors"], _WORKER["engine"]
-
-
-def _label_batch(frames: list[dict], url: str, cfg_path: str | None, run_id: int) -> dict:
-    """Label frames and write their boxes (one transaction); returns counts and warnings."""
-    cfg, detectors, engine = _worker_state(cfg_path, url)
-    results, warnings, errors = [], [], []
-    seconds = 0.0
-    for fr in frames:
-        t0 = time.perf_counter()
-        try:
-            res = label_frame(fr, detectors, cfg, run_id)
-        except (OSError, ValueError) as exc:
-            if isinstance(exc, OSError) and exc.errno in _WRITE_FAILURES:
-                raise   # the data folder cannot be written (full, read-only): stop, do not skip every frame
-            errors.append(str(exc).splitlines()[0])
-            continue
-        seconds += time.perf_counter() - t0
-        if res.warning:
-            warnings.append(res.warning)
-        results.append((fr["id"], res))
-
-    on_reviewed = [0]
-
-    def write(session: Session) -> list:
-        out = []
-        on_reviewed[0] = 0
-        for fid, res in results:
-            rows = _off_reviewed_labels(session, fid, res.rows)
-            on_reviewed[0] += len(res.rows) - len(rows)
-            out.append(replace_pending_auto_boxes(session, fid, rows, model_run_id=run_id))
-        return out
-
-    reps = run_write(engine, write) if results else []
-    out = {"frames": len(frames), "labelled": len(results), "warnings": warnings, "errors": errors,
-           "added": sum(r.added for r in reps), "removed": sum(r.removed for r in reps),
-           "retired": sum(r.retired for r in reps), "kept_reviewed": sum(r.kept_reviewed for r in reps),
-           "skipped_verified": sum(1 for r in reps if r.skipped_verified),
-           "fused": sum(res.n_fused for _, res in results),
-           "dropped_by_filter": sum(res.n_fused - len(res.rows) for _, res in results),
-           "dropped_on_reviewed": on_reviewed[0], "label_seconds": seconds}
-    return out
-
-
-def _off_reviewed_labels(session: Session, frame_id: int, rows: list[dict]) -> list[dict]:
-    """The rows that do not lie on a box a human already decided on this frame (a live human box,
-    an accepted or a rejected auto box) at rotated IoU >= REVIEWED_IOU: a re-run (after a killed
-    run, or with a new config) must not put a new pending copy of a vehicle on top of its reviewed
-    label, nor ask again about a box the reviewer rejected. Read in the write transaction."""
-    if not rows:
-        return rows
-    reviewed = session.execute(
-        select(Box.cx, Box.cy, Box.length, Box.width, Box.yaw)
-        .where(Box.frame_id == frame_id, Box.deleted_at.is_(None),
-               or_(Box.source == "human", and_(Box.source == "auto", Box.review.in_(("accepted", "rejected")))))
-    ).all()
-    if not reviewed:
-        return rows
-    new = np.array([[r[k] for k in ("cx", "cy", "length", "width", "yaw")] for r in rows], dtype=np.float64)
-    iou = rotated_iou(new, np.array(reviewed, dtype=np.float64))
-    return [r for r, m in zip(rows, iou.max(axis=1), strict=True) if m < REVIEWED_IOU]
-
-
-def select_frames(engine: Engine, drives: Sequence[str] | None, run_name: str) -> list[dict]:
-    with session_scope(engine) as s:
-        q = (select(Frame.id, Frame.index, Frame.sweep_path, Frame.img_music_path, Frame.img_fft_path,
-                    Frame.sweep_sha256, Frame.img_music_sha256, Frame.img_fft_sha256,
-                    Drive.data_dir, Drive.name, Drive.meta)
-             .join(Drive, Drive.id == Frame.drive_id)
-             .where(Frame.verification != "verified", Frame.sweep_path.is_not(None))
-             .order_by(Drive.id, Frame.index))
-        if drives:
-            q = q.where(Drive.name.in_(list(drives)))
-        rows = s.execute(q).all()
-        if drives:
-            known = set(s.scalars(select(Drive.name).where(Drive.name.in_(list(drives)))))
-            missing = sorted(set(drives) - known)
-            if missing:
-                raise LookupError(f"no drive {missing[0]!r} in the database")
-    db_file = sqlite_path(str(engine.url))   # a relative data folder lies beside the SQLite file
-    base = db_file.parent if db_file is not None else None
-    out = []
-    for r in rows:
-        meta = r.meta if isinstance(r.meta, dict) else {}
-        data_dir = resolve_data_dir(r.data_dir, base)
-        # r[1] is Frame.index (to a type checker, r.index is the tuple method)
-        out.append({"id": int(r.id), "index": int(r[1]), "sweep_path": r.sweep_path,
-                    "img_music_path": r.img_music_path, "img_fft_path": r.img_fft_path,
-                    "sweep_sha256": r.sweep_sha256, "img_music_sha256": r.img_music_sha256,
-                    "img_fft_sha256": r.img_fft_sha256, "data_dir": str(data_dir) if data_dir else None,
-                    "drive": r.name, "run_name": run_name,
-                    "resolution": (meta.get("options") or {}).get("resolution_m")})
-    return out
-
-
-def run_autolabel(db_url: str, workers: int = 1, config_path: str | os.PathLike | None = None,
-                  drives: Sequence[str] | None = None, batch: int = 6, progress: bool = True,
-                  log_fn: Callable[[str], None] | None = None) -> dict:
-    """Auto-label every unverified frame with a stored sweep (of `drives`, or all); returns a report."""
-    t0 = time.perf_counter()
-    cfg_path = None if config_path is None else str(Path(config_path).resolve())
-    cfg = load_autolabel_config(cfg_path)
-    ckpt = cfg.lidar_bev.checkpoint_path()
-    if not ckpt.is_file():
-        raise FileNotFoundError(f"LiDAR BEV checkpoint not found: {ckpt} (train one with `radarlabel train-lidar`)")
-    sha = sha256_file(ckpt)
-    url = normalize_url(db_url)
-    run_name = f"autolabel-{config_key(cfg, sha)}"
-    run, frames = _open_run(url, cfg, run_name, ckpt, sha, drives)
-    chunks = [frames[i:i + batch] for i in range(0, len(frames), batch)]
-    n_workers = max(1, min(int(workers), len(chunks) or 1))
-    tally = _Tally(len(frames), log_fn or (lambda m: None), progress)
-    try:
-        if n_workers == 1:
-            for c in chunks:
-                tally.add(_label_batch(c, url, cfg_path, run), True)
-        else:
-            _label_in_workers(chunks, n_workers, url, cfg_path, run, tally)
-    finally:
-        tally.close()
-    wall = time.perf_counter() - t0
-    return {"db": url, "model_run": run_name, "model_run_id": run, "checkpoint": str(ckpt), "workers": n_workers,
-            **tally.totals, "warnings": len(tally.warnings), "warning_messages": tally.warnings[:50],
-            "errors": len(tally.errors), "error_messages": tally.errors[:50],
-            "auc_threshold": cfg.radar_filter.auc_threshold, "radar_format": cfg.pipeline.radar_format,
-            "wall_s": wall, "frames_per_s": tally.totals["labelled"] / wall if wall > 0 else math.nan}
-
-
-def _open_run(url: str, cfg: AutolabelConfig, run_name: str, ckpt: Path, sha: str,
-              drives: Sequence[str] | None) -> tuple[int, list[dict]]:
-    """The labels' model run (created once per config and checkpoint) and the frames to label."""
-    engine = open_db(url)
-    try:
-        run = run_write(engine, lambda s: upsert_model_run(
-            s, run_name, kind="autolabel", config=cfg.to_dict(), checkpoint_path=str(ckpt),
-            checkpoint_sha256=sha, data_format="lidar-bev",
-            notes="LiDAR auto-labelling: geometric + BEV detectors, 8-way TTA, soft-NMS 0.9, radar AUC filter").id)
-        frames = select_frames(engine, drives, run_name)
-    finally:
-        engine.dispose()
-    return run, frames
-
-
-class _Tally:
-    """The run's counts, warnings and errors, summed over the batches as they come back."""
-
-    def __init__(self, n_frames: int, say: Callable[[str], None], progress: bool):
-        self.totals: dict[str, float] = {
-            "frames": n_frames, "labelled": 0, "added": 0, "removed": 0, "retired": 0, "kept_reviewed": 0,
-            "skipped_verified": 0, "fused": 0, "dropped_by_filter": 0, "dropped_on_reviewed": 0,
-            "label_seconds": 0.0}
-        self.warnings: list[str] = []
-        self.errors: list[str] = []
-        self.say = say
-        self.bar = Progress("autolabel", "frame", n_frames) if progress else None
-
-    def add(self, r: dict, in_process: bool) -> None:
-        """One batch's report; a worker's warnings are logged here (the worker's logging is quiet)."""
-        for k in self.totals:
-            if k != "frames":
-                self.totals[k] += r[k]
-        if not in_process:
-            for w in r["warnings"]:
-                log.warning("degenerate sweep, no boxes: %s", w)
-        self.warnings.extend(r["warnings"])
-        self.errors.extend(r["errors"])
-        for e in r["errors"]:
-            self.say(f"warning: {e}")
-        if self.bar is not None:
-            self.bar.update(r["frames"])
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
-def _label_in_workers(chunks: list[list[dict]], n_workers: int, url: str, cfg_path: str | None, run: int,
-                      tally: _Tally) -> None:
-    """The batches on spawned worker processes that die with this one."""
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
-    ex = ProcessPoolExecutor(max_workers=n_workers, mp_context=mp.get_context("spawn"),
-                             initializer=_init_worker, initargs=(os.getpid(), cfg_path, True))
-    try:
-        pending = {ex.submit(_label_batch, c, url, cfg_path, run) for c in chunks}
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for f in done:
-                tally.add(f.result(), False)
-    except BaseException:
-        for p in list(getattr(ex, "_processes", {}).values()):
-            p.kill()
-        ex.shutdown(wait=False, cancel_futures=True)
-        raise
-    ex.shutdown(wait=True)

@@ -1,58 +1,45 @@
-"""Running the buildup of many drives in parallel worker processes (`radarlabel build`).
+"""Building many drives (`radarlabel build`) on the executor of cluster.executor.
 
-Work units: one `plan` task per drive (validate, calibrate, sync, pair), then `frames` tasks of a
-few frames each (compute and write the arrays, commit their rows). Every task opens its own DB
-engine; SQLite's WAL mode, BEGIN IMMEDIATE and db.engine.run_write's retries serialise the short
-write transactions. With one worker everything runs in this process.
+Tasks: one `plan` task per drive (validate, calibrate, sync, pair: autolabel.buildup.compute_plan),
+then `frames` tasks of a few frames each (compute the arrays and write them atomically into the
+data folder; return the frame rows). Tasks never open the DB. This process is the only writer: it
+reads each drive's stored row before its plan is submitted, and commits each plan and each batch of
+frame rows as it comes back (autolabel.build_commit; idempotent upserts by drive and frame index).
+So a task that Dask runs twice, after its worker died, changes nothing, and a build killed at any
+point resumes where it stopped: a rerun rebuilds only frames whose row or array files are missing.
 
-Workers are forked from this process on Linux (before any other thread of ours runs: the pool is
-started before the progress bar, and Python 3.11's pool launches all its workers before its
-manager thread), so they start at once with every module already imported; elsewhere they are
-spawned. Either way they are children of this process, and each asks the kernel (prctl
-PR_SET_PDEATHSIG) to be killed with SIGKILL when its parent dies: a build killed with kill -9
-leaves no orphaned worker. A worker that finds its parent already gone at start exits at once
-(the race prctl cannot cover).
+In this process (the default) the tasks run one after the other; on Dask (`--cluster local:N`,
+`--cluster tcp://HOST:PORT`) the plans of all drives, then their frame batches, spread over the
+workers, which on a cluster must see the drive folders and the data folder at the same paths.
 """
 from __future__ import annotations
 
-import multiprocessing as mp
-import os
-import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
 from sqlalchemy.engine import Engine
 
-# autolabel.buildup (and radar.formats with it) is imported here, before any fork, so that
-# workers start at once.
-from autolabel.buildup import BuildOptions, DrivePlan, build_frames, commit_frames, finish_drive, plan_drive
+from autolabel.build_commit import commit_frames, commit_plan, finish_drive, read_stored, record_plan_failure
+from autolabel.buildup import BuildOptions, DrivePlan, PlanFailure, StoredDrive, build_frames, compute_plan
 from autolabel.pairing import Pair
-from autolabel.workers import init_worker_process, set_parent_death_signal
+from cluster.executor import Executor, open_executor
+from cluster.spec import ClusterSpec
 from db.engine import normalize_url, open_db
+from store.messages import exception_line
 from store.progress import Progress
 
-_ENGINES: dict[str, Engine] = {}
+
+def _plan_task(path: str, known: StoredDrive, data_root: str, options: BuildOptions) -> Any:
+    return compute_plan(path, known, data_root, options)
 
 
-def _engine(url: str) -> Engine:
-    eng = _ENGINES.get(url)
-    if eng is None:
-        eng = _ENGINES[url] = open_db(url)
-    return eng
+def _frames_task(plan: DrivePlan, pairs: list[Pair]) -> list[dict]:
+    return build_frames(plan, pairs)
 
 
-def _plan_task(path: str, url: str, data_root: str, options: BuildOptions) -> DrivePlan:
-    return plan_drive(path, _engine(url), data_root, options)
-
-
-def _frames_task(plan: DrivePlan, pairs: list[Pair], url: str) -> int:
-    return commit_frames(_engine(url), plan, build_frames(plan, pairs))
-
-
-def _truth_task(plan: DrivePlan, url: str) -> int | None:
+def _truth_task(engine: Engine, plan: DrivePlan) -> int | None:
     """Evaluation support: import simulator truth at the kept frames (only for simulated drives)."""
     if not (Path(plan.source) / "truth" / "meta.json").is_file():
         return None
@@ -61,7 +48,7 @@ def _truth_task(plan: DrivePlan, url: str) -> int | None:
     # evaluation support, loaded only when a simulated drive's truth is imported.
     from autolabel.truth_import import import_truth
 
-    return import_truth(_engine(url), plan.drive_id, plan.source)
+    return import_truth(engine, plan.drive_id, plan.source)
 
 
 @dataclass
@@ -75,33 +62,36 @@ class _DriveState:
 
 
 def run_build(paths: list[str | Path], url: str, data_root: str | Path, options: BuildOptions | None = None,
-              workers: int = 1, batch: int = 4, import_truth: bool = True, progress: bool = True,
+              cluster: ClusterSpec | None = None, batch: int = 4, import_truth: bool = True, progress: bool = True,
               log: Callable[[str], None] | None = None) -> dict:
     """Build every drive; returns {"drives": [per-drive report], "frames_built", "wall_s", ...}.
 
-    A drive that cannot be built is reported with its error and the others go on.
+    A drive that cannot be built is reported with its error and the others go on. `wall_s`
+    includes the cluster's start-up, which is also reported apart (`cluster_startup_s`).
     """
     url = normalize_url(url)
     t0 = time.perf_counter()
-    open_db(url, create=True).dispose()      # create the schema before any worker opens it
+    engine = open_db(url, create=True)
     data_root = str(Path(data_root).resolve())
     Path(data_root).mkdir(parents=True, exist_ok=True)
     states = _drive_states(paths)
-    build = _Build(url, data_root, options or BuildOptions(), batch, import_truth, progress, log or (lambda m: None))
-    todo_states = [st for st in states if st.report is None]
-    if workers <= 1:
-        build.run_here(todo_states)
-    else:
-        build.run_in_pool(todo_states, workers)
-    if build.bar is not None:
-        build.bar.close()
+    say = log or (lambda m: None)
+    spec = cluster or ClusterSpec("in-process")
+    try:
+        with open_executor(spec, say) as ex:
+            build = _Build(engine, ex, data_root, options or BuildOptions(), batch, import_truth, progress, say)
+            build.run([st for st in states if st.report is None])
+            startup, label, n_workers = ex.startup_s, ex.label, ex.workers
+    finally:
+        engine.dispose()
     reports = [st.report for st in states]
     return {"drives": reports, "db": url, "data": data_root,
             "built": sum(1 for r in reports if r and r.get("state") == "built"),
             "failed": sum(1 for r in reports if r and r.get("state") == "failed"),
             "frames_built": sum(int(r.get("frames_built", 0)) for r in reports if r),
             "frames": sum(int(r.get("frames", 0)) for r in reports if r),
-            "workers": workers, "wall_s": time.perf_counter() - t0}
+            "cluster": label, "workers": n_workers, "cluster_startup_s": startup,
+            "wall_s": time.perf_counter() - t0}
 
 
 def _drive_states(paths: list[str | Path]) -> list[_DriveState]:
@@ -118,9 +108,11 @@ def _drive_states(paths: list[str | Path]) -> list[_DriveState]:
 
 @dataclass
 class _Build:
-    """The build of several drives: plan each, build its frames in chunks, finish it."""
+    """The build of several drives: plan each, build its frames in chunks, finish it. This object
+    lives in the client and does every DB write."""
 
-    url: str
+    engine: Engine
+    ex: Executor
     data_root: str
     options: BuildOptions
     batch: int
@@ -129,26 +121,64 @@ class _Build:
     say: Callable[[str], None]
     bar: Any = None
 
-    def make_bar(self) -> None:
-        if self.progress:
-            self.bar = Progress("build", "frame")
+    def run(self, states: list[_DriveState]) -> None:
+        """Submit every drive's plan, then its frame batches as the plan comes back; commit each
+        result as it arrives."""
+        self.bar = Progress("build", "frame", enabled=self.progress)
+        try:
+            for st in states:
+                try:
+                    known = read_stored(self.engine, st.path)
+                except Exception as exc:  # noqa: BLE001 - reported, the other drives go on
+                    self.failed(st, exc)
+                    continue
+                self.ex.submit(_plan_task, st.path, known, self.data_root, self.options, tag=("plan", st, None))
+            for task in self.ex.completed():
+                kind, st, chunk = task.tag
+                if kind == "plan":
+                    self.plan_done(st, task.error, None if task.error else task.result())
+                else:
+                    self.frames_done(st, chunk, task.error, None if task.error else task.result())
+        finally:
+            self.bar.close()
 
-    def planned(self, st: _DriveState, plan: DrivePlan) -> list[list[Pair]]:
-        """Record a drive's plan; its work in chunks of `batch` frames."""
+    def plan_done(self, st: _DriveState, exc: BaseException | None, planned: Any) -> None:
+        """Commit a drive's plan and submit its frame batches (or finish it when there are none)."""
+        try:
+            if exc is not None:
+                raise exc
+            plan = commit_plan(self.engine, planned)
+        except PlanFailure as failure:
+            record_plan_failure(self.engine, failure)
+            self.failed(st, failure)
+            return
+        except Exception as err:  # noqa: BLE001 - reported, the other drives go on
+            self.failed(st, err)
+            return
         st.plan = plan
-        todo = plan.todo
-        if self.bar is not None:
-            self.bar.add_total(len(todo))
-        return [todo[i:i + self.batch] for i in range(0, len(todo), self.batch)]
+        chunks = [plan.todo[i:i + self.batch] for i in range(0, len(plan.todo), self.batch)]
+        self.bar.add_total(len(plan.todo))
+        st.pending = len(chunks)
+        shared = self.ex.share(plan) if len(chunks) > 1 else plan
+        for c in chunks:
+            self.ex.submit(_frames_task, shared, c, tag=("frames", st, c))
+        if not chunks:
+            self.finish(st)
 
-    def frames_done(self, st: _DriveState, chunk: list[Pair], built: int | None,
-                    exc: BaseException | None) -> None:
-        if exc is not None:
-            st.errors.append(f"frames {chunk[0].index}..{chunk[-1].index}: {type(exc).__name__}: {exc}")
-        else:
-            st.built += int(built or 0)
-        if self.bar is not None:
-            self.bar.update(len(chunk))
+    def frames_done(self, st: _DriveState, chunk: list[Pair], exc: BaseException | None,
+                    rows: list[dict] | None) -> None:
+        """Commit a batch's frame rows (one transaction)."""
+        assert st.plan is not None
+        try:
+            if exc is not None:
+                raise exc
+            st.built += commit_frames(self.engine, st.plan, rows or [])
+        except Exception as err:  # noqa: BLE001 - a failed batch is reported, the rest goes on
+            st.errors.append(f"frames {chunk[0].index}..{chunk[-1].index}: {exception_line(err)}")
+        self.bar.update(len(chunk))
+        st.pending -= 1
+        if st.pending == 0:
+            self.finish(st)
 
     def failed(self, st: _DriveState, exc: BaseException) -> None:
         """A drive that could not be planned: reported with a one-line reason."""
@@ -162,77 +192,14 @@ class _Build:
         """Mark the drive built or failed and, for a simulated one, import its truth."""
         assert st.plan is not None
         try:
-            st.report = finish_drive(_engine(self.url), st.plan, st.built, st.errors)
+            st.report = finish_drive(self.engine, st.plan, st.built, st.errors)
             if self.import_truth and not st.errors:
-                n = _truth_task(st.plan, self.url)
+                n = _truth_task(self.engine, st.plan)
                 if n is not None:
                     st.report["truth_boxes"] = n
         except Exception as exc:  # noqa: BLE001 - the drive is reported failed, the others go on
-            st.report = {**st.plan.summary, "state": "failed", "error": f"{type(exc).__name__}: {exc}"}
+            st.report = {**st.plan.summary, "state": "failed", "error": exception_line(exc)}
         self.say(_line(st.report))
-
-    def run_here(self, states: list[_DriveState]) -> None:
-        """Every drive in this process, one after the other."""
-        self.make_bar()
-        for st in states:
-            try:
-                plan = _plan_task(st.path, self.url, self.data_root, self.options)
-            except Exception as exc:  # noqa: BLE001 - reported, the other drives go on
-                self.failed(st, exc)
-                continue
-            for chunk in self.planned(st, plan):
-                try:
-                    built, err = _frames_task(plan, chunk, self.url), None
-                except Exception as exc:  # noqa: BLE001 - a failed chunk is reported, the rest goes on
-                    built, err = None, exc
-                self.frames_done(st, chunk, built, err)
-            self.finish(st)
-
-    def run_in_pool(self, states: list[_DriveState], workers: int) -> None:
-        """Plans and frame chunks as tasks of forked (or spawned) worker processes."""
-        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-            os.environ.setdefault(var, "1")   # one thread per worker: the workers are the parallelism
-        method = "fork" if sys.platform.startswith("linux") else "spawn"
-        ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context(method),
-                                 initializer=init_worker_process, initargs=(os.getpid(),))
-        futures: dict[Future, tuple[str, _DriveState, list[Pair] | None]] = {}
-        try:
-            for st in states:
-                futures[ex.submit(_plan_task, st.path, self.url, self.data_root, self.options)] = ("plan", st, None)
-            self.make_bar()     # after the workers exist: no thread of ours is forked
-            while futures:
-                done, _ = wait(list(futures), return_when=FIRST_COMPLETED)
-                for f in done:
-                    kind, st, chunk = futures.pop(f)
-                    if kind == "plan":
-                        self._plan_done(ex, futures, st, f)
-                    else:
-                        assert chunk is not None
-                        exc = f.exception()
-                        self.frames_done(st, chunk, None if exc is not None else f.result(), exc)
-                        st.pending -= 1
-                        if st.pending == 0:
-                            self.finish(st)
-        except BaseException:
-            for p in list(getattr(ex, "_processes", {}).values()):   # do not wait for running tasks
-                p.kill()
-            ex.shutdown(wait=False, cancel_futures=True)
-            raise
-        ex.shutdown(wait=True)
-
-    def _plan_done(self, ex: ProcessPoolExecutor, futures: dict, st: _DriveState, f: Future) -> None:
-        """A drive's plan came back: submit its frame chunks (or finish it when there are none)."""
-        exc = f.exception()
-        if exc is not None:
-            self.failed(st, exc)
-            return
-        plan = f.result()
-        chunks = self.planned(st, plan)
-        st.pending = len(chunks)
-        for c in chunks:
-            futures[ex.submit(_frames_task, plan, c, self.url)] = ("frames", st, c)
-        if not chunks:
-            self.finish(st)
 
 
 def _line(r: dict) -> str:
@@ -250,4 +217,4 @@ def _line(r: dict) -> str:
             f"{cal_s}, {sync_s}")
 
 
-__all__ = ["run_build", "set_parent_death_signal"]
+__all__ = ["run_build"]

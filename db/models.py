@@ -371,6 +371,20 @@ class GoldReview(Base):
     completed_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
 
 
+class AutolabelFrame(Base):
+    """A frame auto-labelled by a model run, with the checksums of the inputs it was labelled from
+    (revision 0005). `radarlabel autolabel` skips a frame whose row matches its current inputs, so a
+    run killed half-way resumes without recomputing what it committed; a rebuilt frame (new
+    checksums) is labelled again."""
+
+    __tablename__ = "autolabel_frames"
+    frame_id: Mapped[int] = mapped_column(ForeignKey("frames.id", ondelete="CASCADE"), primary_key=True)
+    model_run_id: Mapped[int] = mapped_column(ForeignKey("model_runs.id", ondelete="CASCADE"), primary_key=True)
+    inputs_sha256: Mapped[str] = mapped_column(String(64))
+    boxes: Mapped[int] = mapped_column(Integer)          # auto boxes the run wrote on the frame
+    labelled_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
 class BoxCount(Base):
     """Live-box counters per (source, review) kept by triggers, so the progress summary is O(1).
 

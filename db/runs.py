@@ -1,4 +1,5 @@
-"""Model runs in the database: find a run, the frames it covers, its predictions as arrays.
+"""Model runs in the database: find a run, the frames it covers, its predictions as arrays, and
+which frames an auto-labelling run has committed (`labelled_frames`, `mark_labelled`).
 
 Queries, not metrics: detector.evaluate scores them, the rerun view and the label tool's
 predictions layer draw them.
@@ -13,9 +14,10 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from db.models import Box, Frame, ModelRun
+from db.models import AutolabelFrame, Box, Frame, ModelRun, utcnow
 
-__all__ = ["newest_run", "get_run", "covered_frames", "run_predictions", "PREDICTION_COLUMNS"]
+__all__ = ["newest_run", "get_run", "covered_frames", "run_predictions", "labelled_frames", "mark_labelled",
+           "PREDICTION_COLUMNS"]
 
 PREDICTION_COLUMNS = ("cx", "cy", "length", "width", "yaw", "score", "var_x", "cov_xy", "var_y", "sigma_length",
               "sigma_width", "sigma_yaw", "sigma_x_o", "sigma_y_o", "sigma_w_o", "sigma_h_o", "sigma_cos",
@@ -76,3 +78,21 @@ def run_predictions(session: Session, run_id: int, frame_ids: Sequence[int]) -> 
                 Box.deleted_at.is_(None)).order_by(Box.frame_id, Box.id)):
             out[row[0]].append([math.nan if v is None else float(v) for v in row[1:]])
     return {k: np.asarray(v, dtype=np.float64).reshape(-1, len(PREDICTION_COLUMNS)) for k, v in out.items()}
+
+
+def labelled_frames(session: Session, run_id: int) -> dict[int, str]:
+    """frame id -> inputs checksum of every frame the auto-labelling run `run_id` committed."""
+    rows = session.execute(select(AutolabelFrame.frame_id, AutolabelFrame.inputs_sha256)
+                           .where(AutolabelFrame.model_run_id == run_id)).all()
+    return {int(f): str(sha) for f, sha in rows}
+
+
+def mark_labelled(session: Session, frame_id: int, run_id: int, inputs_sha256: str, boxes: int) -> None:
+    """Record (or refresh) that `run_id` labelled the frame from these inputs; call it in the
+    transaction that writes the frame's boxes, so the mark and the boxes commit together."""
+    row = session.get(AutolabelFrame, (frame_id, run_id))
+    if row is None:
+        session.add(AutolabelFrame(frame_id=frame_id, model_run_id=run_id, inputs_sha256=inputs_sha256,
+                                   boxes=int(boxes), labelled_at=utcnow()))
+    else:
+        row.inputs_sha256, row.boxes, row.labelled_at = inputs_sha256, int(boxes), utcnow()

@@ -23,20 +23,23 @@ import math
 import time
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
+from cluster.executor import open_executor
+from cluster.spec import ClusterSpec
+from cluster.worker_state import worker_cached
 from db.engine import open_db, run_write, session_scope
 from db.ingest import replace_predictions, upsert_model_run
 from db.models import SPLITS, Frame
 from detector.anchors import AnchorSet
 from detector.checkpoint import load_checkpoint, model_from_checkpoint
 from detector.config import DetectorConfig
-from detector.dataset import check_input, frame_records, load_input
+from detector.dataset import FrameRecord, check_input, frame_records, load_input
 from detector.decode import RAW_SIGMA_COLUMNS, UNCERTAINTY_COLUMNS, Detections, decode_outputs
 from detector.radar_match import check_drives, check_radar, drive_radars
 from radar.formats import compute_format
@@ -46,7 +49,7 @@ from store.checksum import sha256_file
 from store.drive import open_drive
 from store.progress import Progress
 
-__all__ = ["detection_rows", "predict", "detect", "run_network"]
+__all__ = ["detection_rows", "predict", "predict_batch", "detect", "run_network"]
 
 
 def _f(v: float) -> float | None:
@@ -96,8 +99,10 @@ def load_model(model: str, threads: int | None = None, device: str | None = None
 
 def predict(db: str, model: str, split: str | None = None, *, run_name: str | None = None, batch_size: int = 8,
             threads: int | None = None, device: str | None = None, progress: bool = True,
-            frame_ids: Sequence[int] | None = None, score_threshold: float | None = None) -> dict[str, Any]:
-    """Predict every frame of `split` (None: all) and store the boxes as a new model run.
+            frame_ids: Sequence[int] | None = None, score_threshold: float | None = None,
+            cluster: ClusterSpec | None = None, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Predict every frame of `split` (None: all) and store the boxes as a new model run. Batches
+    of frames are tasks on `cluster` (default: this process); this process writes the rows.
 
     score_threshold None: the config's (0.5, the paper's); a lower one keeps more boxes, e.g. to
     measure how well the scores rank detections independently of the operating point."""
@@ -105,7 +110,8 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
         raise ValueError(f"split {split!r} is not one of {', '.join(SPLITS)}")
     if score_threshold is not None and not 0.0 < float(score_threshold) < 1.0:
         raise ValueError(f"score threshold must be in (0, 1), got {score_threshold}")
-    ckpt, net, cfg, anchors, dev = load_model(model, threads, device)
+    sha = sha256_file(model)
+    ckpt, _net, cfg, _anchors, _dev = _worker_model(model, sha, threads, device)
     thr = cfg.score_threshold if score_threshold is None else float(score_threshold)
     engine = open_db(db)
     try:
@@ -122,7 +128,6 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
         load_input(records[0], cfg)  # a checkpoint for another grid fails here, before any write
         with engine.connect() as conn:
             max_id = int(conn.execute(select(func.max(Frame.id))).scalar() or 0)
-        sha = sha256_file(model)
         stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
         name = run_name or f"{Path(model).stem}-{sha[:8]}-{stamp}"
         coverage = {"split": split, "frames": len(records), "max_frame_id": max_id,
@@ -137,18 +142,21 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
         t0 = time.monotonic()
         n_pred = 0
         bar = Progress("predict", "frame", len(records), enabled=progress)
-        for start in range(0, len(records), batch_size):
-            chunk = records[start:start + batch_size]
-            x = np.stack([load_input(r, cfg) for r in chunk])
-            dets = run_network(net, cfg, anchors, x, dev, thr, ckpt.get("score_calibration"))
-            rows = [(r.frame_id, detection_rows(d)) for r, d in zip(chunk, dets, strict=True)]
+        try:
+            with open_executor(cluster or ClusterSpec("in-process"), log) as ex:
+                for start in range(0, len(records), batch_size):
+                    ex.submit(predict_batch, records[start:start + batch_size], model, sha, thr, threads, device)
+                for task in ex.completed():
+                    rows = task.result()
 
-            def write(s: Session, rows: list[tuple[int, list[dict[str, Any]]]] = rows) -> int:
-                return sum(replace_predictions(s, run_id, fid, boxes) for fid, boxes in rows)
+                    def write(s: Session, rows: list[tuple[int, list[dict[str, Any]]]] = rows) -> int:
+                        return sum(replace_predictions(s, run_id, fid, boxes) for fid, boxes in rows)
 
-            n_pred += run_write(engine, write)
-            bar.update(len(chunk))
-        bar.close()
+                    n_pred += run_write(engine, write)
+                    bar.update(len(rows))
+                cluster_label = ex.label
+        finally:
+            bar.close()
         seconds = time.monotonic() - t0
     finally:
         engine.dispose()
@@ -156,7 +164,21 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
             "data_format": cfg.data_format, "checkpoint": str(model), "checkpoint_sha256": sha,
             "seconds": seconds, "ms_per_frame": 1000.0 * seconds / len(records),
             "uncertainty": bool(cfg.use_variance), "score_threshold": thr,
-            "score_calibrated": ckpt.get("score_calibration") is not None}
+            "score_calibrated": ckpt.get("score_calibration") is not None, "cluster": cluster_label}
+
+
+def _worker_model(model: str, sha: str, threads: int | None, device: str | None) -> tuple:
+    """The checkpoint's network on this worker process, loaded by its first batch."""
+    return worker_cached(("predict-model", model, sha, threads, device), lambda: load_model(model, threads, device))
+
+
+def predict_batch(records: list[FrameRecord], model: str, sha: str, score_threshold: float, threads: int | None,
+                  device: str | None) -> list[tuple[int, list[dict[str, Any]]]]:
+    """The task of `predict`: one forward pass over a batch of frames (no DB); their rows."""
+    ckpt, net, cfg, anchors, dev = _worker_model(model, sha, threads, device)
+    x = np.stack([load_input(r, cfg) for r in records])
+    dets = run_network(net, cfg, anchors, x, dev, score_threshold, ckpt.get("score_calibration"))
+    return [(r.frame_id, detection_rows(d)) for r, d in zip(records, dets, strict=True)]
 
 
 def _raw_frame(adc_path: str | None, drive: str | None, frame: int | None

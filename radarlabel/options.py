@@ -1,4 +1,4 @@
-"""The options and choices the commands share, in one place: `--db`, `--json`, and the enums of the
+"""The options and choices the commands share, in one place: `--db`, `--json`, `--cluster`, and the enums of the
 values a command offers (splits, scenes, radar formats, label sources, detector presets, view
 references, export formats).
 
@@ -17,6 +17,11 @@ DB_HELP = "SQLAlchemy URL (sqlite:///x.db, postgresql://...) or a path to a SQLi
 JSON_HELP = "Print one JSON object."
 
 DB_OPTION: Any = typer.Option(..., "--db", help=DB_HELP)
+CLUSTER_HELP = ("Where the work runs: local:N (a Dask LocalCluster of N worker processes), tcp://HOST:PORT (a "
+                "running Dask scheduler); default $RADARLABEL_CLUSTER, else this process (docs/cluster.md).")
+CLUSTER_OPTION: Any = typer.Option(None, "--cluster", help=CLUSTER_HELP)
+WORKERS_HELP = "Worker processes on this machine: 1 is this process, N >= 2 is --cluster local:N."
+WORKERS_OPTION: Any = typer.Option(None, "--workers", help=WORKERS_HELP)
 JSON_OPTION: Any = typer.Option(False, "--json", help=JSON_HELP)
 
 

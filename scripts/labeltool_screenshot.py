@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from playwright.sync_api import sync_playwright
 
-from autolabel.buildup import build_drive
+from autolabel.build_commit import build_drive
 from autolabel.lidar_geometric import detect_vehicles
 from autolabel.radar_response import radar_response_auc
 from db import queries as q

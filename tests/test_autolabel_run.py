@@ -22,7 +22,8 @@ from autolabel.config import DEFAULT_CONFIG_PATH, PipelineConfig, load_autolabel
 from autolabel.fusion import fuse_detections
 from autolabel.quality import choose_thresholds, write_thresholds
 from autolabel.radar_response import RadarFilterConfig
-from autolabel.run import label_sweep, load_detectors, run_autolabel, stage_path, sweep_problem
+from autolabel.label_runner import run_autolabel
+from autolabel.run import label_sweep, load_detectors, stage_path, sweep_problem
 from db import queries as q
 from db.engine import open_db, run_write
 from db.ingest import upsert_drive
@@ -70,7 +71,7 @@ def _auto_boxes(db: Path) -> list[dict]:
 def labelled(tmp_path_factory, built_moving) -> dict:
     """built_moving copied and auto-labelled once (one worker); read-only for the tests below."""
     d = _copy_built(built_moving, tmp_path_factory.mktemp("autolabel_run") / "labelled")
-    d["report"] = run_autolabel(str(d["db"]), workers=1, progress=False)
+    d["report"] = run_autolabel(str(d["db"]), progress=False)
     return d
 
 
@@ -136,7 +137,7 @@ def test_rerun_leaves_reviewed_boxes_alone(tmp_path, labelled):
                                "WHERE source='human'").fetchall()
     con.close()
     assert [reviewed[x]["review"] for x in (a["id"], b["id"], c["id"])] == ["accepted", "edited", "rejected"]
-    rep = run_autolabel(str(d["db"]), workers=1, progress=False)
+    rep = run_autolabel(str(d["db"]), progress=False, redo=True)   # as a new config would: every frame again
     assert rep["kept_reviewed"] == 3
     after = {r["id"]: r for r in _auto_boxes(d["db"])}
     for x, r in reviewed.items():                      # untouched: same row, same numbers, same version
@@ -174,7 +175,7 @@ def test_degenerate_sweeps_give_no_boxes_and_a_warning(tmp_path, labelled, caplo
     con.commit()
     con.close()
     with caplog.at_level(logging.WARNING, logger="autolabel"):
-        rep = run_autolabel(str(d["db"]), workers=1, progress=False)
+        rep = run_autolabel(str(d["db"]), progress=False, redo=True)
     assert rep["warnings"] == 3 and rep["labelled"] == rep["frames"]
     msgs = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING and "degenerate" in r.getMessage()]
     assert len(msgs) == 3
@@ -314,7 +315,7 @@ def _alive(pid: int) -> bool:
 def test_killed_run_leaves_no_orphan_workers(tmp_path, labelled):
     d = _copy_built(labelled, tmp_path / "kill")
     proc = subprocess.Popen([str(REPO / ".venv/bin/radarlabel"), "autolabel", "--db", str(d["db"]), "--workers", "2",
-                             "--batch", "1"], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                             "--batch", "1", "--redo"], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.time() + 60
         kids: list[int] = []

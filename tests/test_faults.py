@@ -35,7 +35,8 @@ from labeltool_fixtures import *  # noqa: F403
 from sqlalchemy import select
 from test_autolabel_run import _copy_built
 
-from autolabel.run import REVIEWED_IOU, stage_path
+from autolabel.label_runner import REVIEWED_IOU
+from autolabel.run import stage_path
 from db import queries as q
 from db.engine import RetryPolicy, open_db, run_write, session_scope
 from db.errors import DatabaseBusyError

@@ -22,7 +22,7 @@ LAYERS: dict[str, int] = {
     "geometry": 1,
     "radar": 2,
     "store": 3,
-    "db": 4,
+    "db": 4, "cluster": 4,
     "sim": 5, "autolabel": 5, "detector": 5,
     "review": 6,
     "labeltool": 7,

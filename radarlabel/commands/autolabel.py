@@ -9,9 +9,10 @@ import typer
 
 from radarlabel.app import app
 from radarlabel.lazy import lazy_import
-from radarlabel.options import DB_HELP, DB_OPTION, JSON_OPTION
+from radarlabel.options import CLUSTER_OPTION, DB_HELP, DB_OPTION, JSON_OPTION, WORKERS_OPTION
 
-autolabel_run = lazy_import("autolabel.run")
+label_runner = lazy_import("autolabel.label_runner")
+cluster_spec = lazy_import("cluster.spec")
 quality = lazy_import("autolabel.quality")
 output = lazy_import("radarlabel.output")
 
@@ -20,21 +21,25 @@ CONFIG_HELP = "Auto-labelling config (default: the committed autolabel/config.ya
 
 @app.command("autolabel")
 def autolabel(db_url: str = DB_OPTION,
-              workers: int = typer.Option(1, "--workers", min=1, help="Worker processes (1: in this process)."),
+              cluster: Optional[str] = CLUSTER_OPTION,
+              workers: Optional[int] = WORKERS_OPTION,
               drive: Optional[List[str]] = typer.Option(None, "--drive", help="Only this drive (by name); repeat "
                                                         "for several."),
               config: Optional[Path] = typer.Option(None, "--config", help=CONFIG_HELP),
               batch: int = typer.Option(6, "--batch", min=1, help="Frames per worker task (one DB transaction)."),
+              redo: bool = typer.Option(False, "--redo", help="Label again the frames this config and "
+                                        "checkpoint already labelled from the same inputs (a rerun skips them)."),
               as_json: bool = JSON_OPTION) -> None:
     """Auto-label the built frames: geometric + learned BEV LiDAR detectors, 8-way TTA, soft-NMS
     fusion at 0.9, radar-response filter; replaces only pending auto boxes (never a reviewed one)."""
-    rep = autolabel_run.run_autolabel(db_url, workers=workers, config_path=config, drives=drive, batch=batch,
-                                      progress=True, log_fn=output.log)
+    spec = cluster_spec.cluster_from_options(cluster, workers)
+    rep = label_runner.run_autolabel(db_url, cluster=spec, config_path=config, drives=drive, batch=batch,
+                                     progress=True, log_fn=output.log, redo=redo)
     if as_json:
         output.emit_json(rep)
         return
-    typer.echo(f"{rep['labelled']} of {rep['frames']} frames labelled by {rep['model_run']} with {rep['workers']} "
-               f"worker(s) in {rep['wall_s']:.1f} s ({rep['frames_per_s']:.2f} frames/s): {rep['added']} auto boxes "
+    typer.echo(f"{rep['labelled']} of {rep['frames']} frames labelled by {rep['model_run']} on {rep['cluster']} "
+               f"in {rep['wall_s']:.1f} s ({rep['frames_per_s']:.2f} frames/s): {rep['added']} auto boxes "
                f"written, {rep['dropped_by_filter']} dropped by the radar filter, {rep['kept_reviewed']} reviewed "
                f"boxes left alone, {rep['warnings']} degenerate sweep(s), {rep['errors']} error(s)")
 

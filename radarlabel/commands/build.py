@@ -1,7 +1,6 @@
 """`radarlabel build`: drive folders -> calibrated, re-packed, synced 2 Hz frames in the DB."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import TYPE_CHECKING, List, Optional
 
@@ -11,13 +10,14 @@ from radarlabel.app import app
 from radarlabel.database import in_session
 from radarlabel.lazy import lazy_import
 from radarlabel.new_outputs import db_paths, new_outputs
-from radarlabel.options import DB_OPTION, JSON_OPTION
+from radarlabel.options import CLUSTER_OPTION, DB_OPTION, JSON_OPTION, WORKERS_OPTION
 
 if TYPE_CHECKING:
     from sqlalchemy.orm import Session
 
 buildup = lazy_import("autolabel.buildup")
 runner = lazy_import("autolabel.runner")
+cluster_spec = lazy_import("cluster.spec")
 sync = lazy_import("autolabel.sync")
 db_engine = lazy_import("db.engine")
 models = lazy_import("db.models")
@@ -48,8 +48,8 @@ def build(drives: List[Path] = typer.Argument(..., help="Drive folders (docs/dri
           db_url: str = DB_OPTION,
           data: Optional[Path] = typer.Option(None, "--data", help="Data folder for the arrays (default: the one "
                                               "this DB recorded at its last build)."),
-          workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Worker processes (default: one "
-                                                "per drive, at most the CPU count; 1 builds in this process)."),
+          cluster: Optional[str] = CLUSTER_OPTION,
+          workers: Optional[int] = WORKERS_OPTION,
           rate_hz: float = typer.Option(2.0, "--rate-hz", help="Kept frames per second (paper: 2 Hz)."),
           resolution: float = typer.Option(0.25, "--resolution", help="BEV grid resolution of img-fft/img-music "
                                            "in metres per pixel."),
@@ -73,9 +73,9 @@ def build(drives: List[Path] = typer.Argument(..., help="Drive folders (docs/dri
         raise ValueError(f"--sync-window-s must be in (0, {MAX_SYNC_WINDOW_S:g}], got {sync_window_s}")
     options = buildup.BuildOptions(rate_hz=rate_hz, resolution_m=resolution,
                                    sync=sync.SyncConfig(window_s=sync_window_s))
-    n = workers if workers is not None else max(1, min(len(drives), os.cpu_count() or 1))
+    spec = cluster_spec.cluster_from_options(cluster, workers)
     with new_outputs(*db_paths(db_url), data, keep_filled=True):   # all failed: no empty DB or data folder
-        report = runner.run_build([str(d) for d in drives], db_url, data, options, workers=n,
+        report = runner.run_build([str(d) for d in drives], db_url, data, options, cluster=spec,
                                   import_truth=truth, progress=True, log=output.log)
         for r in report["drives"]:   # an offset at the window's edge is said even under --json (on stderr)
             note = buildup.window_edge_note(r.get("sync") or {})

@@ -12,8 +12,9 @@ from radarlabel.app import app
 from radarlabel.database import with_engine
 from radarlabel.lazy import lazy_import
 from radarlabel.new_outputs import new_outputs
-from radarlabel.options import DB_OPTION, JSON_OPTION, ConfigName, Format, Labels, Split
+from radarlabel.options import CLUSTER_OPTION, DB_OPTION, JSON_OPTION, ConfigName, Format, Labels, Split
 
+cluster_spec = lazy_import("cluster.spec")
 dataset = lazy_import("detector.dataset")
 evaluate = lazy_import("detector.evaluate")
 predict = lazy_import("detector.predict")
@@ -143,13 +144,15 @@ def predict_cmd(db_url: str = DB_OPTION,
                 threads: Optional[int] = typer.Option(None, "--threads", help="torch CPU threads."),
                 device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda (default: CUDA when "
                                                      "present)."),
+                cluster: Optional[str] = CLUSTER_OPTION,
                 as_json: bool = JSON_OPTION) -> None:
     """Run the detector on DB frames and store the boxes, with their six raw sigmas and the derived
     uncertainty, as a new model run (score >= 0.5, rotated NMS at IoU 0.0001)."""
     if batch < 1:
         raise ValueError(f"--batch must be positive, got {batch}")
     res = predict.predict(db_url, model, split.value if split else None, run_name=name, batch_size=batch,
-                          threads=threads, device=device, score_threshold=score_threshold)
+                          threads=threads, device=device, score_threshold=score_threshold,
+                          cluster=cluster_spec.cluster_from_options(cluster), log=output.log)
     if as_json:
         output.emit_json(res)
         return
