@@ -171,7 +171,8 @@ class DaskExecutor(Executor):
     def completed(self) -> Iterator[Task]:
         from distributed import as_completed
 
-        self._as_completed = as_completed([t._future for t in self._tasks.values()])  # type: ignore[attr-defined]
+        self._as_completed = as_completed([t._future for t in self._tasks.values()],  # type: ignore[attr-defined]
+                                          loop=self._client.loop)
         try:
             for future in self._as_completed:
                 task = self._tasks.pop(future.key)

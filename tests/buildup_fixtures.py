@@ -7,6 +7,7 @@ Import with `from buildup_fixtures import *` (pytest puts tests/ on sys.path).
 * `static_drive`: a 2 s drive where the ego and everything around it stand still (parked cars,
   poles, a wall), written with the simulator's own sensor models; no truth folder.
 * `built_moving`: `moving_drive` built once into a session DB (read-only use!).
+* `copy_built(src, dst)`: a private copy of a built DB and its data folder (arrays hard-linked).
 * `damaged_copy(src, dst, damage)`: a drive copy whose files are hard links except the damaged ones.
 """
 from __future__ import annotations
@@ -20,6 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from db.engine import open_db, run_write
+from db.ingest import upsert_drive
 from radarlabel.cli import main
 from sim.calibration import build_calibration
 from sim.radar_model import RadarConfig, RadarModel
@@ -32,7 +35,7 @@ MOVING = dict(seconds=3.0, scene="local", seed=2, calib_seconds=1.0)
 STATIC_SECONDS = 2.0
 
 __all__ = ["MOVING", "STATIC_SECONDS", "moving_drive", "static_drive", "built_moving", "damaged_copy",
-           "write_static_drive", "run_cli", "frame_rows"]
+           "write_static_drive", "run_cli", "frame_rows", "copy_built"]
 
 
 def write_static_drive(out: Path, seconds: float = STATIC_SECONDS, seed: int = 77) -> Path:
@@ -84,6 +87,26 @@ def frame_rows(db_path: Path) -> list[dict]:
                                              "ORDER BY drive_id, frame_index")]
     finally:
         con.close()
+
+
+def copy_built(src: dict, dst: Path) -> dict:
+    """A private copy of a built DB: the DB copied (sqlite backup), the arrays hard-linked, data_dir moved."""
+    dst.mkdir(parents=True)
+    db = dst / "db.sqlite"
+    with sqlite3.connect(src["db"]) as a, sqlite3.connect(db) as b:   # WAL-safe copy
+        a.backup(b)
+    data = dst / "data"
+    shutil.copytree(src["data"], data, copy_function=os.link)
+    con = sqlite3.connect(db)
+    names = [r[0] for r in con.execute("SELECT name FROM drives")]
+    con.close()
+    engine = open_db(str(db))
+    try:
+        for n in names:
+            run_write(engine, upsert_drive, n, data_dir=str(data / n))
+    finally:
+        engine.dispose()
+    return {"db": db, "data": data, "drive": src["drive"]}
 
 
 @pytest.fixture(scope="session")

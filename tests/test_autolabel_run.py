@@ -16,17 +16,16 @@ from pathlib import Path
 import buildup_fixtures
 import numpy as np
 import pytest
-from buildup_fixtures import run_cli
+from buildup_fixtures import copy_built, run_cli
 
 from autolabel.config import DEFAULT_CONFIG_PATH, PipelineConfig, load_autolabel_config
 from autolabel.fusion import fuse_detections
+from autolabel.label_runner import run_autolabel
 from autolabel.quality import choose_thresholds, write_thresholds
 from autolabel.radar_response import RadarFilterConfig
-from autolabel.label_runner import run_autolabel
 from autolabel.run import label_sweep, load_detectors, stage_path, sweep_problem
 from db import queries as q
 from db.engine import open_db, run_write
-from db.ingest import upsert_drive
 from geometry.boxes import enlarge_boxes, points_in_boxes, rotated_iou
 from geometry.frames import apply, invert
 from radar.grid import BEVGrid
@@ -36,26 +35,6 @@ from store.data_folder import load_array, load_sweep_arrays, npz_bytes, write_at
 moving_drive = buildup_fixtures.moving_drive
 built_moving = buildup_fixtures.built_moving
 REPO = Path(__file__).resolve().parent.parent
-
-
-def _copy_built(src: dict, dst: Path) -> dict:
-    """A private copy of a built DB: the DB copied (sqlite backup), the arrays hard-linked, data_dir moved."""
-    dst.mkdir(parents=True)
-    db = dst / "db.sqlite"
-    with sqlite3.connect(src["db"]) as a, sqlite3.connect(db) as b:   # WAL-safe copy
-        a.backup(b)
-    data = dst / "data"
-    shutil.copytree(src["data"], data, copy_function=os.link)
-    con = sqlite3.connect(db)
-    names = [r[0] for r in con.execute("SELECT name FROM drives")]
-    con.close()
-    engine = open_db(str(db))
-    try:
-        for n in names:
-            run_write(engine, upsert_drive, n, data_dir=str(data / n))
-    finally:
-        engine.dispose()
-    return {"db": db, "data": data, "drive": src["drive"]}
 
 
 def _auto_boxes(db: Path) -> list[dict]:
@@ -70,7 +49,7 @@ def _auto_boxes(db: Path) -> list[dict]:
 @pytest.fixture(scope="session")
 def labelled(tmp_path_factory, built_moving) -> dict:
     """built_moving copied and auto-labelled once (one worker); read-only for the tests below."""
-    d = _copy_built(built_moving, tmp_path_factory.mktemp("autolabel_run") / "labelled")
+    d = copy_built(built_moving, tmp_path_factory.mktemp("autolabel_run") / "labelled")
     d["report"] = run_autolabel(str(d["db"]), progress=False)
     return d
 
@@ -119,7 +98,7 @@ def test_pipeline_modules_read_no_truth():
 
 
 def test_rerun_leaves_reviewed_boxes_alone(tmp_path, labelled):
-    d = _copy_built(labelled, tmp_path / "rerun")
+    d = copy_built(labelled, tmp_path / "rerun")
     before = _auto_boxes(d["db"])
     assert len(before) >= 3
     a, b, c = before[0], before[1], before[2]
@@ -163,7 +142,7 @@ def _replace_sweep(path: Path, points: np.ndarray) -> str:
 
 
 def test_degenerate_sweeps_give_no_boxes_and_a_warning(tmp_path, labelled, caplog):
-    d = _copy_built(labelled, tmp_path / "degenerate")
+    d = copy_built(labelled, tmp_path / "degenerate")
     con = sqlite3.connect(d["db"])
     rows = con.execute("SELECT frames.id, sweep_path, drives.data_dir FROM frames JOIN drives ON drives.id = "
                        "frames.drive_id ORDER BY frame_index").fetchall()
@@ -313,7 +292,7 @@ def _alive(pid: int) -> bool:
 
 
 def test_killed_run_leaves_no_orphan_workers(tmp_path, labelled):
-    d = _copy_built(labelled, tmp_path / "kill")
+    d = copy_built(labelled, tmp_path / "kill")
     proc = subprocess.Popen([str(REPO / ".venv/bin/radarlabel"), "autolabel", "--db", str(d["db"]), "--workers", "2",
                              "--batch", "1", "--redo"], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
