@@ -84,15 +84,17 @@ def run_autolabel(db_url: str, cluster: ClusterSpec | None = None, config_path: 
         spec = cluster if cluster is not None and chunks else ClusterSpec("in-process")   # no work: no cluster
         tally = _Tally(len(frames), done, say, progress)
         try:
-            with open_executor(spec, say) as ex:
+            with open_executor(spec, say, preload=("autolabel.label_runner",)) as ex:
                 quiet = spec.kind != "in-process"
                 for c in chunks:
                     ex.submit(label_batch, c, cfg_path, sha, run, quiet, tag=c)
                 for task in ex.completed():
                     if task.error is not None:
                         raise task.error
-                    tally.add(_commit_batch(engine, run, cfg.pipeline.radar_format, task.tag, task.result()),
-                              in_process=not quiet)
+                    t1 = time.perf_counter()
+                    counts = _commit_batch(engine, run, cfg.pipeline.radar_format, task.tag, task.result())
+                    tally.totals["commit_s"] += time.perf_counter() - t1
+                    tally.add(counts, in_process=not quiet)
                 startup, label, n_workers = ex.startup_s, ex.label, ex.workers
         finally:
             tally.close()
@@ -242,7 +244,7 @@ class _Tally:
         self.totals: dict[str, float] = {
             "frames": n_frames, "already_labelled": done, "labelled": 0, "added": 0, "removed": 0, "retired": 0,
             "kept_reviewed": 0, "skipped_verified": 0, "fused": 0, "dropped_by_filter": 0,
-            "dropped_on_reviewed": 0, "label_seconds": 0.0}
+            "dropped_on_reviewed": 0, "label_seconds": 0.0, "commit_s": 0.0}
         self.warnings: list[str] = []
         self.errors: list[str] = []
         self.say = say
@@ -254,7 +256,7 @@ class _Tally:
     def add(self, r: dict, in_process: bool) -> None:
         """One batch's counts; a worker's warnings are logged here (the worker's logging is quiet)."""
         for k in self.totals:
-            if k not in ("frames", "already_labelled"):
+            if k not in ("frames", "already_labelled", "commit_s"):
                 self.totals[k] += r[k]
         if not in_process:
             for w in r["warnings"]:

@@ -78,10 +78,11 @@ def run_build(paths: list[str | Path], url: str, data_root: str | Path, options:
     say = log or (lambda m: None)
     spec = cluster or ClusterSpec("in-process")
     try:
-        with open_executor(spec, say) as ex:
+        with open_executor(spec, say, preload=("autolabel.runner",)) as ex:
             build = _Build(engine, ex, data_root, options or BuildOptions(), batch, import_truth, progress, say)
             build.run([st for st in states if st.report is None])
             startup, label, n_workers = ex.startup_s, ex.label, ex.workers
+            commit_s, committed = build.commit_s, build.committed
     finally:
         engine.dispose()
     reports = [st.report for st in states]
@@ -91,7 +92,7 @@ def run_build(paths: list[str | Path], url: str, data_root: str | Path, options:
             "frames_built": sum(int(r.get("frames_built", 0)) for r in reports if r),
             "frames": sum(int(r.get("frames", 0)) for r in reports if r),
             "cluster": label, "workers": n_workers, "cluster_startup_s": startup,
-            "wall_s": time.perf_counter() - t0}
+            "commit_s": commit_s, "frames_committed": committed, "wall_s": time.perf_counter() - t0}
 
 
 def _drive_states(paths: list[str | Path]) -> list[_DriveState]:
@@ -120,6 +121,8 @@ class _Build:
     progress: bool
     say: Callable[[str], None]
     bar: Any = None
+    commit_s: float = 0.0          # this process's time in DB writes (the single writer's load)
+    committed: int = 0
 
     def run(self, states: list[_DriveState]) -> None:
         """Submit every drive's plan, then its frame batches as the plan comes back; commit each
@@ -147,7 +150,9 @@ class _Build:
         try:
             if exc is not None:
                 raise exc
+            t0 = time.perf_counter()
             plan = commit_plan(self.engine, planned)
+            self.commit_s += time.perf_counter() - t0
         except PlanFailure as failure:
             record_plan_failure(self.engine, failure)
             self.failed(st, failure)
@@ -172,7 +177,11 @@ class _Build:
         try:
             if exc is not None:
                 raise exc
-            st.built += commit_frames(self.engine, st.plan, rows or [])
+            t0 = time.perf_counter()
+            n = commit_frames(self.engine, st.plan, rows or [])
+            self.commit_s += time.perf_counter() - t0
+            st.built += n
+            self.committed += n
         except Exception as err:  # noqa: BLE001 - a failed batch is reported, the rest goes on
             st.errors.append(f"frames {chunk[0].index}..{chunk[-1].index}: {exception_line(err)}")
         self.bar.update(len(chunk))

@@ -119,11 +119,25 @@ class InProcessExecutor(Executor):
         self._queue.clear()
 
 
+class _Preload:
+    """A Dask worker plugin that imports the stage's modules when a worker starts (also a worker
+    the nanny restarts), so the import time counts as start-up, not as the first task's work, and
+    a worker that cannot import them says so before any task runs."""
+
+    def __init__(self, modules: tuple[str, ...]) -> None:
+        self.modules = modules
+
+    def setup(self, worker: Any) -> None:
+        for name in self.modules:
+            importlib.import_module(name)
+
+
 class DaskExecutor(Executor):
     """Tasks on Dask distributed workers. A worker that dies mid-task is replaced (LocalCluster's
-    nanny restarts it) and the scheduler runs its tasks again elsewhere."""
+    nanny restarts it) and the scheduler runs its tasks again elsewhere. `preload` names the
+    modules every worker imports at start."""
 
-    def __init__(self, spec: ClusterSpec) -> None:
+    def __init__(self, spec: ClusterSpec, preload: tuple[str, ...] = ()) -> None:
         from distributed import Client, LocalCluster
 
         t0 = time.perf_counter()
@@ -131,7 +145,7 @@ class DaskExecutor(Executor):
         if spec.kind == "local":
             dashboard = ":0" if importlib.util.find_spec("bokeh") is not None else None
             self._cluster = LocalCluster(n_workers=spec.n_workers, threads_per_worker=1, processes=True,
-                                         dashboard_address=dashboard, silence_logs=logging.ERROR,
+                                         dashboard_address=dashboard, silence_logs=logging.CRITICAL,
                                          env=dict(WORKER_ENV))
             self._client = Client(self._cluster, set_as_default=False)
         else:
@@ -148,6 +162,8 @@ class DaskExecutor(Executor):
                 raise ConnectionError(f"the Dask scheduler at {spec.address} has no workers after "
                                       f"{WORKERS_TIMEOUT_S:g} s; start some with "
                                       f"`dask worker {spec.address}`") from None
+        if preload:
+            self._preload(preload, spec)
         self.workers = len(self._client.scheduler_info(n_workers=-1).get("workers", {}))
         self.label = f"{spec.label} ({self.workers} worker{'s' if self.workers != 1 else ''})"
         link = self._client.dashboard_link if (self._cluster is None or dashboard) else None
@@ -155,6 +171,17 @@ class DaskExecutor(Executor):
         self.startup_s = time.perf_counter() - t0
         self._tasks: dict[Any, Task] = {}
         self._as_completed: Any = None
+
+    def _preload(self, modules: tuple[str, ...], spec: ClusterSpec) -> None:
+        from distributed import WorkerPlugin
+
+        plugin = type("RadarlabelPreload", (_Preload, WorkerPlugin), {})(modules)
+        try:
+            self._client.register_plugin(plugin, name="radarlabel-preload")
+        except Exception as exc:  # noqa: BLE001 - one line instead of a worker's traceback
+            self.close()
+            raise RuntimeError(f"a Dask worker of {spec.label} cannot import {', '.join(modules)} "
+                               f"({exception_line(exc)}); install radarlabel on every worker") from None
 
     def submit(self, fn: Callable[..., Any], *args: Any, tag: Any = None) -> Task:
         task = Task(tag)
@@ -194,11 +221,13 @@ class DaskExecutor(Executor):
                 self._cluster.close()
 
 
-def open_executor(spec: ClusterSpec, log: Callable[[str], None] | None = None) -> Executor:
-    """The executor of `spec`; a Dask one says where its dashboard is."""
+def open_executor(spec: ClusterSpec, log: Callable[[str], None] | None = None,
+                  preload: tuple[str, ...] = ()) -> Executor:
+    """The executor of `spec`; a Dask one imports `preload` on its workers and says where its
+    dashboard is."""
     if spec.kind == "in-process":
         return InProcessExecutor()
-    ex = DaskExecutor(spec)
+    ex = DaskExecutor(spec, preload)
     if log is not None:
         dash = f"; dashboard {ex.dashboard}" if ex.dashboard else ""
         log(f"cluster: {ex.label}, started in {ex.startup_s:.1f} s{dash}")
