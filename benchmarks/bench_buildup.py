@@ -1,9 +1,9 @@
-"""Dataset buildup speed: frames per second of `radarlabel build`, one worker against all cores.
+"""Dataset buildup speed: frames per second of `radarlabel build` in one process.
 
 A short simulated drive (cached under RADARLABEL_BENCH_CACHE, default /tmp/radarlabel-bench) is
-hard-linked into N copies (N = the CPU count, at least 2), and the same build of all copies runs
-with one worker and with N workers into fresh databases, in the same run: frames/s of the whole
-build (validation, calibration, sync, arrays, DB) and the ratio. A second pair of rows isolates
+hard-linked into 2 copies, and the build of both runs in this process into fresh databases:
+frames/s of the whole build (validation, calibration, sync, arrays, DB). The build on Dask
+workers is measured by bench_cluster. A second pair of rows isolates
 the per-frame stage (radar formats + re-packed sweep + files): compute_all's shared range FFT,
 azimuth DFT and MUSIC against four separate compute_format calls.
 
@@ -50,11 +50,10 @@ def _copies(src: Path, root: Path, n: int) -> list[Path]:
     return out
 
 
-def _build(paths: list[Path], root: Path, workers: int) -> tuple[float, int]:
-    db = root / f"w{workers}.sqlite"
+def _build(paths: list[Path], root: Path) -> tuple[float, int]:
+    db = root / "build.sqlite"
     t0 = time.perf_counter()
-    rep = run_build([str(p) for p in paths], str(db), root / f"data{workers}", workers=workers, progress=False,
-                    import_truth=False)
+    rep = run_build([str(p) for p in paths], str(db), root / "data", progress=False, import_truth=False)
     wall = time.perf_counter() - t0
     assert rep["failed"] == 0, rep
     return wall, rep["frames_built"]
@@ -64,25 +63,21 @@ def run(quick: bool = False) -> dict:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     seconds = 3.0 if quick else 6.0
     src = _drive(seconds)
-    n = max(2, os.cpu_count() or 1)
+    n = 2
     rows = []
     rounds = 1 if quick else 2
-    rate: dict[int, list[float]] = {1: [], n: []}
+    rate: list[float] = []
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="bench-buildup-") as tmp:
         root = Path(tmp)
         paths = _copies(src, root, n)
-        for r in range(rounds):               # alternate, so machine load hits both alike
-            for w in ((1, n) if r % 2 == 0 else (n, 1)):
-                sub = root / f"r{r}"
-                sub.mkdir(exist_ok=True)
-                wall, frames = _build(paths, sub, w)
-                rate[w].append(frames / wall)
-                shutil.rmtree(sub)
-    r1, rn = statistics.median(rate[1]), statistics.median(rate[n])
-    rows.append(row(f"build of {n} drives of {seconds:g} s, {n} workers", rn, "frames/s", r1,
-                    "1 worker, same drives", higher_is_better=True))
-    rows.append(row(f"build, 1 worker ({n} drives, whole pipeline)", r1, "frames/s"))
+        for r in range(rounds):
+            sub = root / f"r{r}"
+            sub.mkdir(exist_ok=True)
+            wall, frames = _build(paths, sub)
+            rate.append(frames / wall)
+            shutil.rmtree(sub)
+    rows.append(row(f"build, in this process ({n} drives, whole pipeline)", statistics.median(rate), "frames/s"))
     # Per-frame radar stage: shared intermediate results against four separate formats.
     inp = open_inputs(src)
     adc = inp.drive.read_radar(10)
@@ -93,9 +88,8 @@ def run(quick: bool = False) -> dict:
     rows.append(row("four radar formats of one frame (compute_all, shared FFT/MUSIC)", shared * 1e3, "ms",
                     separate * 1e3, "four separate compute_format calls"))
     notes = (f"Drive: simulated local scene, {seconds:g} s + 1 s calibration, seed 21, built at 2 Hz "
-             f"({int(round(2 * seconds))} frames per drive), {rounds} alternating round(s) per setting, median. "
+             f"({int(round(2 * seconds))} frames per drive), {rounds} round(s), median. "
              "The build figures include validation of every file, calibration, clock sync, pairing, the four "
-             "radar formats and the sweep of each frame, atomic writes and the DB commits (workers are forked). "
-             f"Load average when the benchmark started: {load0:.1f} on {os.cpu_count()} cores; other work on the "
-             "machine takes cores from the parallel run.")
+             "radar formats and the sweep of each frame, atomic writes and the DB commits. "
+             f"Load average when the benchmark started: {load0:.1f} on {os.cpu_count()} cores.")
     return {"title": "Dataset buildup (radarlabel build)", "command": COMMAND, "rows": rows, "notes": notes}

@@ -239,3 +239,29 @@ def test_a_task_error_comes_back_as_from_the_call():
     assert got["ok"].result() == 7 and isinstance(got["bad"].error, ValueError)
     with pytest.raises(ValueError):
         got["bad"].result()
+
+
+def _predictions(db: Path, run: str) -> list[tuple]:
+    con = sqlite3.connect(db)
+    try:
+        return con.execute("SELECT f.frame_index, b.cx, b.cy, b.length, b.width, b.yaw, b.score, b.var_x, b.sigma_yaw "
+                           "FROM boxes b JOIN frames f ON f.id = b.frame_id JOIN model_runs m ON m.id = b.model_run_id "
+                           "WHERE b.source = 'prediction' AND m.name = ? ORDER BY f.frame_index, b.cx, b.cy",
+                           (run,)).fetchall()
+    finally:
+        con.close()
+
+
+def test_predict_on_dask_equals_in_process(tmp_path, capsys, built_moving, scheduler):
+    d = copy_built(built_moving, tmp_path / "predict")
+    model = REPO / "checkpoints" / "radar-cpu-small.pt"
+    here = _cli_json(capsys, "predict", "--db", d["db"], "--model", model, "--name", "here", "--batch", "2",
+                     "--score-threshold", "0.05")
+    there = _cli_json(capsys, "predict", "--db", d["db"], "--model", model, "--name", "there", "--batch", "2",
+                      "--score-threshold", "0.05", "--cluster", scheduler["address"])
+    assert here["cluster"] == "in this process" and there["cluster"].startswith("Dask scheduler tcp://")
+    a, b = _predictions(d["db"], "here"), _predictions(d["db"], "there")
+    assert len(a) == len(b) == here["predictions"] == there["predictions"] > 0
+    for x, y in zip(a, b, strict=True):
+        assert x[0] == y[0]
+        np.testing.assert_allclose(x[1:], y[1:], rtol=1e-4, atol=1e-5)
