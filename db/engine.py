@@ -16,12 +16,15 @@ import time
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator, TypeVar, cast
+from typing import Any, Callable, Iterable, Iterator, TypeVar, cast
 
-from sqlalchemy import create_engine, event, inspect
+from sqlalchemy import ColumnElement, Integer, String, any_, create_engine, event, inspect, literal
+from sqlalchemy import cast as sql_cast
+from sqlalchemy.dialects.postgresql import ARRAY
 from sqlalchemy.engine import Connection, CursorResult, Engine, Result, make_url
 from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.types import TypeEngine
 
 from db.errors import DatabaseBusyError, DBError, NotARadarlabelDBError, SchemaVersionError
 
@@ -70,6 +73,31 @@ def rowcount(result: Result[Any]) -> int:
     """The rows an UPDATE or DELETE matched (Session.execute is typed as returning a Result; for
     DML it is a CursorResult, which counts them)."""
     return cast(CursorResult[Any], result).rowcount
+
+
+SQLITE_IN_CHUNK = 900   # ids per IN list on SQLite (older builds allow 999 bound parameters)
+
+
+def id_filters(bind: Engine | Connection, column: ColumnElement[int], ids: Iterable[int]) -> list[ColumnElement[bool]]:
+    """WHERE clauses that together select the rows whose `column` is one of `ids` (run one query
+    per clause): on PostgreSQL a single `column = ANY(:array)`, one bound parameter however many
+    ids (a 25,000-id draw is one query, not 29 IN lists to render and parse); on SQLite IN lists
+    of SQLITE_IN_CHUNK ids. No clause for no ids."""
+    ids = [int(i) for i in ids]
+    if not ids:
+        return []
+    if bind.dialect.name == "postgresql":
+        return [column == any_(pg_array(ids, Integer()))]
+    return [column.in_(ids[i:i + SQLITE_IN_CHUNK]) for i in range(0, len(ids), SQLITE_IN_CHUNK)]
+
+
+def pg_array(values: Iterable[int | float | None], item_type: TypeEngine[Any]) -> ColumnElement[Any]:
+    """A PostgreSQL array of ints or floats as one bound parameter, sent as the array's text form
+    ('{1,2,NULL}') and cast: psycopg's list adapter quotes and regex-checks every element, which
+    for the arrays of a 25,000-frame draw costs more than the query. str() of a float is its
+    shortest round-trip form, so PostgreSQL reads back the same double."""
+    text = ",".join("NULL" if v is None else str(v) for v in values)
+    return sql_cast(literal("{" + text + "}", String()), ARRAY(item_type))
 
 
 def sqlite_path(url: str) -> Path | None:

@@ -12,12 +12,12 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
-from sqlalchemy import Float, Integer, and_, bindparam, cast, column, delete, exists, func, or_, select, update, values
+from sqlalchemy import Float, Integer, and_, bindparam, column, delete, exists, func, or_, select, update
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session, aliased
 
-from db.engine import rowcount
+from db.engine import id_filters, pg_array, rowcount
 from db.errors import HumanLabelsExistError, RecordNotFoundError
 from db.models import (
     ARRAY_KINDS,
@@ -236,36 +236,32 @@ def add_to_subset(session: Session, frame_ids: Sequence[int], priorities: Sequen
         raise ValueError("priorities must have one value per frame id")
     prio = dict(zip(frame_ids, priorities, strict=True)) if priorities is not None else {}
     already: set[int] = set()
-    for chunk in _chunks(list(frame_ids), 1000):
-        already.update(session.scalars(select(Frame.id).where(Frame.id.in_(chunk), Frame.in_subset.is_(True))))
+    for where in id_filters(session.get_bind(), Frame.id, frame_ids):
+        already.update(session.scalars(select(Frame.id).where(where, Frame.in_subset.is_(True))))
     start = (session.scalar(select(func.max(Frame.subset_order))) or 0) + 1
     seen: set[int] = set()
-    rows: list[dict[str, Any]] = []
+    rows: list[tuple[int, int, float | None]] = []   # (frame id, subset_order, subset_priority)
     for fid in frame_ids:
         if fid in already or fid in seen:
             continue
         seen.add(fid)
         p = prio.get(fid)
-        rows.append({"b_id": int(fid), "b_order": start + len(rows), "b_prio": None if p is None else float(p)})
-    if rows and session.get_bind().dialect.name == "postgresql":
-        _subset_from_values(session, rows)
-    elif rows:
-        t = table(Frame)
-        session.execute(t.update().where(t.c.id == bindparam("b_id"))
-                        .values(in_subset=True, subset_order=bindparam("b_order"),
-                                subset_priority=bindparam("b_prio")), rows)
-    return len(rows)
-
-
-def _subset_from_values(session: Session, rows: list[dict[str, Any]]) -> None:
-    """PostgreSQL: one UPDATE ... FROM (VALUES ...) per chunk, not one statement per frame, so
-    the statement-level counter triggers (migration 0004) run once per chunk."""
+        rows.append((int(fid), start + len(rows), None if p is None else float(p)))
+    rows.sort()   # id order: the heap and the primary-key index are visited in order
     t = table(Frame)
-    for chunk in _chunks(rows, 5000):
-        v = values(column("b_id", Integer), column("b_order", Integer), column("b_prio", Float),
-                   name="v").data([(r["b_id"], r["b_order"], r["b_prio"]) for r in chunk])
+    if rows and session.get_bind().dialect.name == "postgresql":
+        # One UPDATE ... FROM unnest(three arrays) for the whole draw: three bound parameters
+        # (nothing rendered per row) and one run of the statement-level counter triggers (0004).
+        cols = (column("b_id", Integer), column("b_order", Integer), column("b_prio", Float))
+        arrays = (pg_array((r[k] for r in rows), c.type) for k, c in enumerate(cols))
+        v = func.unnest(*arrays).table_valued(*cols).render_derived(name="v")
         session.execute(t.update().where(t.c.id == v.c.b_id)
-                        .values(in_subset=True, subset_order=v.c.b_order, subset_priority=cast(v.c.b_prio, Float)))
+                        .values(in_subset=True, subset_order=v.c.b_order, subset_priority=v.c.b_prio))
+    elif rows:
+        session.execute(t.update().where(t.c.id == bindparam("b_id"))
+                        .values(in_subset=True, subset_order=bindparam("b_order"), subset_priority=bindparam("b_prio")),
+                        [{"b_id": i, "b_order": o, "b_prio": p} for i, o, p in rows])
+    return len(rows)
 
 
 def set_split(session: Session, frame_ids: Sequence[int], split: str | None) -> int:

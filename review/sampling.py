@@ -38,12 +38,11 @@ from sqlalchemy.orm import Session
 
 from autolabel.config import AutolabelConfig, load_autolabel_config
 from db import queries as q
-from db.engine import run_write, session_scope
+from db.engine import id_filters, run_write, session_scope
 from db.models import Box, Drive, Frame, ModelRun
 
 SCORE_MARGIN = 0.1     # label score within this above pipeline.min_score: doubtful
 AUC_MARGIN = 0.005     # AUC within this above radar_filter.auc_threshold: doubtful
-_CHUNK = 900
 
 
 @dataclass
@@ -88,43 +87,44 @@ def _quotas(sizes: dict[int, int], have: dict[int, int], fraction: float, need: 
 
 def _draw(indices: np.ndarray, in_subset: np.ndarray, quota: int, rng: np.random.Generator) -> tuple[list[int], int]:
     """Positions (into the drive's index-sorted frames) of `quota` new frames, one per time bin,
-    avoiding neighbours of subset frames where the bin allows. Returns (positions, relaxed)."""
+    avoiding neighbours of subset frames where the bin allows. Returns (positions, relaxed).
+    Plain Python lists inside: a bin holds a few frames, where numpy's per-call cost dominates."""
     n = len(indices)
+    idx: list[int] = indices.tolist()
     taken = set(indices[in_subset].tolist())
     chosen: list[int] = []
     relaxed = 0
-    free = ~in_subset.copy()
-    edges = np.floor(np.arange(quota + 1) * n / max(quota, 1)).astype(int)
+    free: list[bool] = (~in_subset).tolist()
+    edges: list[int] = np.floor(np.arange(quota + 1) * n / max(quota, 1)).astype(int).tolist()
     carry = 0
     for k in range(quota):
-        lo, hi = edges[k], edges[k + 1]
-        cand = np.flatnonzero(free[lo:hi]) + lo
+        cand = [p for p in range(edges[k], edges[k + 1]) if free[p]]
         want = 1 + carry
         carry = 0
         for _ in range(want):
-            if not len(cand):
+            if not cand:
                 carry += 1
                 break
-            ok = [p for p in cand if indices[p] - 1 not in taken and indices[p] + 1 not in taken]
+            ok = [p for p in cand if idx[p] - 1 not in taken and idx[p] + 1 not in taken]
             if ok:
-                p = int(ok[int(rng.integers(len(ok)))])
+                p = ok[int(rng.integers(len(ok)))]
             else:
-                p = int(cand[int(rng.integers(len(cand)))])
+                p = cand[int(rng.integers(len(cand)))]
                 relaxed += 1
             chosen.append(p)
-            taken.add(int(indices[p]))
+            taken.add(idx[p])
             free[p] = False
-            cand = cand[cand != p]
+            cand.remove(p)
     if carry:  # bins that ran out of frames: take any frame left, non-adjacent first
-        rest = np.flatnonzero(free)
+        rest = np.flatnonzero(np.array(free, dtype=bool))
         rng.shuffle(rest)
-        for p in sorted(rest.tolist(), key=lambda p: (indices[p] - 1 in taken or indices[p] + 1 in taken)):
+        for p in sorted(rest.tolist(), key=lambda p: (idx[p] - 1 in taken or idx[p] + 1 in taken)):
             if carry == 0:
                 break
-            if indices[p] - 1 in taken or indices[p] + 1 in taken:
+            if idx[p] - 1 in taken or idx[p] + 1 in taken:
                 relaxed += 1
             chosen.append(int(p))
-            taken.add(int(indices[p]))
+            taken.add(idx[p])
             carry -= 1
     return chosen, relaxed
 
@@ -187,34 +187,41 @@ def doubt_scores(session: Session, frame_ids: Iterable[int], *, score_margin: fl
     +1 when the LiDAR detectors disagree on a box, plus (1 - lowest label score) / 2 as a
     tie-break. 0 for a frame without auto boxes."""
     ids = list(frame_ids)
-    out = {i: 0.0 for i in ids}
-    for st in range(0, len(ids), _CHUNK):
-        rows = session.execute(
-            select(Box.frame_id, Box.score, Box.auc, Box.provenance, Box.model_run_id)
-            .where(Box.frame_id.in_(ids[st:st + _CHUNK]), Box.source == "auto", Box.deleted_at.is_(None))).all()
-        cuts = run_cuts(session, (r[4] for r in rows))
-        per: dict[int, list[tuple[float | None, bool, bool, bool]]] = {}
-        for fid, score, auc, prov, run_id in rows:
+    conn = session.connection()   # Core rows: a draw reads the boxes of ~25,000 frames
+    cuts: dict[int | None, Cuts] = {}
+    acc: dict[int, list[Any]] = {}   # frame id -> [lowest score, near score cut, near AUC cut, disagree]
+    for where in id_filters(conn, Box.frame_id, ids):
+        # One row per frame, run and provenance: the cuts are per run, so "some box is near its
+        # run's cut" is "the run's lowest value is"; boxes without provenance collapse to one row.
+        groups = conn.execute(select(Box.frame_id, Box.model_run_id, Box.provenance, func.min(Box.score),
+                                     func.min(Box.auc))
+                              .where(where, Box.source == "auto", Box.deleted_at.is_(None))
+                              .group_by(Box.frame_id, Box.model_run_id, Box.provenance)).all()
+        missing = {g[1] for g in groups} - cuts.keys()
+        if missing:
+            cuts.update(run_cuts(session, missing))
+        for fid, run_id, prov, score, auc in groups:
             c = cuts[run_id]
-            per.setdefault(fid, []).append((score, score is not None and score < c.min_score + score_margin,
-                                            auc is not None and auc < c.auc_threshold + auc_margin,
-                                            _disagree(prov)))
-        for fid, boxes in per.items():
-            scores = [b[0] for b in boxes if b[0] is not None]
-            lo = min(scores) if scores else 1.0
-            reasons = sum(1.0 for k in (1, 2, 3) if any(b[k] for b in boxes))
-            out[fid] = reasons + 0.5 * (1.0 - min(max(lo, 0.0), 1.0))
+            a = acc.setdefault(fid, [None, False, False, False])
+            if score is not None:
+                a[0] = score if a[0] is None else min(a[0], score)
+                a[1] = a[1] or score < c.min_score + score_margin
+            a[2] = a[2] or (auc is not None and auc < c.auc_threshold + auc_margin)
+            a[3] = a[3] or _disagree(prov)
+    out = {i: 0.0 for i in ids}
+    for fid, (lo, *reasons) in acc.items():
+        lo = 1.0 if lo is None else lo
+        out[fid] = float(sum(reasons)) + 0.5 * (1.0 - min(max(lo, 0.0), 1.0))
     return out
 
 
-def adjacent_pairs(session: Session) -> int:
-    """Pairs of subset frames that are neighbours in their drive (index differs by 1)."""
-    n = 0
-    for (drive_id,) in session.execute(select(Drive.id)):
-        idx = np.array(session.scalars(select(Frame.index).where(Frame.drive_id == drive_id, Frame.in_subset.is_(True))
-                                       .order_by(Frame.index)).all(), dtype=np.int64)
-        n += int((np.diff(idx) == 1).sum()) if len(idx) > 1 else 0
-    return n
+def subset_size_and_adjacent_pairs(session: Session) -> tuple[int, int]:
+    """(frames in the subset, pairs of them that are neighbours in their drive: index differs by
+    1), in one query."""
+    prev = func.lag(Frame.index).over(partition_by=Frame.drive_id, order_by=Frame.index)
+    gaps = select((Frame.index - prev).label("gap")).where(Frame.in_subset.is_(True)).subquery()
+    n, adj = session.execute(select(func.count(), func.count().filter(gaps.c.gap == 1)).select_from(gaps)).one()
+    return int(n), int(adj)
 
 
 def sample_subset(engine: Engine, fraction: float, *, seed: int = 0, doubtful_first: bool = False,
@@ -243,7 +250,7 @@ def sample_subset(engine: Engine, fraction: float, *, seed: int = 0, doubtful_fi
             warnings.append(f"the subset already holds {before} frames ({100.0 * before / total:.1f} %), more than "
                             f"{100 * fraction:.1f} %; a re-run never removes frames")
         with session_scope(engine) as s:
-            adj = adjacent_pairs(s)
+            _n, adj = subset_size_and_adjacent_pairs(s)
         return SampleReport(fraction, total, target, before, 0, before, adj, 0, 0, {}, warnings)
     if fraction > 0.5:
         warnings.append(f"a fraction of {fraction:.2f} cannot avoid adjacent frames (more than every other frame); "
@@ -259,8 +266,8 @@ def sample_subset(engine: Engine, fraction: float, *, seed: int = 0, doubtful_fi
                                                              "before": int(have.get(drive_id, 0)), "added": quota}
             if quota <= 0:
                 continue
-            rows = s.execute(select(Frame.id, Frame.index, Frame.in_subset).where(Frame.drive_id == drive_id)
-                             .order_by(Frame.index)).all()
+            rows = s.connection().execute(select(Frame.id, Frame.index, Frame.in_subset)   # Core rows, not ORM
+                                          .where(Frame.drive_id == drive_id).order_by(Frame.index)).all()
             ids = np.array([r[0] for r in rows], dtype=np.int64)
             idx = np.array([r[1] for r in rows], dtype=np.int64)
             ins = np.array([bool(r[2]) for r in rows], dtype=bool)
@@ -280,7 +287,6 @@ def sample_subset(engine: Engine, fraction: float, *, seed: int = 0, doubtful_fi
     if relaxed and fraction <= 0.5:
         warnings.append(f"{relaxed} frame(s) had to be taken next to a subset frame (their time bins had no other)")
     with session_scope(engine) as s:
-        adj = adjacent_pairs(s)
-        after = int(s.scalar(select(func.count()).select_from(Frame).where(Frame.in_subset.is_(True))) or 0)
+        after, adj = subset_size_and_adjacent_pairs(s)
     return SampleReport(fraction, total, target, before, int(added), after, adj, relaxed,
                         sum(1 for i in new_ids if doubt[i] >= 1.0), per_drive, warnings)
