@@ -96,7 +96,8 @@ def pg_array(values: Iterable[int | float | None], item_type: TypeEngine[Any]) -
     ('{1,2,NULL}') and cast: psycopg's list adapter quotes and regex-checks every element, which
     for the arrays of a 25,000-frame draw costs more than the query. str() of a float is its
     shortest round-trip form, so PostgreSQL reads back the same double."""
-    text = ",".join("NULL" if v is None else str(v) for v in values)
+    vals = list(values)
+    text = ",".join(map(str, vals)) if None not in vals else ",".join("NULL" if v is None else str(v) for v in vals)
     return sql_cast(literal("{" + text + "}", String()), ARRAY(item_type))
 
 

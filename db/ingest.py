@@ -12,7 +12,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
-from sqlalchemy import Float, Integer, and_, bindparam, column, delete, exists, func, or_, select, update
+from sqlalchemy import Float, Integer, and_, column, delete, exists, func, or_, select, update
+from sqlalchemy import table as sa_table
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session, aliased
@@ -247,21 +248,37 @@ def add_to_subset(session: Session, frame_ids: Sequence[int], priorities: Sequen
         seen.add(fid)
         p = prio.get(fid)
         rows.append((int(fid), start + len(rows), None if p is None else float(p)))
-    rows.sort()   # id order: the heap and the primary-key index are visited in order
+    rows.sort()   # id order: the table and the primary-key index are visited in order
+    if rows:
+        _write_subset(session, rows)
+    return len(rows)
+
+
+_SUBSET_DRAW = "radarlabel_subset_draw"   # SQLite: the connection's temp table of the rows to write
+
+
+def _write_subset(session: Session, rows: list[tuple[int, int, float | None]]) -> None:
+    """Set (in_subset, subset_order, subset_priority) of many frames with one UPDATE ... FROM: the
+    rows come from unnest(three arrays) on PostgreSQL (three bound parameters, nothing rendered
+    per row, one run of the statement-level counter triggers of 0004), from a temp table filled by
+    one executemany on SQLite (half the time of one UPDATE per frame; 0001's row triggers still
+    count each frame)."""
     t = table(Frame)
-    if rows and session.get_bind().dialect.name == "postgresql":
-        # One UPDATE ... FROM unnest(three arrays) for the whole draw: three bound parameters
-        # (nothing rendered per row) and one run of the statement-level counter triggers (0004).
-        cols = (column("b_id", Integer), column("b_order", Integer), column("b_prio", Float))
+    cols = (column("b_id", Integer), column("b_order", Integer), column("b_prio", Float))
+    conn = session.connection()
+    if conn.dialect.name == "postgresql":
         arrays = (pg_array((r[k] for r in rows), c.type) for k, c in enumerate(cols))
         v = func.unnest(*arrays).table_valued(*cols).render_derived(name="v")
-        session.execute(t.update().where(t.c.id == v.c.b_id)
-                        .values(in_subset=True, subset_order=v.c.b_order, subset_priority=v.c.b_prio))
-    elif rows:
-        session.execute(t.update().where(t.c.id == bindparam("b_id"))
-                        .values(in_subset=True, subset_order=bindparam("b_order"), subset_priority=bindparam("b_prio")),
-                        [{"b_id": i, "b_order": o, "b_prio": p} for i, o, p in rows])
-    return len(rows)
+    else:
+        conn.exec_driver_sql(f"CREATE TEMP TABLE IF NOT EXISTS {_SUBSET_DRAW} "
+                             "(b_id INTEGER PRIMARY KEY, b_order INTEGER NOT NULL, b_prio REAL)")
+        conn.exec_driver_sql(f"DELETE FROM temp.{_SUBSET_DRAW}")
+        conn.exec_driver_sql(f"INSERT INTO temp.{_SUBSET_DRAW} VALUES (?, ?, ?)", rows)
+        v = sa_table(_SUBSET_DRAW, *cols, schema="temp")
+    session.execute(t.update().where(t.c.id == v.c.b_id)
+                    .values(in_subset=True, subset_order=v.c.b_order, subset_priority=v.c.b_prio))
+    if conn.dialect.name != "postgresql":
+        conn.exec_driver_sql(f"DROP TABLE temp.{_SUBSET_DRAW}")
 
 
 def set_split(session: Session, frame_ids: Sequence[int], split: str | None) -> int:
