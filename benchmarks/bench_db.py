@@ -18,6 +18,8 @@ SQLite and on PostgreSQL.
   frames and boxes tables whole is the reference: no operation may come near it.
 
 Run alone: .venv/bin/python -m benchmarks.run --only bench_db --out /tmp/bench_db.md
+One part alone (JSON on stdout): .venv/bin/python -m benchmarks.bench_db --only sample --reps 3
+(or --only hot).
 """
 from __future__ import annotations
 
@@ -256,6 +258,23 @@ def _run_child(op: str, db_url: str, out_dir: str | None = None) -> dict:
     return res
 
 
+def _bulk_child(backend: str, url: str, op: str, tmp: Path) -> dict:
+    """One bulk operation in a fresh child: an export into a scratch folder, the subset draw on a
+    subset-free copy of the DB (both removed afterwards)."""
+    out_dir = copy = None
+    if op.startswith("export"):
+        out_dir = str(tmp / f"export-{backend}-{time.monotonic_ns()}")
+    if op == "sample":
+        copy = url = _subset_free_copy(backend, url, tmp)
+    try:
+        return _run_child(op, url, out_dir)
+    finally:
+        if out_dir:
+            shutil.rmtree(out_dir, ignore_errors=True)
+        if copy:
+            _drop_copy(backend, copy)
+
+
 # ----------------------------------------------------------------------------- hot queries
 def _hot_fns(engine, rng: random.Random) -> dict:
     """name -> (fast fn, naive fn or None) for the label tool's per-action queries."""
@@ -344,7 +363,8 @@ def _hot_fns(engine, rng: random.Random) -> dict:
 
 
 # ----------------------------------------------------------------------------- the benchmark
-def run(quick: bool = False) -> dict:
+def run(quick: bool = False, only: str | None = None, reps: int = 3) -> dict:
+    """The whole benchmark, or with `only` one part of it (see _measure_only)."""
     t_start = time.perf_counter()
     path, fill = cached_db()
     backends = {"sqlite": str(path)}
@@ -357,6 +377,8 @@ def run(quick: bool = False) -> dict:
         print(f"bench_db: PostgreSQL part not run: {pg_error}", file=sys.stderr)
     tmp = Path(tempfile.mkdtemp(prefix="bench-db-"))
     try:
+        if only:
+            return _measure_only(only, reps, backends, tmp)
         return _measure(quick, path, fill, backends, pg_error, pg_load_s, tmp, t_start)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -364,30 +386,45 @@ def run(quick: bool = False) -> dict:
             pg_drop_database(backends["postgresql"])
 
 
+ONLY_PARTS = ("sample", "hot")
+
+
+def _measure_only(part: str, reps: int, backends: dict, tmp: Path) -> dict:
+    """One part alone, for checking a change to it: 'sample' is the 25 % subset draw, `reps` runs
+    per backend, each in a fresh child on a subset-free copy, the backends alternating (seconds);
+    'hot' is the label tool's hot queries, fast calls only, interleaved (median ms)."""
+    names = list(backends)
+    if part == "sample":
+        runs: dict[str, list[float]] = {b: [] for b in names}
+        for r in range(reps):
+            for b in (names if r % 2 == 0 else names[::-1]):
+                runs[b].append(_bulk_child(b, backends[b], "sample", tmp)["seconds"])
+        return {f"{b}: subset draw s": {"median": statistics.median(v), "runs": v} for b, v in runs.items()}
+    if part == "hot":
+        engines = {b: open_db(u) for b, u in backends.items()}
+        try:
+            fns = {(b, what): fast for b, eng in engines.items()
+                   for what, (fast, _naive) in _hot_fns(eng, random.Random(0)).items()}
+            med = interleaved_medians(fns, {k: max(3, reps) if "exact" in k[1] else 41 for k in fns}, warmup=1)
+        finally:
+            for eng in engines.values():
+                eng.dispose()
+        return {f"{b}: {what} ms": 1000.0 * v for (b, what), v in med.items()}
+    raise ValueError(f"--only must be one of {', '.join(ONLY_PARTS)}, got {part!r}")
+
+
 def _measure(quick: bool, path: Path, fill: dict, backends: dict, pg_error: str | None, pg_load_s: float | None,
              tmp: Path, t_start: float) -> dict:
     names = list(backends)
     # 1. Memory and bulk operations, each in a fresh child process, backends alternating.
-    # runs per bulk operation: the PostgreSQL subset draw takes about a minute (see the notes), so
-    # it runs twice in a full run; the exports three times
+    # runs per bulk operation: the subset draw twice in a full run (each needs a fresh copy of the
+    # DB), the exports three times
     bulk_reps = {"sample": 1, "export-json": 1, "export-kitti": 1} if quick else \
         {"sample": 2, "export-json": 3, "export-kitti": 3}
     children: dict[tuple[str, str], list[dict]] = {}
 
     def child(backend: str, op: str) -> None:
-        url = backends[backend]
-        out_dir = copy = None
-        if op.startswith("export"):
-            out_dir = str(tmp / f"export-{backend}-{time.monotonic_ns()}")
-        if op == "sample":
-            copy = url = _subset_free_copy(backend, url, tmp)
-        try:
-            children.setdefault((backend, op), []).append(_run_child(op, url, out_dir))
-        finally:
-            if out_dir:
-                shutil.rmtree(out_dir, ignore_errors=True)
-            if copy:
-                _drop_copy(backend, copy)
+        children.setdefault((backend, op), []).append(_bulk_child(backend, backends[backend], op, tmp))
 
     for op in ("naive", "stream", "next_unverified", "next_frame", "frame_boxes", "summary", "summary_exact"):
         for b in names:
@@ -478,11 +515,12 @@ def _measure(quick: bool, path: Path, fill: dict, backends: dict, pg_error: str 
     pg_part = (f"PostgreSQL: a new database on {where}, loaded with the same rows by COPY in {pg_load_s:.0f} s; "
                "summaries, training set, export and subset size agree between the backends. "
                if pg_error is None else f"PostgreSQL part NOT run: {pg_error}. ")
-    pg_sample = ("On PostgreSQL the subset draw adds its "
-                 f"{children[(names[-1], 'sample')][0]['frames']:,} frames with one UPDATE ... FROM (VALUES ...) per "
-                 "5,000 frames (db.ingest.add_to_subset), and the counters follow by statement-level triggers "
-                 "(migration 0004: one net delta per counter row per statement; before it, a row trigger updated the "
-                 "same few counter rows once per frame, 44.8 s for this draw). " if len(names) == 2 else "")
+    pg_sample = ("The subset draw writes its "
+                 f"{children[(names[-1], 'sample')][0]['frames']:,} frames with one UPDATE ... FROM "
+                 "(db.ingest.add_to_subset): from unnest(arrays) on PostgreSQL, where the counters follow by "
+                 "statement-level triggers (migration 0004: one net delta per counter row per statement; before it, "
+                 "a row trigger updated the same few counter rows once per frame, 44.8 s for this draw), from a temp "
+                 "table on SQLite (row triggers). " if len(names) == 2 else "")
     notes = (f"SQLite file in WAL mode (synchronous=FULL), {path.stat().st_size / 2**20:.0f} MiB: {stats['frames']:,} "
              f"frames in {stats['drives']} drives, {stats['boxes']:,} box rows (auto, human corrections/additions, "
              f"predictions on the test split), {stats['subset']:,} frames in the subset, {stats['verified']:,} "
@@ -515,11 +553,13 @@ def main() -> int:
     ap.add_argument("--db")
     ap.add_argument("--out-dir")
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--only", choices=ONLY_PARTS, help="run one part alone: the subset draw or the hot queries")
+    ap.add_argument("--reps", type=int, default=3, help="with --only: subset draws per backend")
     args = ap.parse_args()
     if args.child:
         print(json.dumps(_child(args.child, args.db, args.out_dir)))
         return 0
-    print(json.dumps(run(quick=args.quick), indent=1))
+    print(json.dumps(run(quick=args.quick, only=args.only, reps=args.reps), indent=1))
     return 0
 
 

@@ -23,7 +23,7 @@ from sqlalchemy import cast as sql_cast
 from sqlalchemy.dialects.postgresql import ARRAY
 from sqlalchemy.engine import Connection, CursorResult, Engine, Result, make_url
 from sqlalchemy.exc import DBAPIError
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.orm import QueryableAttribute, Session, sessionmaker
 from sqlalchemy.types import TypeEngine
 
 from db.errors import DatabaseBusyError, DBError, NotARadarlabelDBError, SchemaVersionError
@@ -78,7 +78,8 @@ def rowcount(result: Result[Any]) -> int:
 SQLITE_IN_CHUNK = 900   # ids per IN list on SQLite (older builds allow 999 bound parameters)
 
 
-def id_filters(bind: Engine | Connection, column: ColumnElement[int], ids: Iterable[int]) -> list[ColumnElement[bool]]:
+def id_filters(bind: Engine | Connection, column: ColumnElement[int] | QueryableAttribute[int],
+               ids: Iterable[int]) -> list[ColumnElement[bool]]:
     """WHERE clauses that together select the rows whose `column` is one of `ids` (run one query
     per clause): on PostgreSQL a single `column = ANY(:array)`, one bound parameter however many
     ids (a 25,000-id draw is one query, not 29 IN lists to render and parse); on SQLite IN lists

@@ -17,6 +17,7 @@ from sqlalchemy import table as sa_table
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session, aliased
+from sqlalchemy.sql.expression import FromClause
 
 from db.engine import id_filters, pg_array, rowcount
 from db.errors import HumanLabelsExistError, RecordNotFoundError
@@ -266,6 +267,7 @@ def _write_subset(session: Session, rows: list[tuple[int, int, float | None]]) -
     t = table(Frame)
     cols = (column("b_id", Integer), column("b_order", Integer), column("b_prio", Float))
     conn = session.connection()
+    v: FromClause
     if conn.dialect.name == "postgresql":
         arrays = (pg_array((r[k] for r in rows), c.type) for k, c in enumerate(cols))
         v = func.unnest(*arrays).table_valued(*cols).render_derived(name="v")

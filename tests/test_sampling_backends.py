@@ -4,6 +4,8 @@ keeps the trigger counters equal to a recount; with more frames than one SQLite 
 (db.engine.SQLITE_IN_CHUNK), so the chunked reads and the set-based writes of a real draw run."""
 from __future__ import annotations
 
+from typing import Any
+
 import db_fixtures
 import pytest
 from db_fixtures import BACKENDS, add_drive, auto_box, pg_create_database, pg_drop_database
@@ -55,7 +57,7 @@ def _fill(engine) -> None:
     run_write(engine, boxes)
 
 
-def _subset(engine) -> list[tuple[str, int, int, float]]:
+def _subset(engine) -> list[tuple[Any, ...]]:
     with session_scope(engine) as s:
         return [tuple(r) for r in s.execute(
             select(Drive.name, Frame.index, Frame.subset_order, Frame.subset_priority).join(Drive)
