@@ -12,12 +12,14 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
-from sqlalchemy import Float, Integer, and_, bindparam, cast, column, delete, exists, func, or_, select, update, values
+from sqlalchemy import Float, Integer, and_, column, delete, exists, func, or_, select, update
+from sqlalchemy import table as sa_table
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session, aliased
+from sqlalchemy.sql.expression import FromClause
 
-from db.engine import rowcount
+from db.engine import id_filters, pg_array, rowcount
 from db.errors import HumanLabelsExistError, RecordNotFoundError
 from db.models import (
     ARRAY_KINDS,
@@ -236,36 +238,49 @@ def add_to_subset(session: Session, frame_ids: Sequence[int], priorities: Sequen
         raise ValueError("priorities must have one value per frame id")
     prio = dict(zip(frame_ids, priorities, strict=True)) if priorities is not None else {}
     already: set[int] = set()
-    for chunk in _chunks(list(frame_ids), 1000):
-        already.update(session.scalars(select(Frame.id).where(Frame.id.in_(chunk), Frame.in_subset.is_(True))))
+    for where in id_filters(session.get_bind(), Frame.id, frame_ids):
+        already.update(session.scalars(select(Frame.id).where(where, Frame.in_subset.is_(True))))
     start = (session.scalar(select(func.max(Frame.subset_order))) or 0) + 1
     seen: set[int] = set()
-    rows: list[dict[str, Any]] = []
+    rows: list[tuple[int, int, float | None]] = []   # (frame id, subset_order, subset_priority)
     for fid in frame_ids:
         if fid in already or fid in seen:
             continue
         seen.add(fid)
         p = prio.get(fid)
-        rows.append({"b_id": int(fid), "b_order": start + len(rows), "b_prio": None if p is None else float(p)})
-    if rows and session.get_bind().dialect.name == "postgresql":
-        _subset_from_values(session, rows)
-    elif rows:
-        t = table(Frame)
-        session.execute(t.update().where(t.c.id == bindparam("b_id"))
-                        .values(in_subset=True, subset_order=bindparam("b_order"),
-                                subset_priority=bindparam("b_prio")), rows)
+        rows.append((int(fid), start + len(rows), None if p is None else float(p)))
+    rows.sort()   # id order: the table and the primary-key index are visited in order
+    if rows:
+        _write_subset(session, rows)
     return len(rows)
 
 
-def _subset_from_values(session: Session, rows: list[dict[str, Any]]) -> None:
-    """PostgreSQL: one UPDATE ... FROM (VALUES ...) per chunk, not one statement per frame, so
-    the statement-level counter triggers (migration 0004) run once per chunk."""
+_SUBSET_DRAW = "radarlabel_subset_draw"   # SQLite: the connection's temp table of the rows to write
+
+
+def _write_subset(session: Session, rows: list[tuple[int, int, float | None]]) -> None:
+    """Set (in_subset, subset_order, subset_priority) of many frames with one UPDATE ... FROM: the
+    rows come from unnest(three arrays) on PostgreSQL (three bound parameters, nothing rendered
+    per row, one run of the statement-level counter triggers of 0004), from a temp table filled by
+    one executemany on SQLite (half the time of one UPDATE per frame; 0001's row triggers still
+    count each frame)."""
     t = table(Frame)
-    for chunk in _chunks(rows, 5000):
-        v = values(column("b_id", Integer), column("b_order", Integer), column("b_prio", Float),
-                   name="v").data([(r["b_id"], r["b_order"], r["b_prio"]) for r in chunk])
-        session.execute(t.update().where(t.c.id == v.c.b_id)
-                        .values(in_subset=True, subset_order=v.c.b_order, subset_priority=cast(v.c.b_prio, Float)))
+    cols = (column("b_id", Integer), column("b_order", Integer), column("b_prio", Float))
+    conn = session.connection()
+    v: FromClause
+    if conn.dialect.name == "postgresql":
+        arrays = (pg_array((r[k] for r in rows), c.type) for k, c in enumerate(cols))
+        v = func.unnest(*arrays).table_valued(*cols).render_derived(name="v")
+    else:
+        conn.exec_driver_sql(f"CREATE TEMP TABLE IF NOT EXISTS {_SUBSET_DRAW} "
+                             "(b_id INTEGER PRIMARY KEY, b_order INTEGER NOT NULL, b_prio REAL)")
+        conn.exec_driver_sql(f"DELETE FROM temp.{_SUBSET_DRAW}")
+        conn.exec_driver_sql(f"INSERT INTO temp.{_SUBSET_DRAW} VALUES (?, ?, ?)", rows)
+        v = sa_table(_SUBSET_DRAW, *cols, schema="temp")
+    session.execute(t.update().where(t.c.id == v.c.b_id)
+                    .values(in_subset=True, subset_order=v.c.b_order, subset_priority=v.c.b_prio))
+    if conn.dialect.name != "postgresql":
+        conn.exec_driver_sql(f"DROP TABLE temp.{_SUBSET_DRAW}")
 
 
 def set_split(session: Session, frame_ids: Sequence[int], split: str | None) -> int:
