@@ -15,6 +15,7 @@ from sqlalchemy.exc import DBAPIError
 from db import queries as q
 from db.engine import head_revision, make_engine, open_db, run_write, session_scope, upgrade
 from db.models import AuditLog, Base
+from db.runs import labelled_frames, mark_labelled
 
 # The fixtures of tests/db_fixtures.py this module uses (by parameter name): the engine on each backend.
 pg_schema_template = db_fixtures.pg_schema_template
@@ -109,6 +110,7 @@ def test_upgrade_of_a_db_with_labels_loses_nothing(db_url):
         new_meta = MetaData()
         new_meta.reflect(bind=conn)
         assert "gold_reviews" in new_meta.tables and "lidar_points" in new_meta.tables["boxes"].c
+        assert conn.execute(text("SELECT count(*) FROM autolabel_frames")).scalar() == 0   # 0005: new and empty
         assert conn.execute(text("SELECT count(*) FROM boxes WHERE lidar_points IS NOT NULL")).scalar() == 0
     assert after == before, "the upgrade changed or lost rows"
     engine.dispose()
@@ -124,6 +126,10 @@ def test_upgrade_of_a_db_with_labels_loses_nothing(db_url):
     # New revision's table works, and the triggers survived the upgrade.
     gold = run_write(engine, q.assign_gold_review, 1, gold_annotator="bob")
     assert gold.original_annotator_id == 1
+    run_write(engine, mark_labelled, 2, 1, "ab" * 32, 3)      # 0005's marks work on the upgraded rows
+    run_write(engine, mark_labelled, 2, 1, "cd" * 32, 1)      # a rerun refreshes, never duplicates
+    with session_scope(engine) as s:
+        assert labelled_frames(s, 1) == {2: "cd" * 32}
     with pytest.raises(DBAPIError, match="append-only"):
         with engine.begin() as conn:
             conn.execute(text("DELETE FROM audit_log"))
