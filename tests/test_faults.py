@@ -30,10 +30,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from buildup_fixtures import *  # noqa: F403
-from buildup_fixtures import frame_rows, run_cli
+from buildup_fixtures import copy_built, frame_rows, run_cli
 from labeltool_fixtures import *  # noqa: F403
 from sqlalchemy import select
-from test_autolabel_run import _copy_built
 
 from autolabel.label_runner import REVIEWED_IOU
 from autolabel.run import stage_path
@@ -228,7 +227,7 @@ def _reviewed(db: Path) -> list[dict]:
 
 
 def test_autolabel_killed_mid_run_loses_no_review_and_resumes_without_duplicates(tmp_path, built_moving):
-    d = _copy_built(built_moving, tmp_path / "al")
+    d = copy_built(built_moving, tmp_path / "al")
     db = d["db"]
     frames = _frames(db)
     assert len(frames) == 6
@@ -556,7 +555,7 @@ def test_build_into_a_read_only_data_folder(tmp_path, built_moving):
 
 
 def test_autolabel_with_a_read_only_data_folder_stops_with_one_message(tmp_path, built_moving):
-    d = _copy_built(built_moving, tmp_path / "al")
+    d = copy_built(built_moving, tmp_path / "al")
     before = set(Path(d["data"]).rglob("*"))
     with _read_only(Path(d["data"])):
         p = _run_unprivileged([RL, "autolabel", "--db", str(d["db"])])
@@ -637,7 +636,7 @@ def test_busy_write_is_retried_with_backoff_then_reported(project):
 
 @SQLITE_PROJECT
 def test_busy_database_from_the_cli_and_from_the_label_tool(tmp_path, built_moving, project):
-    d = _copy_built(built_moving, tmp_path / "busy")
+    d = copy_built(built_moving, tmp_path / "busy")
     with write_locked(d["db"]):   # the CLI: default policy, 5 attempts after the 2 s SQLite busy timeout each
         t0 = time.monotonic()
         p = subprocess.run([RL, "sample", "--db", str(d["db"]), "--fraction", "0.5"], capture_output=True, text=True,
