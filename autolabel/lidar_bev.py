@@ -40,6 +40,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from autolabel.point_checks import non_finite_rows
 from autolabel.tta import TTA_VARIANTS, augment_points, unaugment_boxes
 from detector.config import DetectorConfig
 from geometry.boxes import mirror_boxes_y, normalize_boxes, rotate_boxes_90
@@ -101,7 +102,9 @@ class BEVRaster:
         pts = np.asarray(points, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] < 3 or len(pts) == 0:
             return out
-        pts = pts[np.isfinite(pts[:, :min(4, pts.shape[1])]).all(axis=1)]
+        finite = non_finite_rows(pts, min(4, pts.shape[1]))
+        if finite is not None:
+            pts = pts[finite]
         h, res = self.half_extent, self.resolution
         # Row/col of each point: the same mapping as BEVGrid.xy_to_rc in the grid frame.
         r = np.floor((h - pts[:, 0]) / res).astype(np.int64)
@@ -250,6 +253,7 @@ class LidarBEVDetector:
         self.nms_iou = float(nms_iou)
         self.meta = dict(meta or {})
         self.checkpoint = checkpoint
+        self._fast: tuple[Any, Any] | None = None   # detector.net_inference.inference_network(net), made on first use
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike | None = None, config: LidarBEVConfig | None = None
@@ -269,17 +273,39 @@ class LidarBEVDetector:
                    c.score_threshold, c.nms_iou, blob.get("meta"), str(p))
 
     # -- inference
+    def _inference_net(self) -> tuple[Any, Any]:
+        """(input norm, rest) of the prediction copy of the network (BatchNorm folded,
+        channels_last: detector.net_inference), made once; self.net stays as loaded."""
+        if self._fast is None:
+            from detector.net_inference import inference_network
+
+            self._fast = inference_network(self.net)
+        return self._fast
+
+    def _normalised(self, images: np.ndarray) -> np.ndarray:
+        """uint8 (B, 3, N, N) -> the network's input norm of images / 255, float32."""
+        import torch
+
+        norm, _ = self._inference_net()
+        with torch.inference_mode():
+            return norm(torch.from_numpy(np.ascontiguousarray(images)).float().mul_(1.0 / 255.0)).numpy()
+
     def _forward(self, images: np.ndarray) -> list[np.ndarray]:
         """uint8 (B, 3, N, N) -> per image (M, 6) boxes in the LiDAR frame (of that image)."""
+        return self._forward_normalised(self._normalised(images))
+
+    def _forward_normalised(self, x_norm: np.ndarray) -> list[np.ndarray]:
+        """float32 (B, 3, N, N), the input norm's output -> per image (M, 6) boxes, LiDAR frame."""
         # torch loads here, not at the top: autolabel.config imports this module and the review layer
         # reads that config without ever running a network
         import torch
 
         from detector.decode import decode_outputs
 
-        x = torch.from_numpy(np.ascontiguousarray(images)).float().mul_(1.0 / 255.0)
+        _, body = self._inference_net()
+        x = torch.from_numpy(x_norm).contiguous(memory_format=torch.channels_last)
         with torch.inference_mode():
-            out = self.net(x)
+            out = body(x)
         dets = decode_outputs(out, self.cfg, self.anchors, score_threshold=self.score_threshold,
                               nms_iou=self.nms_iou)
         res = []
@@ -301,14 +327,15 @@ class LidarBEVDetector:
                    variants: Sequence[tuple[int, bool]] = TTA_VARIANTS) -> list[np.ndarray]:
         """The detection sets of the TTA variants, each mapped back to the original frame.
 
-        batched: rasterise once, permute pixels per variant (exact, `augment_bev`), one
-        forward pass for all; otherwise autolabel.tta.run_tta's path (transform the points,
+        batched: rasterise (and apply the input norm) once, permute pixels per variant (exact,
+        `augment_bev`), one forward pass for all; otherwise autolabel.tta.run_tta's path (transform the points,
         rasterise and run each variant alone), the reference the tests compare with.
         """
         if not batched:
             pts = np.asarray(points, dtype=np.float64)
             return [unaugment_boxes(self.detect(augment_points(pts, v)), v) for v in variants]
-        base = self.raster.rasterize(points)
-        stack = np.stack([augment_bev(base, v) for v in variants])
-        found = self._forward(stack)
+        # The input norm is pointwise: normalised once, then permuted (the same numbers as
+        # normalising each permuted image).
+        base = self._normalised(self.raster.rasterize(points)[None])[0]
+        found = self._forward_normalised(np.stack([augment_bev(base, v) for v in variants]))
         return [unaugment_boxes(f, v) if len(f) else np.zeros((0, 6)) for f, v in zip(found, variants, strict=True)]

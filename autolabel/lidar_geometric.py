@@ -60,6 +60,7 @@ from autolabel.lidar_box_fit import ClusterFit, fit_cluster_box, lshape_yaw
 from autolabel.lidar_geometric_config import REASONS, GeometricDetectorConfig
 from autolabel.lidar_ground import GroundPlane, cluster_points, remove_ground
 from autolabel.lidar_sweep_maps import FreeSpaceMap, OcclusionMap, SweepContext
+from autolabel.point_checks import non_finite_rows, xyz_extent
 from geometry.boxes import nms_rotated, points_in_boxes
 
 __all__ = ["GeometricDetectorConfig", "GroundPlane", "ClusterFit", "GeometricDetector",
@@ -82,15 +83,15 @@ def _clean(points: ArrayLike) -> np.ndarray | None:
     if arr.ndim != 2 or arr.shape[1] < 3:
         log.warning("LiDAR sweep must have shape (P, >=3), got %s: no boxes", arr.shape)
         return None
-    finite = np.isfinite(arr[:, :3]).all(axis=1)
-    if not finite.all():
+    finite = non_finite_rows(arr)
+    if finite is not None:
         bad = int((~finite).sum())
         if bad == len(arr):
             log.warning("LiDAR sweep has no finite point (%d non-finite): no boxes", bad)
             return None
         log.warning("LiDAR sweep has %d non-finite points of %d; they are dropped", bad, len(arr))
         arr = arr[finite]
-    if float(np.ptp(arr[:, :3], axis=0).max()) < 1e-3:
+    if xyz_extent(arr) < 1e-3:
         log.warning("LiDAR sweep is degenerate (all %d points at one spot): no boxes", len(arr))
         return None
     return arr

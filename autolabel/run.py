@@ -53,6 +53,7 @@ from autolabel.config import AutolabelConfig, load_autolabel_config
 from autolabel.fusion import FusedDetections, fuse_detections
 from autolabel.lidar_bev import LidarBEVDetector
 from autolabel.lidar_geometric import GeometricDetector
+from autolabel.point_checks import non_finite_rows, xyz_extent
 from autolabel.radar_response import radar_response_auc
 from autolabel.tta import run_tta
 from autolabel.workers import init_worker_process
@@ -118,7 +119,8 @@ class FrameLabels:
 def sweep_problem(points: ArrayLike, min_points: int = 100) -> tuple[np.ndarray | None, str | None]:
     """(clean points, None) or (None, reason) for a sweep (P, >=3) that cannot be labelled.
 
-    Non-finite rows are dropped (the reason then says so only when too few remain).
+    Non-finite rows are dropped (the reason then says so only when too few remain), non-finite
+    extra columns (intensity) set to 0. A float64 sweep that needs neither comes back as is.
     """
     try:
         pts = np.asarray(points, dtype=np.float64)
@@ -128,13 +130,15 @@ def sweep_problem(points: ArrayLike, min_points: int = 100) -> tuple[np.ndarray 
         return None, f"sweep has shape {pts.shape}, not (P, >=3)"
     if len(pts) == 0:
         return None, "sweep has no points"
-    ok = np.isfinite(pts[:, :3]).all(axis=1)
-    if not ok.any():
-        return None, f"sweep has no finite point ({len(pts)} rows of NaN/inf)"
-    pts = pts[ok]
-    if pts.shape[1] > 3:
+    ok = non_finite_rows(pts)
+    if ok is not None:
+        if not ok.any():
+            return None, f"sweep has no finite point ({len(pts)} rows of NaN/inf)"
+        pts = pts[ok]
+    if pts.shape[1] > 3 and not np.isfinite(pts[:, 3:]).all():
+        pts = pts if ok is not None else pts.copy()   # never write into the caller's array
         pts[:, 3:] = np.nan_to_num(pts[:, 3:], nan=0.0, posinf=0.0, neginf=0.0)
-    if float(np.ptp(pts[:, :3], axis=0).max()) < 1e-3:
+    if xyz_extent(pts) < 1e-3:
         return None, f"all {len(pts)} points of the sweep lie at one spot"
     if len(pts) < min_points:
         return None, f"sweep has only {len(pts)} finite points (< {min_points})"

@@ -70,7 +70,8 @@ def decode_outputs(out: HeadOutput, cfg: DetectorConfig, anchors: AnchorSet | No
     with torch.no_grad():
         scores_all = torch.sigmoid(out.obj.detach().float()).flatten(1).cpu().numpy()
         reg_all = out.reg.detach().float().permute(0, 1, 3, 4, 2).flatten(1, 3).cpu().numpy()
-        sig_all = torch.exp(out.log_sigma.detach().float()).permute(0, 1, 3, 4, 2).flatten(1, 3).cpu().numpy()
+        sig_all = (torch.exp(out.log_sigma.detach().float()).permute(0, 1, 3, 4, 2).flatten(1, 3).cpu().numpy()
+                   if cfg.use_variance else None)
     result = []
     for b in range(scores_all.shape[0]):
         sc = apply_calibration(scores_all[b], calibration)
@@ -82,7 +83,7 @@ def decode_outputs(out: HeadOutput, cfg: DetectorConfig, anchors: AnchorSet | No
         boxes = decode(offs, a)
         keep = nms_rotated(boxes, sc[idx], iou)
         boxes, offs, a, sc_k = boxes[keep], offs[keep], a[keep], sc[idx][keep]
-        if cfg.use_variance:
+        if sig_all is not None:
             raw = sig_all[b, idx][keep].astype(np.float64)
             unc = box_uncertainty(offs, raw, a, cfg.sl1_beta)
         else:

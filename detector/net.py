@@ -164,6 +164,10 @@ class DetectorNet(nn.Module):
             self.head.bias.copy_(bias.reshape(-1))
 
     def forward(self, x: torch.Tensor) -> HeadOutput:
+        return self.split_head(self.head_map(x))
+
+    def head_map(self, x: torch.Tensor) -> torch.Tensor:
+        """The head's raw output (B, A, 1 + 2 * NUM_REG, H, W) for input x (B, C, ...)."""
         want = self.cfg.input_shape
         if x.ndim != 4 or tuple(x.shape[1:]) != want:
             raise ValueError(f"{self.cfg.data_format} input must be (B, {want[0]}, {want[1]}, {want[2]}), "
@@ -175,9 +179,16 @@ class DetectorNet(nn.Module):
             raise RuntimeError(f"head features {tuple(f.shape[-2:])} do not match the head grid {self.head_shape}")
         y = self.head(self.neck(f))
         b, _, h, w = y.shape
-        y = y.view(b, self.num_anchors, 1 + 2 * NUM_REG, h, w)
-        log_sigma = soft_clamp(y[:, :, 1 + NUM_REG:], self.cfg.log_sigma_min, self.cfg.log_sigma_max)
-        return HeadOutput(y[:, :, 0], y[:, :, 1:1 + NUM_REG], log_sigma)
+        return y.view(b, self.num_anchors, 1 + 2 * NUM_REG, h, w)
+
+    def split_head(self, y: torch.Tensor, log_sigma: bool = True) -> HeadOutput:
+        """head_map's output as HeadOutput. log_sigma False (prediction without variance, which
+        never reads it) skips its soft clamp: HeadOutput.log_sigma is then empty (B, A, 6, 0, 0)."""
+        if log_sigma:
+            s = soft_clamp(y[:, :, 1 + NUM_REG:], self.cfg.log_sigma_min, self.cfg.log_sigma_max)
+        else:
+            s = y.new_empty((y.shape[0], y.shape[1], NUM_REG, 0, 0))
+        return HeadOutput(y[:, :, 0], y[:, :, 1:1 + NUM_REG], s)
 
 
 def build_network(cfg: DetectorConfig) -> DetectorNet:

@@ -56,7 +56,9 @@ def apply(t: np.ndarray, points: np.ndarray) -> np.ndarray:
     if pts.ndim != 2 or pts.shape[1] < 3:
         raise ValueError(f"points must have shape (N, >=3), got {pts.shape}")
     out = pts.copy()
-    out[:, :3] = pts[:, :3] @ t[:3, :3].T + t[:3, 3]
+    rotated = pts[:, :3] @ t[:3, :3].T
+    for k in range(3):   # column by column: numpy broadcasts over a 3-wide row several times slower
+        np.add(rotated[:, k], t[k, 3], out=out[:, k])
     return out
 
 
