@@ -188,10 +188,10 @@ def fuse_detections(sets: Mapping[str, Sequence[np.ndarray]], config: FusionConf
     rank[order] = np.arange(len(order))
     inv = rank[inv.reshape(-1)]
     ub, us = boxes[first[order]], scores[first[order]]
+    iou = rotated_iou(ub, ub)
     kept, decayed = soft_nms_rotated(ub, us, iou_threshold=cfg.soft_nms_iou,
                                      sigma=cfg.soft_nms_sigma, method=cfg.soft_nms_method,
-                                     score_threshold=cfg.soft_nms_score_threshold)
-    iou = rotated_iou(ub, ub)
+                                     score_threshold=cfg.soft_nms_score_threshold, iou=iou)
     seeds: list[int] = []
     seed_scores: list[float] = []
     for i, sc in zip(kept, decayed, strict=True):

@@ -193,6 +193,28 @@ def _iou_from_inter(inter: np.ndarray, area_a: np.ndarray, area_b: np.ndarray) -
     return np.clip(inter / union, 0.0, 1.0)
 
 
+class _Reach:
+    """What the IoU prefilter needs of a set of boxes (N, 5): centres, bounding-circle radii,
+    axis-aligned half extents, areas."""
+
+    def __init__(self, boxes: np.ndarray) -> None:
+        self.xy = boxes[:, 0:2]
+        self.r = 0.5 * np.hypot(boxes[:, 2], boxes[:, 3])
+        c, s = np.abs(np.cos(boxes[:, 4])), np.abs(np.sin(boxes[:, 4]))
+        self.e = 0.5 * np.stack([c * boxes[:, 2] + s * boxes[:, 3], s * boxes[:, 2] + c * boxes[:, 3]], 1)
+        self.area = boxes[:, 2] * boxes[:, 3]
+
+    def near(self, blk: slice, other: "_Reach") -> np.ndarray:
+        """(rows of blk, M) bool: the pairs whose bounding circles and axis-aligned boxes overlap."""
+        dx = self.xy[blk, 0:1] - other.xy[None, :, 0]
+        dy = self.xy[blk, 1:2] - other.xy[None, :, 1]
+        rsum = self.r[blk, None] + other.r[None, :]
+        near = (dx * dx + dy * dy) < rsum * rsum
+        near &= np.abs(dx) < self.e[blk, 0:1] + other.e[None, :, 0]
+        near &= np.abs(dy) < self.e[blk, 1:2] + other.e[None, :, 1]
+        return near
+
+
 def rotated_iou(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     """(N, M) float64 intersection-over-union of every box in `a` with every box in `b`.
 
@@ -207,29 +229,15 @@ def rotated_iou(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     out = np.zeros((n, m))
     if n == 0 or m == 0:
         return out
-    ra = 0.5 * np.hypot(a[:, 2], a[:, 3])
-    rb = 0.5 * np.hypot(b[:, 2], b[:, 3])
-    # Axis-aligned half extents of each rotated rectangle.
-    ea = 0.5 * np.stack([np.abs(np.cos(a[:, 4])) * a[:, 2] + np.abs(np.sin(a[:, 4])) * a[:, 3],
-                         np.abs(np.sin(a[:, 4])) * a[:, 2] + np.abs(np.cos(a[:, 4])) * a[:, 3]], 1)
-    eb = 0.5 * np.stack([np.abs(np.cos(b[:, 4])) * b[:, 2] + np.abs(np.sin(b[:, 4])) * b[:, 3],
-                         np.abs(np.sin(b[:, 4])) * b[:, 2] + np.abs(np.cos(b[:, 4])) * b[:, 3]], 1)
-    area_a, area_b = a[:, 2] * a[:, 3], b[:, 2] * b[:, 3]
+    ra, rb = _Reach(a), _Reach(b)
     rows = max(1, _PREFILTER_BLOCK // m)
     for s in range(0, n, rows):
-        blk = slice(s, min(n, s + rows))
-        dx = a[blk, 0:1] - b[None, :, 0]
-        dy = a[blk, 1:2] - b[None, :, 1]
-        rsum = ra[blk, None] + rb[None, :]
-        near = ((dx * dx + dy * dy) < rsum * rsum)
-        near &= np.abs(dx) < ea[blk, 0:1] + eb[None, :, 0]
-        near &= np.abs(dy) < ea[blk, 1:2] + eb[None, :, 1]
-        ii, jj = np.nonzero(near)
+        ii, jj = np.nonzero(ra.near(slice(s, min(n, s + rows)), rb))
         if len(ii) == 0:
             continue
         ii += s
         inter = _intersection_area_pairs(a[ii], b[jj])
-        out[ii, jj] = _iou_from_inter(inter, area_a[ii], area_b[jj])
+        out[ii, jj] = _iou_from_inter(inter, ra.area[ii], rb.area[jj])
     return out
 
 
@@ -274,20 +282,33 @@ def nms_rotated(boxes: ArrayLike, scores: ArrayLike, iou_threshold: float) -> np
     order = np.argsort(-s, kind="stable")
     if len(b) == 0:
         return order.astype(np.int64)
-    iou = rotated_iou(b[order], b[order])
-    alive = np.ones(len(b), dtype=bool)
+    # Only a higher-scoring box suppresses, so only the pairs (i, j > i) in score order are
+    # clipped (as rotated_iou(bo, bo) would, IoU of i with j): most boxes overlap nothing.
+    bo = b[order]
+    n = len(bo)
+    reach = _Reach(bo)
+    suppress = np.zeros((n, n), dtype=bool)
+    rows = max(1, _PREFILTER_BLOCK // n)
+    for r0 in range(0, n, rows):
+        r1 = min(n, r0 + rows)
+        ii, jj = np.nonzero(reach.near(slice(r0, r1), reach) & (np.arange(n)[None, :] > np.arange(r0, r1)[:, None]))
+        if len(ii):
+            ii += r0
+            iou = _iou_from_inter(_intersection_area_pairs(bo[ii], bo[jj]), reach.area[ii], reach.area[jj])
+            suppress[ii, jj] = iou > iou_threshold
+    alive = np.ones(n, dtype=bool)
     keep = []
-    for i in range(len(b)):
+    for i in range(n):
         if not alive[i]:
             continue
         keep.append(i)
-        alive &= ~(iou[i] > iou_threshold)
+        alive &= ~suppress[i]
         alive[i] = False
     return order[np.array(keep, dtype=np.int64)]
 
 
 def soft_nms_rotated(boxes: ArrayLike, scores: ArrayLike, iou_threshold: float = 0.9, sigma: float = 0.5,
-                     method: str = "gaussian", score_threshold: float = 1e-3
+                     method: str = "gaussian", score_threshold: float = 1e-3, iou: np.ndarray | None = None
                      ) -> tuple[np.ndarray, np.ndarray]:
     """Soft-NMS (Bodla et al., 2017) on rotated IoU: decay overlapping scores instead of deleting.
 
@@ -297,7 +318,8 @@ def soft_nms_rotated(boxes: ArrayLike, scores: ArrayLike, iou_threshold: float =
       gaussian: exp(-IoU_i**2 / sigma)
     Boxes whose score drops below `score_threshold` are discarded. `iou_threshold=0` gives
     Bodla's Gaussian exactly (every overlapping box decays); the paper fuses its 16 LiDAR
-    detection sets at threshold 0.9, where only near-duplicates decay.
+    detection sets at threshold 0.9, where only near-duplicates decay. `iou`: the boxes'
+    rotated_iou(boxes, boxes), when the caller has it already.
 
     Returns (kept_indices, new_scores): indices into the input in the order they were picked
     (descending decayed score) and their decayed scores, aligned with kept_indices.
@@ -311,7 +333,10 @@ def soft_nms_rotated(boxes: ArrayLike, scores: ArrayLike, iou_threshold: float =
     n = len(b)
     if n == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0)
-    iou = rotated_iou(b, b)
+    if iou is None:
+        iou = rotated_iou(b, b)
+    elif iou.shape != (n, n):
+        raise ValueError(f"soft-NMS iou must be ({n}, {n}) for {n} boxes, got {iou.shape}")
     remaining = s >= score_threshold
     kept, kept_scores = [], []
     while remaining.any():
