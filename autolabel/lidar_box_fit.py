@@ -264,7 +264,9 @@ def _reject_cluster(xy: np.ndarray, height: float, cfg: GeometricDetectorConfig)
         return "too_low"
     if height > cfg.max_height:
         return "too_tall"
-    if math.hypot(*np.ptp(xy, axis=0)) < cfg.min_extent:  # the longest rotated side is at most the diagonal
+    # the longest rotated side is at most the diagonal (np.ptp per column: numpy reduces an (n, 2)
+    # array along its rows several times slower)
+    if math.hypot(np.ptp(xy[:, 0]), np.ptp(xy[:, 1])) < cfg.min_extent:
         return "too_small"
     return None
 

@@ -205,11 +205,11 @@ def label_sweep(points_lidar: ArrayLike, T_radar_lidar: ArrayLike, radar_image_d
         ground = -cfg.geometric.sensor_height
         kb = fused.boxes[kept_idx]
         reach = 0.5 * np.hypot(kb[:, 2], kb[:, 3])
-        near = np.zeros(len(pts), bool)
+        sub = pts[(pts[:, 2] > ground + cfg.geometric.ground_threshold) & (pts[:, 2] < ground + 4.6)]
+        near = np.zeros(len(sub), bool)
         for b, r in zip(kb, reach, strict=True):          # cheap bounding-circle pre-selection
-            near |= (pts[:, 0] - b[0]) ** 2 + (pts[:, 1] - b[1]) ** 2 <= r * r
-        sub = pts[near]
-        sub = sub[(sub[:, 2] > ground + cfg.geometric.ground_threshold) & (sub[:, 2] < ground + 4.6)]
+            near |= (sub[:, 0] - b[0]) ** 2 + (sub[:, 1] - b[1]) ** 2 <= r * r
+        sub = sub[near]
         inside = points_in_boxes(sub[:, :2], kb) if len(sub) else np.zeros((0, len(kb)), bool)
         n_pts[kept_idx] = inside.sum(axis=0)
         dz = float(np.asarray(T_radar_lidar)[2, 3])

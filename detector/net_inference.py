@@ -1,12 +1,13 @@
 """A prediction-only copy of a detector.net.DetectorNet that runs faster on a CPU.
 
-Three changes, none of which alters the predictions (only float rounding, ~1e-6):
+Four changes, none of which alters the predictions (only float rounding, ~1e-6):
 - every BatchNorm2d that follows a Conv2d (ConvNormReLU, a bottleneck's last conv, its
   shortcut) is folded into that convolution's weights and bias (eval mode: the norm is
   a fixed per-channel affine map) and replaced by nn.Identity: one pass over each feature
   map fewer;
 - the weights are in channels_last memory format, which oneDNN's CPU convolutions and
   max-pooling run much faster on with this network's narrow layers (12 to 96 channels);
+- the stem's 3x3 / stride 2 max-pool is `MaxPool3s2` (exact);
 - without variance (DetectorConfig.use_variance False) the log-sigmas, which decoding then
   ignores, are not computed.
 The input norm (before the zero-padded 7x7 stem) is not folded, which would change the
@@ -20,11 +21,12 @@ from __future__ import annotations
 import copy
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from detector.net import DetectorNet, HeadOutput
 
-__all__ = ["PredictionNet", "fold_batchnorm", "inference_network"]
+__all__ = ["MaxPool3s2", "PredictionNet", "fold_batchnorm", "inference_network"]
 
 
 def _folded(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> nn.Conv2d:
@@ -71,12 +73,44 @@ class PredictionNet(nn.Module):
         return self.net.split_head(self.net.head_map(x), log_sigma=self.net.cfg.use_variance)
 
 
+class MaxPool3s2(nn.Module):
+    """nn.MaxPool2d(3, 2, 1) as two separable passes over even/odd rows and columns: the same
+    maxima (bit for bit), without the index tensor torch's CPU kernel also writes. Odd sizes
+    go to torch's kernel."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.shape[-2] % 2 or x.shape[-1] % 2:
+            return F.max_pool2d(x, 3, 2, 1)
+        # output i covers rows 2i-1, 2i, 2i+1: odd[i-1], even[i], odd[i] (row -1 is padding)
+        ev, od = x[..., 0::2, :], x[..., 1::2, :]
+        r = torch.maximum(ev, od)
+        r[..., 1:, :] = torch.maximum(r[..., 1:, :], od[..., :-1, :])
+        ev, od = r[..., 0::2], r[..., 1::2]
+        c = torch.maximum(ev, od)
+        c[..., 1:] = torch.maximum(c[..., 1:], od[..., :-1])
+        return c
+
+
+def _is_pool3s2(m: nn.Module) -> bool:
+    return (isinstance(m, nn.MaxPool2d) and not m.ceil_mode and not m.return_indices
+            and all(_pair(getattr(m, a)) == v for a, v in
+                    (("kernel_size", (3, 3)), ("stride", (2, 2)), ("padding", (1, 1)), ("dilation", (1, 1)))))
+
+
+def _pair(v: object) -> tuple:
+    return tuple(v) if isinstance(v, (tuple, list)) else (v, v)
+
+
 def inference_network(net: DetectorNet) -> tuple[nn.Module, PredictionNet]:
     """(input norm, the rest): fold_batchnorm(net) in channels_last without gradients, its
     input norm split off (nn.Identity in the rest). Feed the rest the input norm's output in
     channels_last (x.contiguous(memory_format=torch.channels_last)), under torch.inference_mode()."""
     fast = fold_batchnorm(net)
     assert isinstance(fast, DetectorNet)
+    for mod in fast.modules():
+        for name, child in mod._modules.items():
+            if child is not None and _is_pool3s2(child):
+                mod._modules[name] = MaxPool3s2()
     norm = fast.input_norm
     fast.input_norm = nn.Identity()  # type: ignore[assignment]
     fast = fast.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
