@@ -21,7 +21,7 @@ from detector.config import DetectorConfig
 from detector.net import HeadOutput
 from detector.platt import apply_calibration
 from detector.uncertainty import box_uncertainty
-from geometry.boxes import nms_rotated, normalize_boxes
+from geometry.boxes import nms_rotated_groups, normalize_boxes
 
 __all__ = ["Detections", "UNCERTAINTY_COLUMNS", "RAW_SIGMA_COLUMNS", "decode_outputs"]
 
@@ -72,17 +72,18 @@ def decode_outputs(out: HeadOutput, cfg: DetectorConfig, anchors: AnchorSet | No
         reg_all = out.reg.detach().float().permute(0, 1, 3, 4, 2).flatten(1, 3).cpu().numpy()
         sig_all = (torch.exp(out.log_sigma.detach().float()).permute(0, 1, 3, 4, 2).flatten(1, 3).cpu().numpy()
                    if cfg.use_variance else None)
-    result = []
+    cands = []
     for b in range(scores_all.shape[0]):
         sc = apply_calibration(scores_all[b], calibration)
         idx = np.nonzero(sc >= thr)[0]
         if len(idx) > cfg.pre_nms_top_k:
             idx = idx[np.argsort(-sc[idx], kind="stable")[:cfg.pre_nms_top_k]]
         offs = reg_all[b, idx].astype(np.float64)
-        a = anc[idx]
-        boxes = decode(offs, a)
-        keep = nms_rotated(boxes, sc[idx], iou)
-        boxes, offs, a, sc_k = boxes[keep], offs[keep], a[keep], sc[idx][keep]
+        cands.append((idx, sc[idx], offs, anc[idx], decode(offs, anc[idx])))
+    kept = nms_rotated_groups([(c[4], c[1]) for c in cands], iou)   # one clipping batch for all frames
+    result = []
+    for b, ((idx, sc_i, offs, a, boxes), keep) in enumerate(zip(cands, kept, strict=True)):
+        boxes, offs, a, sc_k = boxes[keep], offs[keep], a[keep], sc_i[keep]
         if sig_all is not None:
             raw = sig_all[b, idx][keep].astype(np.float64)
             unc = box_uncertainty(offs, raw, a, cfg.sl1_beta)

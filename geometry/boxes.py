@@ -12,7 +12,7 @@ function is vectorised over boxes; the method is described in docs/metrics.md.
 from __future__ import annotations
 
 import math
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -22,7 +22,7 @@ from geometry.frames import Pose2D, range_azimuth
 
 __all__ = [
     "validate_boxes", "normalize_boxes", "box_corners", "box_polygons", "box_areas",
-    "rotated_iou", "rotated_iou_pairs", "nms_rotated", "soft_nms_rotated",
+    "rotated_iou", "rotated_iou_pairs", "nms_rotated", "nms_rotated_groups", "soft_nms_rotated",
     "points_in_boxes", "enlarge_boxes", "transform_boxes", "mirror_boxes_y", "rotate_boxes_90",
     "mirror_points_y", "rotate_points_90", "boxes_range_azimuth",
 ]
@@ -277,34 +277,54 @@ def nms_rotated(boxes: ArrayLike, scores: ArrayLike, iou_threshold: float) -> np
     `iou_threshold` (strictly, as in torchvision). Ties in score keep input order. Inference
     uses 0.0001: any real overlap suppresses, boxes that merely touch (IoU 0) both stay.
     """
-    b = validate_boxes(boxes)
-    s = _scores(scores, len(b))
-    order = np.argsort(-s, kind="stable")
-    if len(b) == 0:
-        return order.astype(np.int64)
+    return nms_rotated_groups([(boxes, scores)], iou_threshold)[0]
+
+
+def nms_rotated_groups(groups: Sequence[tuple[ArrayLike, ArrayLike]], iou_threshold: float) -> list[np.ndarray]:
+    """nms_rotated of each (boxes, scores) group, e.g. the images of a batch: the groups' box
+    pairs are clipped in one batch (for a few boxes per group, numpy's per-call cost dominates)."""
+    prepared = []
+    for boxes, scores in groups:
+        b = validate_boxes(boxes)
+        order = np.argsort(-_scores(scores, len(b)), kind="stable")
+        prepared.append((b[order], order))
     # Only a higher-scoring box suppresses, so only the pairs (i, j > i) in score order are
     # clipped (as rotated_iou(bo, bo) would, IoU of i with j): most boxes overlap nothing.
-    bo = b[order]
-    n = len(bo)
-    reach = _Reach(bo)
-    suppress = np.zeros((n, n), dtype=bool)
-    rows = max(1, _PREFILTER_BLOCK // n)
-    for r0 in range(0, n, rows):
-        r1 = min(n, r0 + rows)
-        ii, jj = np.nonzero(reach.near(slice(r0, r1), reach) & (np.arange(n)[None, :] > np.arange(r0, r1)[:, None]))
-        if len(ii):
-            ii += r0
-            iou = _iou_from_inter(_intersection_area_pairs(bo[ii], bo[jj]), reach.area[ii], reach.area[jj])
-            suppress[ii, jj] = iou > iou_threshold
-    alive = np.ones(n, dtype=bool)
-    keep = []
-    for i in range(n):
-        if not alive[i]:
+    pairs = []
+    for g, (bo, _) in enumerate(prepared):
+        n = len(bo)
+        if n < 2:
             continue
-        keep.append(i)
-        alive &= ~suppress[i]
-        alive[i] = False
-    return order[np.array(keep, dtype=np.int64)]
+        reach = _Reach(bo)
+        rows = max(1, _PREFILTER_BLOCK // n)
+        for r0 in range(0, n, rows):
+            r1 = min(n, r0 + rows)
+            ii, jj = np.nonzero(reach.near(slice(r0, r1), reach) & (np.arange(n)[None, :] > np.arange(r0, r1)[:, None]))
+            if len(ii):
+                pairs.append((g, ii + r0, jj, reach.area))
+    suppress = [np.zeros((len(bo), len(bo)), dtype=bool) for bo, _ in prepared]
+    if pairs:
+        a = np.concatenate([prepared[g][0][ii] for g, ii, _, _ in pairs])
+        b = np.concatenate([prepared[g][0][jj] for g, _, jj, _ in pairs])
+        area_a = np.concatenate([area[ii] for _, ii, _, area in pairs])
+        area_b = np.concatenate([area[jj] for _, _, jj, area in pairs])
+        over = _iou_from_inter(_intersection_area_pairs(a, b), area_a, area_b) > iou_threshold
+        at = 0
+        for g, ii, jj, _ in pairs:
+            suppress[g][ii, jj] = over[at:at + len(ii)]
+            at += len(ii)
+    out = []
+    for (bo, order), sup in zip(prepared, suppress, strict=True):
+        alive = np.ones(len(bo), dtype=bool)
+        keep = []
+        for i in range(len(bo)):
+            if not alive[i]:
+                continue
+            keep.append(i)
+            alive &= ~sup[i]
+            alive[i] = False
+        out.append(order[np.array(keep, dtype=np.int64)])
+    return out
 
 
 def soft_nms_rotated(boxes: ArrayLike, scores: ArrayLike, iou_threshold: float = 0.9, sigma: float = 0.5,
