@@ -303,9 +303,8 @@ class LidarBEVDetector:
         from detector.decode import decode_outputs
 
         _, body = self._inference_net()
-        x = torch.from_numpy(x_norm).contiguous(memory_format=torch.channels_last)
-        with torch.inference_mode():
-            out = body(x)
+        with torch.inference_mode():   # NCHW in: the stem is faster on it, and its output is channels_last
+            out = body(torch.from_numpy(np.ascontiguousarray(x_norm)))
         dets = decode_outputs(out, self.cfg, self.anchors, score_threshold=self.score_threshold,
                               nms_iou=self.nms_iou)
         res = []

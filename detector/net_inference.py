@@ -103,8 +103,10 @@ def _pair(v: object) -> tuple:
 
 def inference_network(net: DetectorNet) -> tuple[nn.Module, PredictionNet]:
     """(input norm, the rest): fold_batchnorm(net) in channels_last without gradients, its
-    input norm split off (nn.Identity in the rest). Feed the rest the input norm's output in
-    channels_last (x.contiguous(memory_format=torch.channels_last)), under torch.inference_mode()."""
+    input norm split off (nn.Identity in the rest). Feed the rest the input norm's output under
+    torch.inference_mode(), as a plain (NCHW-contiguous) tensor: the stem convolution is faster
+    on that than on channels_last input, and with channels_last weights its output, and so every
+    later layer's, is channels_last."""
     fast = fold_batchnorm(net)
     assert isinstance(fast, DetectorNet)
     for mod in fast.modules():
