@@ -10,7 +10,8 @@ file and the DB write (one transaction).
 Rows, each with a baseline from the same run:
 - one core, in this process, median per frame with TTA batching (the sweep rasterised once,
   the 8 variants as pixel permutations in one forward pass) vs without (each variant's points
-  transformed, rasterised and run alone, autolabel.tta.run_tta's path);
+  transformed, rasterised and run alone, autolabel.tta.run_tta's path); both run the BEV
+  network's prediction copy (detector.net_inference: BatchNorm folded, channels_last);
 - `run_autolabel` over all frames with one worker per core vs one worker (wall time, worker
   start-up included).
 """
@@ -68,9 +69,12 @@ def _per_frame(db: Path, cfg, frames, repeats: int) -> tuple[float, dict]:
             for fr in frames:
                 t0 = time.perf_counter()
                 res = label_frame(fr, det, cfg)
+                t_label = time.perf_counter() - t0
                 run_write(engine, replace_pending_auto_boxes, fr["id"], res.rows)
                 times.append(time.perf_counter() - t0)
-                for k, v in res.timings.items():
+                # label_frame outside label_sweep: reading (checksums) and transforming the arrays, the stage file
+                timings = {**res.timings, "read+stage": t_label - res.timings.get("total", 0.0)}
+                for k, v in timings.items():
                     parts.setdefault(k, []).append(v)
     finally:
         engine.dispose()
@@ -111,7 +115,8 @@ def run(quick: bool = False) -> dict:
              f"BEV {1e3 * parts_plain.get('bev', float('nan')):.1f} ms. torch threads 1; "
              f"the parallel rows include the workers' start-up (spawn, torch import, model load); "
              f"load average {load:.1f} on {cores} cores when they started (other jobs share the machine). "
-             f"Goal: >= 2 frames/s on one core.")
+             f"'read+stage' is label_frame outside label_sweep (reading and checksumming the arrays, "
+             f"the point transform, the stage file). Goal (issue 15): >= 5 frames/s on one core.")
     return {"title": "LiDAR auto-labelling, whole frame", "command":
             ".venv/bin/python -m benchmarks.run --only bench_autolabel --out /tmp/bench_autolabel.md",
             "rows": rows, "notes": notes}
