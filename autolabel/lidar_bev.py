@@ -18,7 +18,9 @@ image at 0.25 m/px cost about 1.45x the compute. A square centred on the sensor 
 as one batch (`LidarBEVDetector.detect_tta`); `tests/test_autolabel_run_bev.py` checks that
 this equals rasterising each variant's transformed points (exactly, except for points that lie
 on a pixel edge to float precision, such as a LiDAR column fired at azimuth 0, y = 0: a half-open
-bin cannot be mirror-symmetric there).
+bin cannot be mirror-symmetric there). Inference runs a prediction copy of the network
+(detector.net_inference: BatchNorm folded into the convolutions, channels_last weights); its
+input norm is pointwise, so it is applied once to the sweep's image before the permutations.
 
 The grid is a radar.grid.BEVGrid(res, x_max=2 H, y_half=H) of the "grid frame", the LiDAR
 frame shifted by +H along x (BEVGrid starts at x = 0), so the detector package's anchors,
