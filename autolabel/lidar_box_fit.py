@@ -47,13 +47,13 @@ def _closeness(xy: np.ndarray, thetas: np.ndarray, d0: float) -> np.ndarray:
     c, s = np.cos(thetas)[None, :], np.sin(thetas)[None, :]
     x, y = xy[:, 0:1], xy[:, 1:2]
     out = []
-    for C in (x * c + y * s, -x * s + y * c):
+    for C in (x * c + y * s, -x * s + y * c):   # (n, T); written in place from here on (fewer temporaries)
         to_max = C.max(axis=0) - C
-        to_min = C - C.min(axis=0)
+        to_min = np.subtract(C, C.min(axis=0), out=C)
         use_min = (to_min * to_min).sum(axis=0) <= (to_max * to_max).sum(axis=0)
         out.append(np.where(use_min[None, :], to_min, to_max))
-    d = np.maximum(np.minimum(out[0], out[1]), d0)
-    return (1.0 / d).sum(axis=0)
+    d = np.maximum(np.minimum(out[0], out[1], out=out[0]), d0, out=out[0])
+    return np.divide(1.0, d, out=d).sum(axis=0)
 
 
 def lshape_yaw(xy: np.ndarray, coarse_steps: int = 45, refine_steps: int = 8, d0: float = 0.05) -> float:

@@ -12,6 +12,7 @@ import torch.nn.functional as F
 from test_autolabel_run_bev import CKPT, _street_points
 
 from autolabel.lidar_bev import LidarBEVDetector, augment_bev
+from autolabel.lidar_box_fit import _closeness
 from autolabel.point_checks import non_finite_rows, xyz_extent
 from autolabel.run import sweep_problem
 from autolabel.tta import TTA_VARIANTS, unaugment_boxes
@@ -135,3 +136,15 @@ def test_sweep_checks_and_transform_equal_the_plain_forms():
     nan_intensity[::9, 3] = np.nan
     clean, _ = sweep_problem(nan_intensity)
     assert clean is not None and np.isfinite(clean).all() and np.isnan(nan_intensity[::9, 3]).all()
+
+
+def test_closeness_in_place_equals_the_plain_criterion():
+    rng = np.random.default_rng(8)
+    xy = rng.normal(size=(300, 2)) * [2.0, 0.8]
+    thetas = np.arange(45) * (math.pi / 2 / 45)
+    c, s = np.cos(thetas)[None, :], np.sin(thetas)[None, :]
+    dist = []
+    for C in (xy[:, :1] * c + xy[:, 1:] * s, -xy[:, :1] * s + xy[:, 1:] * c):
+        to_max, to_min = C.max(axis=0) - C, C - C.min(axis=0)
+        dist.append(np.where((to_min ** 2).sum(axis=0) <= (to_max ** 2).sum(axis=0), to_min, to_max))
+    assert np.array_equal(_closeness(xy, thetas, 0.05), (1.0 / np.maximum(np.minimum(*dist), 0.05)).sum(axis=0))
