@@ -12,7 +12,7 @@ function is vectorised over boxes; the method is described in docs/metrics.md.
 from __future__ import annotations
 
 import math
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -22,7 +22,7 @@ from geometry.frames import Pose2D, range_azimuth
 
 __all__ = [
     "validate_boxes", "normalize_boxes", "box_corners", "box_polygons", "box_areas",
-    "rotated_iou", "rotated_iou_pairs", "nms_rotated", "soft_nms_rotated",
+    "rotated_iou", "rotated_iou_pairs", "nms_rotated", "nms_rotated_groups", "soft_nms_rotated",
     "points_in_boxes", "enlarge_boxes", "transform_boxes", "mirror_boxes_y", "rotate_boxes_90",
     "mirror_points_y", "rotate_points_90", "boxes_range_azimuth",
 ]
@@ -193,6 +193,28 @@ def _iou_from_inter(inter: np.ndarray, area_a: np.ndarray, area_b: np.ndarray) -
     return np.clip(inter / union, 0.0, 1.0)
 
 
+class _Reach:
+    """What the IoU prefilter needs of a set of boxes (N, 5): centres, bounding-circle radii,
+    axis-aligned half extents, areas."""
+
+    def __init__(self, boxes: np.ndarray) -> None:
+        self.xy = boxes[:, 0:2]
+        self.r = 0.5 * np.hypot(boxes[:, 2], boxes[:, 3])
+        c, s = np.abs(np.cos(boxes[:, 4])), np.abs(np.sin(boxes[:, 4]))
+        self.e = 0.5 * np.stack([c * boxes[:, 2] + s * boxes[:, 3], s * boxes[:, 2] + c * boxes[:, 3]], 1)
+        self.area = boxes[:, 2] * boxes[:, 3]
+
+    def near(self, blk: slice, other: "_Reach") -> np.ndarray:
+        """(rows of blk, M) bool: the pairs whose bounding circles and axis-aligned boxes overlap."""
+        dx = self.xy[blk, 0:1] - other.xy[None, :, 0]
+        dy = self.xy[blk, 1:2] - other.xy[None, :, 1]
+        rsum = self.r[blk, None] + other.r[None, :]
+        near = (dx * dx + dy * dy) < rsum * rsum
+        near &= np.abs(dx) < self.e[blk, 0:1] + other.e[None, :, 0]
+        near &= np.abs(dy) < self.e[blk, 1:2] + other.e[None, :, 1]
+        return near
+
+
 def rotated_iou(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     """(N, M) float64 intersection-over-union of every box in `a` with every box in `b`.
 
@@ -207,29 +229,15 @@ def rotated_iou(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     out = np.zeros((n, m))
     if n == 0 or m == 0:
         return out
-    ra = 0.5 * np.hypot(a[:, 2], a[:, 3])
-    rb = 0.5 * np.hypot(b[:, 2], b[:, 3])
-    # Axis-aligned half extents of each rotated rectangle.
-    ea = 0.5 * np.stack([np.abs(np.cos(a[:, 4])) * a[:, 2] + np.abs(np.sin(a[:, 4])) * a[:, 3],
-                         np.abs(np.sin(a[:, 4])) * a[:, 2] + np.abs(np.cos(a[:, 4])) * a[:, 3]], 1)
-    eb = 0.5 * np.stack([np.abs(np.cos(b[:, 4])) * b[:, 2] + np.abs(np.sin(b[:, 4])) * b[:, 3],
-                         np.abs(np.sin(b[:, 4])) * b[:, 2] + np.abs(np.cos(b[:, 4])) * b[:, 3]], 1)
-    area_a, area_b = a[:, 2] * a[:, 3], b[:, 2] * b[:, 3]
+    ra, rb = _Reach(a), _Reach(b)
     rows = max(1, _PREFILTER_BLOCK // m)
     for s in range(0, n, rows):
-        blk = slice(s, min(n, s + rows))
-        dx = a[blk, 0:1] - b[None, :, 0]
-        dy = a[blk, 1:2] - b[None, :, 1]
-        rsum = ra[blk, None] + rb[None, :]
-        near = ((dx * dx + dy * dy) < rsum * rsum)
-        near &= np.abs(dx) < ea[blk, 0:1] + eb[None, :, 0]
-        near &= np.abs(dy) < ea[blk, 1:2] + eb[None, :, 1]
-        ii, jj = np.nonzero(near)
+        ii, jj = np.nonzero(ra.near(slice(s, min(n, s + rows)), rb))
         if len(ii) == 0:
             continue
         ii += s
         inter = _intersection_area_pairs(a[ii], b[jj])
-        out[ii, jj] = _iou_from_inter(inter, area_a[ii], area_b[jj])
+        out[ii, jj] = _iou_from_inter(inter, ra.area[ii], rb.area[jj])
     return out
 
 
@@ -269,25 +277,58 @@ def nms_rotated(boxes: ArrayLike, scores: ArrayLike, iou_threshold: float) -> np
     `iou_threshold` (strictly, as in torchvision). Ties in score keep input order. Inference
     uses 0.0001: any real overlap suppresses, boxes that merely touch (IoU 0) both stay.
     """
-    b = validate_boxes(boxes)
-    s = _scores(scores, len(b))
-    order = np.argsort(-s, kind="stable")
-    if len(b) == 0:
-        return order.astype(np.int64)
-    iou = rotated_iou(b[order], b[order])
-    alive = np.ones(len(b), dtype=bool)
-    keep = []
-    for i in range(len(b)):
-        if not alive[i]:
+    return nms_rotated_groups([(boxes, scores)], iou_threshold)[0]
+
+
+def nms_rotated_groups(groups: Sequence[tuple[ArrayLike, ArrayLike]], iou_threshold: float) -> list[np.ndarray]:
+    """nms_rotated of each (boxes, scores) group, e.g. the images of a batch: the groups' box
+    pairs are clipped in one batch (for a few boxes per group, numpy's per-call cost dominates)."""
+    prepared = []
+    for boxes, scores in groups:
+        b = validate_boxes(boxes)
+        order = np.argsort(-_scores(scores, len(b)), kind="stable")
+        prepared.append((b[order], order))
+    # Only a higher-scoring box suppresses, so only the pairs (i, j > i) in score order are
+    # clipped (as rotated_iou(bo, bo) would, IoU of i with j): most boxes overlap nothing.
+    pairs = []
+    for g, (bo, _) in enumerate(prepared):
+        n = len(bo)
+        if n < 2:
             continue
-        keep.append(i)
-        alive &= ~(iou[i] > iou_threshold)
-        alive[i] = False
-    return order[np.array(keep, dtype=np.int64)]
+        reach = _Reach(bo)
+        rows = max(1, _PREFILTER_BLOCK // n)
+        for r0 in range(0, n, rows):
+            r1 = min(n, r0 + rows)
+            ii, jj = np.nonzero(reach.near(slice(r0, r1), reach) & (np.arange(n)[None, :] > np.arange(r0, r1)[:, None]))
+            if len(ii):
+                pairs.append((g, ii + r0, jj, reach.area))
+    suppress = [np.zeros((len(bo), len(bo)), dtype=bool) for bo, _ in prepared]
+    if pairs:
+        a = np.concatenate([prepared[g][0][ii] for g, ii, _, _ in pairs])
+        b = np.concatenate([prepared[g][0][jj] for g, _, jj, _ in pairs])
+        area_a = np.concatenate([area[ii] for _, ii, _, area in pairs])
+        area_b = np.concatenate([area[jj] for _, _, jj, area in pairs])
+        over = _iou_from_inter(_intersection_area_pairs(a, b), area_a, area_b) > iou_threshold
+        at = 0
+        for g, ii, jj, _ in pairs:
+            suppress[g][ii, jj] = over[at:at + len(ii)]
+            at += len(ii)
+    out = []
+    for (bo, order), sup in zip(prepared, suppress, strict=True):
+        alive = np.ones(len(bo), dtype=bool)
+        keep = []
+        for i in range(len(bo)):
+            if not alive[i]:
+                continue
+            keep.append(i)
+            alive &= ~sup[i]
+            alive[i] = False
+        out.append(order[np.array(keep, dtype=np.int64)])
+    return out
 
 
 def soft_nms_rotated(boxes: ArrayLike, scores: ArrayLike, iou_threshold: float = 0.9, sigma: float = 0.5,
-                     method: str = "gaussian", score_threshold: float = 1e-3
+                     method: str = "gaussian", score_threshold: float = 1e-3, iou: np.ndarray | None = None
                      ) -> tuple[np.ndarray, np.ndarray]:
     """Soft-NMS (Bodla et al., 2017) on rotated IoU: decay overlapping scores instead of deleting.
 
@@ -297,7 +338,8 @@ def soft_nms_rotated(boxes: ArrayLike, scores: ArrayLike, iou_threshold: float =
       gaussian: exp(-IoU_i**2 / sigma)
     Boxes whose score drops below `score_threshold` are discarded. `iou_threshold=0` gives
     Bodla's Gaussian exactly (every overlapping box decays); the paper fuses its 16 LiDAR
-    detection sets at threshold 0.9, where only near-duplicates decay.
+    detection sets at threshold 0.9, where only near-duplicates decay. `iou`: the boxes'
+    rotated_iou(boxes, boxes), when the caller has it already.
 
     Returns (kept_indices, new_scores): indices into the input in the order they were picked
     (descending decayed score) and their decayed scores, aligned with kept_indices.
@@ -311,7 +353,10 @@ def soft_nms_rotated(boxes: ArrayLike, scores: ArrayLike, iou_threshold: float =
     n = len(b)
     if n == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0)
-    iou = rotated_iou(b, b)
+    if iou is None:
+        iou = rotated_iou(b, b)
+    elif iou.shape != (n, n):
+        raise ValueError(f"soft-NMS iou must be ({n}, {n}) for {n} boxes, got {iou.shape}")
     remaining = s >= score_threshold
     kept, kept_scores = [], []
     while remaining.any():
