@@ -143,7 +143,7 @@ def predict(db: str, model: str, split: str | None = None, *, run_name: str | No
         n_pred = 0
         bar = Progress("predict", "frame", len(records), enabled=progress)
         try:
-            with open_executor(cluster or ClusterSpec("in-process"), log) as ex:
+            with open_executor(cluster or ClusterSpec("in-process"), log, preload=("detector.predict",)) as ex:
                 for start in range(0, len(records), batch_size):
                     ex.submit(predict_batch, records[start:start + batch_size], model, sha, thr, threads, device)
                 for task in ex.completed():
