@@ -1,4 +1,4 @@
-"""Whole LiDAR auto-labelling of a frame (autolabel/run.py): frames/s on one core and on all cores.
+"""Whole LiDAR auto-labelling of a frame (autolabel/run.py): frames/s on one core.
 
 Data: a simulated mixed drive (seed 4401, not used for training, threshold or evaluation),
 built with `radarlabel build` into a cached DB (RADARLABEL_BENCH_CACHE, default
@@ -11,9 +11,8 @@ Rows, each with a baseline from the same run:
 - one core, in this process, median per frame with TTA batching (the sweep rasterised once,
   the 8 variants as pixel permutations in one forward pass) vs without (each variant's points
   transformed, rasterised and run alone, autolabel.tta.run_tta's path); both run the BEV
-  network's prediction copy (detector.net_inference: BatchNorm folded, channels_last);
-- `run_autolabel` over all frames with one worker per core vs one worker (wall time, worker
-  start-up included).
+  network's prediction copy (detector.net_inference: BatchNorm folded, channels_last).
+`autolabel` over many frames on Dask workers is measured by bench_cluster.
 """
 from __future__ import annotations
 
@@ -27,7 +26,8 @@ from pathlib import Path
 import torch
 
 from autolabel.config import load_autolabel_config
-from autolabel.run import label_frame, load_detectors, run_autolabel, select_frames
+from autolabel.label_runner import select_frames
+from autolabel.run import label_frame, load_detectors
 from benchmarks.common import row
 from db.engine import head_revision, open_db, run_write
 from db.ingest import replace_pending_auto_boxes
@@ -98,25 +98,22 @@ def run(quick: bool = False) -> dict:
     t_plain, parts_plain = _per_frame(db, cfg_plain, sample, 1)
     cores = os.cpu_count() or 1
     load = os.getloadavg()[0]
-    r1 = run_autolabel(str(db), workers=1, progress=False)
-    rn = run_autolabel(str(db), workers=cores, progress=False)
     ms = {k: round(1e3 * v, 1) for k, v in parts.items()}
     rows = [
         row("whole auto-labelling of a frame, one core (TTA batched)", 1.0 / t_batched, "frames/s",
             1.0 / t_plain, "TTA not batched: 8 rasterisations + 8 forward passes", higher_is_better=True),
         row("median time per frame, one core (TTA batched)", 1e3 * t_batched, "ms", 1e3 * t_plain,
             "TTA not batched"),
-        row(f"`radarlabel autolabel` over {r1['frames']} frames, {rn['workers']} workers", rn["frames_per_s"],
-            "frames/s", r1["frames_per_s"], "1 worker (in process)", higher_is_better=True),
     ]
     notes = (f"Drive: simulated mixed, seed {SEED}, {seconds:g} s, built at 2 Hz ({len(frames)} frames); "
              f"per-frame figures over {len(sample)} frames x {reps} repeat(s) after one warm-up frame. "
              f"Median stage times per frame (TTA batched, ms): {ms}; not batched: "
              f"BEV {1e3 * parts_plain.get('bev', float('nan')):.1f} ms. torch threads 1; "
-             f"the parallel rows include the workers' start-up (spawn, torch import, model load); "
-             f"load average {load:.1f} on {cores} cores when they started (other jobs share the machine). "
+             f"load average {load:.1f} on {cores} cores at the end (other jobs share the machine). "
              f"'read+stage' is label_frame outside label_sweep (reading and checksumming the arrays, "
-             f"the point transform, the stage file). Goal (issue 15): >= 5 frames/s on one core.")
+             f"the point transform, the stage file). Before issue 15's changes (BENCHMARKS.md of 2026-12-14, "
+             f"this machine): 2.9 frames/s, 344 ms per frame; stages check 24.0, geometric 93.7, bev 159.5, "
+             f"fusion 4.5, filter 2.8, rows 4.1, total 282 ms. Goal (issue 15): >= 5 frames/s on one core.")
     return {"title": "LiDAR auto-labelling, whole frame", "command":
             ".venv/bin/python -m benchmarks.run --only bench_autolabel --out /tmp/bench_autolabel.md",
             "rows": rows, "notes": notes}

@@ -5,7 +5,8 @@ Data: two simulated mixed drives of 30 s (seeds 4411 and 4412, 60 frames each at
 frames), cached under RADARLABEL_BENCH_CACHE (default /tmp/radarlabel-bench/cluster). Each build
 goes into a fresh DB and data folder; each auto-labelling run relabels every frame of the DB the
 in-process build made (`redo`). Throughput is frames / (wall time - the cluster's start-up), the
-start-up is reported apart. The settings alternate over the rounds, so machine load hits each.
+start-up is reported apart. With RADARLABEL_BENCH_ROUNDS > 1 (default 1: a round is about ten
+minutes here) the settings alternate over the rounds, so machine load hits each.
 
 Also measured: the scheduling overhead per task (no-op tasks through the executor on local:2),
 and the single writer's commit rate (the client's time in DB writes per committed frame), which
@@ -73,7 +74,7 @@ def _task_overhead(n_tasks: int) -> tuple[float, float]:
 def run(quick: bool = False) -> dict:
     seconds = 6.0 if quick else 30.0
     drives = _drives(seconds)
-    rounds = 1 if quick else 2
+    rounds = int(os.environ.get("RADARLABEL_BENCH_ROUNDS", "1"))
     build: dict[str, list[dict]] = {k: [] for k in SETTINGS}
     label: dict[str, list[dict]] = {k: [] for k in SETTINGS}
     load0 = os.getloadavg()[0]
