@@ -16,10 +16,14 @@ SQLite and on PostgreSQL.
   lines and as KITTI BEV files) each run in a fresh child process that records its time and its
   peak RSS (VmHWM), so each memory figure is one operation's alone. The same child loading the
   frames and boxes tables whole is the reference: no operation may come near it.
+- The label tool's single-box write path (benchmarks/db_edits.py): accept one pending auto box,
+  edit one box's length, each its own transaction as the label tool commits it, on a copy of the
+  SQLite file and on the PostgreSQL database; there with 0004's statement-level counter triggers
+  against 0001's row-level ones as the baseline, switched by the migrations in alternating rounds.
 
 Run alone: .venv/bin/python -m benchmarks.run --only bench_db --out /tmp/bench_db.md
 One part alone (JSON on stdout): .venv/bin/python -m benchmarks.bench_db --only sample --reps 3
-(or --only hot).
+(or --only hot; --only edits, where --reps is the rounds per trigger kind).
 """
 from __future__ import annotations
 
@@ -41,6 +45,7 @@ from sqlalchemy import select
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session
 
+from benchmarks import db_edits
 from benchmarks.common import (
     interleaved_medians,
     peak_rss_kb,
@@ -147,13 +152,19 @@ def load_postgres(sqlite_file: Path) -> tuple[str, float]:
     return url, time.perf_counter() - t0
 
 
-# ----------------------------------------------------------------------------- copies for sampling
+# ----------------------------------------------------------------------------- copies for sampling and edits
+def _sqlite_copy(path: str, tmp: Path, what: str) -> Path:
+    """A scratch copy of the (checkpointed) SQLite file: the cached one stays as filled."""
+    dst = tmp / f"{what}-{time.monotonic_ns()}.sqlite"
+    shutil.copyfile(path, dst)
+    return dst
+
+
 def _subset_free_copy(backend: str, url: str, tmp: Path) -> str:
     """A copy of the DB with the verification subset cleared (what `radarlabel sample` starts from)."""
     clear = "UPDATE frames SET in_subset = {f}, subset_order = NULL, subset_priority = NULL WHERE in_subset"
     if backend == "sqlite":
-        dst = tmp / f"sample-{time.monotonic_ns()}.sqlite"
-        shutil.copyfile(url, dst)
+        dst = _sqlite_copy(url, tmp, "sample")
         con = sqlite3.connect(dst)
         con.execute("PRAGMA synchronous=OFF")
         con.execute(clear.format(f=0))       # the counter triggers keep stats_frame_counts right
@@ -362,6 +373,23 @@ def _hot_fns(engine, rng: random.Random) -> dict:
             "next frame (drive, index order)": (t_next_frame, n_next_frame)}
 
 
+# ----------------------------------------------------------------------------- single-box writes
+EDIT_ROUNDS = 3   # rounds of the full run: slots statement, row | row, statement | statement, row
+
+
+def _edits(backends: dict, tmp: Path, rounds: int) -> dict[tuple[str, str, str], list[float]]:
+    """benchmarks.db_edits on a copy of the SQLite file and on the PostgreSQL database itself (it is
+    dropped after the run, and this part runs last)."""
+    urls = dict(backends, sqlite=str(_sqlite_copy(backends["sqlite"], tmp, "edits")))
+    engines = {b: open_db(u) for b, u in urls.items()}
+    try:
+        return db_edits.measure(engines, rounds)
+    finally:
+        for eng in engines.values():
+            eng.dispose()
+        _drop_copy("sqlite", urls["sqlite"])
+
+
 # ----------------------------------------------------------------------------- the benchmark
 def run(quick: bool = False, only: str | None = None, reps: int = 3) -> dict:
     """The whole benchmark, or with `only` one part of it (see _measure_only)."""
@@ -386,13 +414,14 @@ def run(quick: bool = False, only: str | None = None, reps: int = 3) -> dict:
             pg_drop_database(backends["postgresql"])
 
 
-ONLY_PARTS = ("sample", "hot")
+ONLY_PARTS = ("sample", "hot", "edits")
 
 
 def _measure_only(part: str, reps: int, backends: dict, tmp: Path) -> dict:
     """One part alone, for checking a change to it: 'sample' is the 25 % subset draw, `reps` runs
     per backend, each in a fresh child on a subset-free copy, the backends alternating (seconds);
-    'hot' is the label tool's hot queries, fast calls only, interleaved (median ms)."""
+    'hot' is the label tool's hot queries, fast calls only, interleaved (median ms); 'edits' is the
+    single-box write path, `reps` rounds per PostgreSQL trigger kind (median ms, and per slot)."""
     names = list(backends)
     if part == "sample":
         runs: dict[str, list[float]] = {b: [] for b in names}
@@ -410,6 +439,12 @@ def _measure_only(part: str, reps: int, backends: dict, tmp: Path) -> dict:
             for eng in engines.values():
                 eng.dispose()
         return {f"{b}: {what} ms": 1000.0 * v for (b, what), v in med.items()}
+    if part == "edits":
+        slots = _edits(backends, tmp, reps)
+        return {r["what"] + " ms": {"median": r["value"], "row_triggers_median": r["baseline"], "ratio": r["ratio"]}
+                for r in db_edits.rows(slots, names)} | {
+            f"{b}, {level}-level: {action} ms per slot": [1000.0 * v for v in vals]
+            for (b, level, action), vals in slots.items()}
     raise ValueError(f"--only must be one of {', '.join(ONLY_PARTS)}, got {part!r}")
 
 
@@ -465,7 +500,11 @@ def _measure(quick: bool, path: Path, fill: dict, backends: dict, pg_error: str 
         for eng in engines.values():
             eng.dispose()
 
-    # 3. Rows.
+    # 3. Single-box writes (last: they change the PostgreSQL database).
+    edit_rounds = 1 if quick else EDIT_ROUNDS
+    edit_slots = _edits(backends, tmp, edit_rounds)
+
+    # 4. Rows.
     ms, mb = 1000.0, 1.0 / 1024.0
     naive_what = "naive: every row fetched into Python, filtered there"
     hot_names = list(_HOT_ORDER)
@@ -507,6 +546,7 @@ def _measure(quick: bool, path: Path, fill: dict, backends: dict, pg_error: str 
         rss_ok = rss_ok and growth[worst] < RSS_SHARE_LIMIT * whole
         rss_lines.append(f"{b}: " + ", ".join(f"{op} {v:.1f}" for op, v in growth.items())
                          + f" MiB (whole-table load {whole:.0f} MiB, base {n['rss0_kb'] * mb:.0f} MiB)")
+    rows += db_edits.rows(edit_slots, names)
     stats = fill
     live = summaries[names[0]]["boxes"]
     where = ("the throwaway loopback cluster of tests/pg_server.py (fsync, synchronous_commit and "
@@ -536,7 +576,7 @@ def _measure(quick: bool, path: Path, fill: dict, backends: dict, pg_error: str 
              f"operation (VmHWM of the child minus its RSS after imports and connecting; the hot queries run "
              f"{HOT_CALLS} calls each): " + "; ".join(rss_lines) + ". No operation loads a whole table (each grows "
              f"by under {RSS_SHARE_LIMIT:.0%} of the whole-table load): {'met' if rss_ok else 'NOT MET'}. "
-             f"The PostgreSQL server's own memory is not in these figures. "
+             f"The PostgreSQL server's own memory is not in these figures. " + db_edits.note(edit_rounds, names) +
              f"Whole bench took {time.perf_counter() - t_start:.0f} s.")
     return {"title": "Database at the paper's scale (102,544 frames), SQLite and PostgreSQL",
             "command": ".venv/bin/python -m benchmarks.run --only bench_db", "rows": rows, "notes": notes}
