@@ -374,7 +374,8 @@ def _hot_fns(engine, rng: random.Random) -> dict:
 
 
 # ----------------------------------------------------------------------------- single-box writes
-EDIT_ROUNDS = 3   # rounds of the full run: slots statement, row | row, statement | statement, row
+EDIT_ROUNDS = 6   # rounds of the full run (slots statement, row | row, statement | ...): one slot's
+                  # median moves by 10-20 % with the load of a shared 2-core machine
 
 
 def _edits(backends: dict, tmp: Path, rounds: int) -> dict[tuple[str, str, str], list[float]]:
@@ -576,7 +577,8 @@ def _measure(quick: bool, path: Path, fill: dict, backends: dict, pg_error: str 
              f"operation (VmHWM of the child minus its RSS after imports and connecting; the hot queries run "
              f"{HOT_CALLS} calls each): " + "; ".join(rss_lines) + ". No operation loads a whole table (each grows "
              f"by under {RSS_SHARE_LIMIT:.0%} of the whole-table load): {'met' if rss_ok else 'NOT MET'}. "
-             f"The PostgreSQL server's own memory is not in these figures. " + db_edits.note(edit_rounds, names) +
+             f"The PostgreSQL server's own memory is not in these figures. "
+             + db_edits.note(edit_slots, edit_rounds, names) +
              f"Whole bench took {time.perf_counter() - t_start:.0f} s.")
     return {"title": "Database at the paper's scale (102,544 frames), SQLite and PostgreSQL",
             "command": ".venv/bin/python -m benchmarks.run --only bench_db", "rows": rows, "notes": notes}

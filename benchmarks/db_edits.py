@@ -187,12 +187,20 @@ def rows(slot_medians: dict[tuple[str, str, str], list[float]], names: list[str]
     return out
 
 
-def note(rounds: int, names: list[str]) -> str:
-    """What the rows measured, for bench_db's notes."""
-    pg = ("On PostgreSQL the slots alternate between 0004's statement-level counter triggers and, as the "
-          "baseline, 0001's row-level ones (the migrations down to 0003 and back up to head between slots; "
-          "0001's row triggers fire on UPDATE OF the counted columns only, 0004's on every UPDATE, the lease "
-          "renewal's included, which they net to no change). " if "postgresql" in names else "")
+def note(slot_medians: dict[tuple[str, str, str], list[float]], rounds: int, names: list[str]) -> str:
+    """What the rows measured, for bench_db's notes; on PostgreSQL with the spread of the rounds."""
+    pg = ""
+    if "postgresql" in names:
+        spread = []
+        for action in ACTIONS:
+            stmt, row_level = (slot_medians[("postgresql", level, action)] for level in LEVELS)
+            ratios = [r / s for s, r in zip(stmt, row_level, strict=True)]
+            spread.append(f"{action} {min(ratios):.2f}-{max(ratios):.2f}")
+        pg = ("On PostgreSQL the slots alternate between 0004's statement-level counter triggers and, as the "
+              "baseline, 0001's row-level ones (the migrations down to 0003 and back up to head between slots; "
+              "0001's row triggers fire on UPDATE OF the counted columns only, 0004's on every UPDATE, the lease "
+              "renewal's included, which they net to no change); the ratio of one round's two slots (row / "
+              "statement) ranged " + ", ".join(spread) + ". ")
     return (f"Single-box writes: each call is one label-tool action in its own run_write transaction (the "
             f"lease renewal, then db.actions through labeltool.box_ops.DBOps with the expected version) on a "
             f"different random pending auto box: accept it, or edit its length (a new human correction "

@@ -28,3 +28,4 @@ def test_edits_bench_keeps_counts_and_leaves_head(engine):
     rows = db_edits.rows(slots, [backend])
     assert len(rows) == len(db_edits.ACTIONS) and all(r["unit"] == "ms" for r in rows)
     assert all((r["baseline"] is not None) == (backend == "postgresql") for r in rows)
+    assert ("round's two slots" in db_edits.note(slots, 2, [backend])) == (backend == "postgresql")
