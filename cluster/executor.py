@@ -31,11 +31,17 @@ from cluster.spec import CLUSTER_ENV, ClusterSpec
 from store.messages import exception_line
 
 __all__ = ["Task", "Executor", "InProcessExecutor", "DaskExecutor", "open_executor", "WORKER_ENV",
-           "CONNECT_TIMEOUT_S"]
+           "NANNY_CONFIG", "CONNECT_TIMEOUT_S"]
 
 # One thread per worker process: the workers are the parallelism (numpy, torch, numba, OpenBLAS).
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
               "NUMBA_NUM_THREADS": "1"}
+# Dask's nannies set MALLOC_TRIM_THRESHOLD_=65536 in their workers. A fixed trim threshold also
+# fixes glibc's mmap threshold at 128 KiB, so every large numpy array is mmap'ed and unmapped
+# again: our tasks ran 1.7x slower on a worker than in this process (docs/cluster.md). Unset, the
+# workers keep glibc's adaptive thresholds. Workers started by `dask worker` need the same setting
+# (DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON__MALLOC_TRIM_THRESHOLD_=None).
+NANNY_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
 CONNECT_TIMEOUT_S = 10.0
 WORKERS_TIMEOUT_S = 60.0
 
@@ -138,15 +144,17 @@ class DaskExecutor(Executor):
     modules every worker imports at start."""
 
     def __init__(self, spec: ClusterSpec, preload: tuple[str, ...] = ()) -> None:
+        import dask
         from distributed import Client, LocalCluster
 
         t0 = time.perf_counter()
         self._cluster: Any = None
         if spec.kind == "local":
             dashboard = ":0" if importlib.util.find_spec("bokeh") is not None else None
-            self._cluster = LocalCluster(n_workers=spec.n_workers, threads_per_worker=1, processes=True,
-                                         dashboard_address=dashboard, silence_logs=logging.CRITICAL,
-                                         env=dict(WORKER_ENV))
+            with dask.config.set(NANNY_CONFIG):
+                self._cluster = LocalCluster(n_workers=spec.n_workers, threads_per_worker=1, processes=True,
+                                             dashboard_address=dashboard, silence_logs=logging.CRITICAL,
+                                             env=dict(WORKER_ENV))
             self._client = Client(self._cluster, set_as_default=False)
         else:
             try:

@@ -17,6 +17,7 @@ import subprocess
 import time
 from pathlib import Path
 
+import dask
 import numpy as np
 import pytest
 from buildup_fixtures import *  # noqa: F403 - the session drives
@@ -86,8 +87,9 @@ def _assert_same_frames(db_a: Path, db_b: Path) -> None:
 @pytest.fixture(scope="module")
 def scheduler() -> dict:
     """A running LocalCluster of 2 single-threaded workers: its address and a client of it."""
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                           env=dict(executor.WORKER_ENV))
+    with dask.config.set(executor.NANNY_CONFIG):   # as the executor starts its own local workers
+        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                               env=dict(executor.WORKER_ENV))
     client = Client(cluster, set_as_default=False)
     try:
         yield {"address": cluster.scheduler_address, "client": client}
