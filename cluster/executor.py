@@ -40,7 +40,7 @@ WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THRE
 # fixes glibc's mmap threshold at 128 KiB, so every large numpy array is mmap'ed and unmapped
 # again: our tasks ran 1.7x slower on a worker than in this process (docs/cluster.md). Unset, the
 # workers keep glibc's adaptive thresholds. Workers started by `dask worker` need the same setting
-# (DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON__MALLOC_TRIM_THRESHOLD_=None).
+# in a Dask config file on their machine (docs/cluster.md shows it).
 NANNY_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
 CONNECT_TIMEOUT_S = 10.0
 WORKERS_TIMEOUT_S = 60.0
