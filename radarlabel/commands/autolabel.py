@@ -38,7 +38,9 @@ def autolabel(db_url: str = DB_OPTION,
     if as_json:
         output.emit_json(rep)
         return
-    typer.echo(f"{rep['labelled']} of {rep['frames']} frames labelled by {rep['model_run']} on {rep['cluster']} "
+    where = rep["cluster"] if rep["cluster"] == "in this process" else f"on {rep['cluster']}"
+    done = f" ({rep['already_labelled']} already labelled, left out)" if rep["already_labelled"] else ""
+    typer.echo(f"{rep['labelled']} of {rep['frames']} frames labelled by {rep['model_run']}{done} {where} "
                f"in {rep['wall_s']:.1f} s ({rep['frames_per_s']:.2f} frames/s): {rep['added']} auto boxes "
                f"written, {rep['dropped_by_filter']} dropped by the radar filter, {rep['kept_reviewed']} reviewed "
                f"boxes left alone, {rep['warnings']} degenerate sweep(s), {rep['errors']} error(s)")
