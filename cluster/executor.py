@@ -177,7 +177,7 @@ class DaskExecutor(Executor):
         link = self._client.dashboard_link if (self._cluster is None or dashboard) else None
         self.dashboard = str(link) if link else None
         self.startup_s = time.perf_counter() - t0
-        self._tasks: dict[Any, Task] = {}
+        self._pending: dict[Any, tuple[Task, Any]] = {}   # future key -> (task, future)
         self._as_completed: Any = None
 
     def _preload(self, modules: tuple[str, ...], spec: ClusterSpec) -> None:
@@ -194,8 +194,7 @@ class DaskExecutor(Executor):
     def submit(self, fn: Callable[..., Any], *args: Any, tag: Any = None) -> Task:
         task = Task(tag)
         future = self._client.submit(fn, *args, pure=False)
-        self._tasks[future.key] = task
-        task._future = future  # type: ignore[attr-defined]
+        self._pending[future.key] = (task, future)
         if self._as_completed is not None:
             self._as_completed.add(future)
         return task
@@ -206,17 +205,16 @@ class DaskExecutor(Executor):
     def completed(self) -> Iterator[Task]:
         from distributed import as_completed
 
-        self._as_completed = as_completed([t._future for t in self._tasks.values()],  # type: ignore[attr-defined]
+        self._as_completed = as_completed([f for _, f in self._pending.values()],
                                           loop=self._client.loop)
         try:
             for future in self._as_completed:
-                task = self._tasks.pop(future.key)
+                task, _ = self._pending.pop(future.key)
                 try:
                     task._value = future.result()
                 except Exception as exc:  # noqa: BLE001 - the caller reads it from the task
                     task._error = exc
                 future.release()
-                del task._future  # type: ignore[attr-defined]
                 yield task
         finally:
             self._as_completed = None
